@@ -1,0 +1,101 @@
+"""``sim-client``: collect data, draw it, write demos, evaluate a planner, record trajectories."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _collect(args) -> int:
+    from sim_client.data import collect_to_minari
+
+    meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet)
+    print(f"wrote {meta['n_steps']} steps ({meta['n_episodes']} stored chunks) to {args.out} "
+          f"in {meta['total_seconds']:.1f} s (simulation {meta['collect_seconds']:.1f} s)")
+    return 0
+
+
+def _show_data(args) -> int:
+    from shared.dataset import load_offline
+    from shared.specs import get_spec
+
+    data = load_offline(args.data)
+    env = data.meta.get("world", "maze2d")
+    out = Path(args.out or Path(args.data) / "dataset.png")
+    if env == "maze2d":
+        from sim_client.plots import show_maze_data
+
+        counts = show_maze_data(data.observations, out, horizon=get_spec(env).horizon)
+        print(json.dumps({"png": str(out), "route_coverage": counts}))
+    else:
+        from sim_client.worlds.fetch import show_fetch_data
+
+        info = show_fetch_data(data.observations, out)
+        print(json.dumps({"png": str(out), **info}))
+    return 0
+
+
+def _demo(args) -> int:
+    from sim_client.demos import builtin_demo, save_demo
+
+    demo = builtin_demo(args.env, args.target, seed=args.seed)
+    path = save_demo(args.out, demo)
+    print(f"wrote a {len(demo)}-point observation-only demo of {args.env}/{args.target} to {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-client", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    c = sub.add_parser("collect", help="collect an offline dataset in a source world (Minari format)")
+    c.add_argument("--env", choices=["maze2d", "fetch"], default="maze2d")
+    c.add_argument("--steps", type=int, default=200_000)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", required=True, help="dataset folder to create (replaced if it exists)")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=_collect)
+
+    s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")
+    s.add_argument("--data", required=True)
+    s.add_argument("--out", help="PNG path (default DATA/dataset.png)")
+    s.set_defaults(func=_show_data)
+
+    d = sub.add_parser("demo", help="write one observation-only demonstration in a target world")
+    d.add_argument("--env", choices=["maze2d", "fetch"], default="maze2d")
+    d.add_argument("--target", required=True, help="T1, T2, T3 (maze2d) or Target (fetch)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
+    d.set_defaults(func=_demo)
+
+    try:
+        from sim_client import evaluate
+
+        evaluate.add_parser(sub)
+    except ImportError:
+        pass
+    try:
+        from sim_client import recorder
+
+        recorder.add_parser(sub)
+    except ImportError:
+        pass
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, KeyError) as e:
+        print(f"sim-client {args.cmd}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

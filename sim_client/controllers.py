@@ -1,0 +1,34 @@
+"""Low-level controllers shared by data collection, demos and option execution."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def pd_action(pos, vel, target, p_gain: float = 10.0, d_gain: float = -1.0) -> np.ndarray:
+    """D4RL's waypoint PD law: ``p_gain * (target - pos) + d_gain * vel``, clipped to [-1, 1]."""
+    a = p_gain * (np.asarray(target) - np.asarray(pos)) + d_gain * np.asarray(vel)
+    return np.clip(a, -1.0, 1.0)
+
+
+class WaypointFollower:
+    """Drives through a list of waypoints with a PD law; advances when within ``switch_radius``."""
+
+    def __init__(self, waypoints, switch_radius: float = 0.2, p_gain: float = 10.0, d_gain: float = -1.0):
+        self.waypoints = np.asarray(waypoints, dtype=np.float64)
+        self.i = 0
+        self.switch_radius = switch_radius
+        self.p_gain, self.d_gain = p_gain, d_gain
+
+    @property
+    def done(self) -> bool:
+        return self.i >= len(self.waypoints)
+
+    def target(self) -> np.ndarray:
+        return self.waypoints[min(self.i, len(self.waypoints) - 1)]
+
+    def __call__(self, pos, vel) -> np.ndarray:
+        while self.i < len(self.waypoints) - 1 and np.linalg.norm(self.waypoints[self.i] - pos) < self.switch_radius:
+            self.i += 1
+        if self.i == len(self.waypoints) - 1 and np.linalg.norm(self.waypoints[-1] - pos) < self.switch_radius:
+            self.i = len(self.waypoints)
+        return pd_action(pos, vel, self.target(), self.p_gain, self.d_gain)

@@ -1,0 +1,16 @@
+import warnings
+
+import pytest
+
+warnings.filterwarnings("ignore", message=".*Adroit.*")
+warnings.filterwarnings("ignore", category=UserWarning, module="glfw")
+
+
+@pytest.fixture(scope="session")
+def maze_data_dir(tmp_path_factory):
+    """A small Maze2D source dataset shared by the tests (20k steps, ~2 s)."""
+    from sim_client.data import collect_to_minari
+
+    out = tmp_path_factory.mktemp("data") / "maze2d"
+    collect_to_minari("maze2d", out, steps=20_000, seed=0, progress=False)
+    return out
