@@ -1,0 +1,123 @@
+"""Build a ``zenoh.Config`` from the handful of knobs our CLIs expose (no torch, no mujoco).
+
+Rules shared by every MSTT process:
+
+- multicast scouting is off unless asked for (``scouting=True`` or a config file that enables it);
+- a client connects to explicit endpoints (default ``tcp/127.0.0.1:7447``) and listens nowhere;
+- a router or peer listens on explicit endpoints only (never the zenoh default ``[::]``);
+- an explicit ``--config FILE.json5`` is the base; flags given on the command line override it.
+"""
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+from typing import Iterable, Optional, Sequence
+
+import zenoh
+
+from shared.protocol import DEFAULT_ENDPOINT
+
+MODES = ("client", "peer", "router")
+
+
+def _as_list(v: Optional[Iterable[str] | str]) -> list[str]:
+    if v is None:
+        return []
+    if isinstance(v, str):
+        return [v]
+    return [str(x) for x in v]
+
+
+def make_config(
+    mode: Optional[str] = None,
+    *,
+    connect: Optional[Sequence[str] | str] = None,
+    listen: Optional[Sequence[str] | str] = None,
+    config_file: Optional[str | Path] = None,
+    scouting: Optional[bool] = None,
+    extra: Optional[dict] = None,
+) -> zenoh.Config:
+    """A zenoh config.
+
+    ``mode``/``connect``/``listen`` left as None keep what the file says (or the defaults below when
+    there is no file). ``scouting=None`` means "off unless the file turns it on".
+    ``extra`` maps config paths (``"transport/link/tx/lease"``) to JSON-able values.
+    """
+    if config_file is not None:
+        cfg = zenoh.Config.from_file(str(config_file))
+    else:
+        cfg = zenoh.Config()
+        if mode is None:
+            mode = "client"
+        if connect is None and mode == "client":
+            connect = [DEFAULT_ENDPOINT]
+        if listen is None:
+            listen = [DEFAULT_ENDPOINT] if mode == "router" else []
+        if scouting is None:
+            scouting = False
+    if mode is not None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        cfg.insert_json5("mode", json.dumps(mode))
+    if connect is not None:
+        cfg.insert_json5("connect/endpoints", json.dumps(_as_list(connect)))
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(_as_list(listen)))
+    if scouting is not None:
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(scouting)))
+    for key, value in (extra or {}).items():
+        cfg.insert_json5(key, json.dumps(value))
+    return cfg
+
+
+def config_summary(cfg: zenoh.Config) -> dict:
+    """mode / connect / listen / multicast as plain values, for start-up logs."""
+    def get(key):
+        try:
+            return json.loads(cfg.get_json(key))
+        except Exception:
+            return None
+
+    return {
+        "mode": get("mode"),
+        "connect": get("connect/endpoints"),
+        "listen": get("listen/endpoints"),
+        "multicast_scouting": get("scouting/multicast/enabled"),
+    }
+
+
+def add_zenoh_arguments(parser, *, default_connect: Optional[str] = DEFAULT_ENDPOINT, default_mode: str = "client") -> None:
+    """The standard ``--connect/--listen/--mode/--config/--scouting`` flags."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
+                   help=f"endpoint to connect to (repeatable; default {default_connect} for clients)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                   help="endpoint to listen on (repeatable)")
+    g.add_argument("--mode", choices=MODES, default=None, help=f"zenoh mode (default {default_mode})")
+    g.add_argument("--config", metavar="FILE.json5", default=None,
+                   help="a zenoh JSON5 config file; the flags above override it")
+    g.add_argument("--scouting", action="store_true", default=None,
+                   help="turn multicast scouting on (off by default)")
+    g.add_argument("--prefix", default="mstt", help="key-expression prefix (default mstt)")
+
+
+def config_from_args(args, *, default_mode: str = "client") -> zenoh.Config:
+    mode = args.mode
+    if mode is None and args.config is None:
+        mode = default_mode
+    return make_config(mode, connect=args.connect, listen=args.listen, config_file=args.config,
+                       scouting=True if args.scouting else None)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free right now on ``host`` (for tests and local launchers)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def open_router(listen: Sequence[str] | str, *, config_file: Optional[str | Path] = None) -> zenoh.Session:
+    """An in-process zenoh router (a Python session in router mode is a full router)."""
+    return zenoh.open(make_config("router", listen=listen, connect=[], config_file=config_file,
+                                  scouting=False if config_file is None else None))
