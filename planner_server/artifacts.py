@@ -1,0 +1,117 @@
+"""Artifact folders: ``config.json``, one ``<component>.safetensors`` each, ``manifest.json``.
+
+The manifest records the command, seed, dataset id and hash, code version and the sha256 of every
+file; folders are written to a temporary sibling and renamed into place; loading verifies hashes.
+No pickle anywhere: tensors go through safetensors, everything else is JSON.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Dict, Optional
+
+import torch
+from safetensors.torch import load_file, save_file
+
+COMPONENTS = ("tokenizer", "diffuser", "critic")
+MANIFEST = "manifest.json"
+CONFIG = "config.json"
+
+
+class ArtifactError(RuntimeError):
+    pass
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def code_version() -> str:
+    from planner_server import __version__
+
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return f"{__version__}+{rev}" if rev else __version__
+
+
+def write_artifacts(out: Path, config: dict, tensors: Dict[str, Dict[str, torch.Tensor]],
+                    extra_json: Optional[Dict[str, dict]] = None, manifest_extra: Optional[dict] = None) -> Path:
+    """Write a complete artifact folder atomically (temp dir + rename)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        (tmp / CONFIG).write_text(json.dumps(config, indent=2, sort_keys=True))
+        for name, t in tensors.items():
+            save_file({k: v.detach().cpu().contiguous() for k, v in t.items()}, str(tmp / f"{name}.safetensors"))
+        for name, d in (extra_json or {}).items():
+            (tmp / f"{name}.json").write_text(json.dumps(d, indent=2, sort_keys=True))
+        files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())}
+        manifest = {"format": "mstt-artifacts/1", "code_version": code_version(),
+                    "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]), "files": files}
+        manifest.update(manifest_extra or {})
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True))
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_manifest(path: Path) -> dict:
+    path = Path(path)
+    mf = path / MANIFEST
+    if not mf.is_file():
+        raise ArtifactError(f"{path}: not an artifact folder (missing {MANIFEST})")
+    try:
+        return json.loads(mf.read_text())
+    except json.JSONDecodeError as e:
+        raise ArtifactError(f"{mf}: corrupt manifest ({e})") from None
+
+
+def manifest_hash(path: Path) -> str:
+    return sha256_file(Path(path) / MANIFEST)
+
+
+def verify(path: Path, required=COMPONENTS) -> dict:
+    """Check every file listed in the manifest exists and matches its sha256; returns the manifest."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    files = manifest.get("files", {})
+    for name in [CONFIG] + [f"{c}.safetensors" for c in required]:
+        if name not in files:
+            raise ArtifactError(f"{path}: the manifest lists no {name}")
+    for name, digest in files.items():
+        p = path / name
+        if not p.is_file():
+            raise ArtifactError(f"{path}: missing file {name} (listed in the manifest)")
+        if sha256_file(p) != digest:
+            raise ArtifactError(f"{path}: {name} is corrupt (sha256 does not match the manifest)")
+    return manifest
+
+
+def load_tensors(path: Path, component: str) -> Dict[str, torch.Tensor]:
+    return load_file(str(Path(path) / f"{component}.safetensors"))
+
+
+def load_config(path: Path) -> dict:
+    return json.loads((Path(path) / CONFIG).read_text())

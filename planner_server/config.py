@@ -1,0 +1,149 @@
+"""Configuration dataclasses for the three components, validated with clear messages.
+
+Presets: ``full`` (the shipped artifacts) and ``tiny`` (tests: seconds on 2 cores) per env.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import List, Optional
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+@dataclass
+class TokenizerConfig:
+    quantizer: str = "fsq"               # "fsq" or "vq"
+    fsq_levels: List[int] = field(default_factory=lambda: [8, 6, 5])
+    codebook_size: int = 240             # for "vq" (FSQ's size is the product of its levels)
+    latent_dim: int = 8                  # for "vq"
+    beta: float = 0.25
+    hidden: int = 256
+    n_layers: int = 3
+    steps: int = 3000
+    batch: int = 512
+    lr: float = 1e-3
+    speed_aug: float = 0.5               # train on windows time-rescaled by U(1-a, 1+a)
+
+    def validate(self):
+        _check(self.quantizer in ("fsq", "vq"), f"tokenizer.quantizer must be 'fsq' or 'vq', got {self.quantizer!r}")
+        _check(all(int(v) >= 2 for v in self.fsq_levels), "tokenizer.fsq_levels must all be >= 2")
+        _check(self.codebook_size >= 2, "tokenizer.codebook_size must be >= 2")
+        _check(self.steps >= 1 and self.batch >= 1, "tokenizer.steps and batch must be >= 1")
+        _check(0 <= self.speed_aug < 1, "tokenizer.speed_aug must be in [0, 1)")
+
+
+@dataclass
+class DiffuserConfig:
+    hidden: int = 384
+    n_layers: int = 4
+    n_steps: int = 16
+    steps: int = 12000
+    batch: int = 256
+    lr: float = 5e-4
+
+    def validate(self):
+        _check(self.n_steps >= 1, "diffuser.n_steps must be >= 1")
+        _check(self.hidden >= 8 and self.n_layers >= 2, "diffuser.hidden >= 8 and n_layers >= 2")
+        _check(self.steps >= 1 and self.batch >= 1, "diffuser.steps and batch must be >= 1")
+
+
+@dataclass
+class CriticConfig:
+    hidden: int = 256
+    n_layers: int = 3
+    mask_emb: int = 128
+    steps: int = 4000
+    batch: int = 256
+    lr: float = 3e-4
+    bank_size: int = 16                  # target candidates per dataset end state (nearest dataset options)
+    tau: float = 0.005                   # Polyak rate of the target critics
+    target_noise: float = 0.05           # std of the clipped Gaussian on the chosen target option (normalized)
+    target_noise_clip: float = 0.1
+    mask_kind: str = "stretch"           # "stretch" (tokens of a random stretch of driving) | "bernoulli" | "mixed"
+    stretch_min: int = 100
+    stretch_max: int = 400
+    mask_extra: float = 0.05             # fraction of random tokens added to a stretch mask
+    own_stretch: float = 0.5             # probability the stretch contains the sample's own option
+    holdout: float = 0.05
+
+    def validate(self):
+        _check(self.mask_kind in ("stretch", "bernoulli", "mixed"),
+               f"critic.mask_kind must be stretch, bernoulli or mixed, got {self.mask_kind!r}")
+        _check(self.bank_size >= 1, "critic.bank_size must be >= 1")
+        _check(0 < self.tau <= 1, "critic.tau must be in (0, 1]")
+        _check(0 < self.stretch_min <= self.stretch_max, "critic.stretch_min <= stretch_max, both > 0")
+        _check(0 <= self.holdout < 0.5, "critic.holdout must be in [0, 0.5)")
+
+
+@dataclass
+class PlanConfig:
+    n_candidates: int = 64
+    max_rounds: int = 4                  # K: resample rounds when no candidate is feasible
+    execution: str = "track"             # "track" (PD on the option's states) or "open_loop"
+    demo_resample: bool = True           # resample demos by arc length to the dataset's median speed
+
+    def validate(self):
+        _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
+        _check(self.max_rounds >= 1, "plan.max_rounds must be >= 1")
+        _check(self.execution in ("track", "open_loop"), "plan.execution must be 'track' or 'open_loop'")
+
+
+@dataclass
+class MSTTConfig:
+    env: str = "maze2d"
+    seed: int = 0
+    horizon: int = 32
+    tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
+    diffuser: DiffuserConfig = field(default_factory=DiffuserConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
+
+    def validate(self) -> "MSTTConfig":
+        _check(self.horizon >= 2, "horizon must be >= 2")
+        for part in (self.tokenizer, self.diffuser, self.critic, self.plan):
+            part.validate()
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MSTTConfig":
+        sub = {"tokenizer": TokenizerConfig, "diffuser": DiffuserConfig, "critic": CriticConfig, "plan": PlanConfig}
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        _check(not unknown, f"unknown config keys: {sorted(unknown)}")
+        kw = {}
+        for k, v in d.items():
+            if k in sub:
+                kf = {f.name for f in fields(sub[k])}
+                bad = set(v) - kf
+                _check(not bad, f"unknown {k} config keys: {sorted(bad)}")
+                kw[k] = sub[k](**v)
+            else:
+                kw[k] = v
+        return cls(**kw).validate()
+
+
+def preset(env: str, size: str = "full") -> MSTTConfig:
+    from shared.specs import get_spec
+
+    spec = get_spec(env)
+    cfg = MSTTConfig(env=env, horizon=spec.horizon)
+    if env == "fetch":
+        cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=80)
+    if size == "tiny":
+        cfg.tokenizer = replace(cfg.tokenizer, hidden=64, steps=150, batch=128)
+        cfg.diffuser = replace(cfg.diffuser, hidden=64, n_layers=3, steps=150, batch=64)
+        cfg.critic = replace(cfg.critic, hidden=64, mask_emb=32, steps=100, batch=64, bank_size=4)
+        cfg.plan = replace(cfg.plan, n_candidates=16, max_rounds=2)
+    elif size != "full":
+        raise ConfigError(f"unknown preset size {size!r} (full or tiny)")
+    return cfg.validate()

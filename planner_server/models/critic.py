@@ -1,0 +1,53 @@
+"""Mask-conditioned critic Q(s, o, m) (paper Eq. 4, Algorithm 1): two Q heads for clipped double Q.
+
+Inputs: ``state`` (B, state_dim) and ``option`` features (B, F) normalized; ``mask`` (B, L) in {0, 1}.
+The option enters through a fixed summary (``option_features``): its skill-space positions at a few
+steps and its end state, so the critic sees where the option goes without its full action sequence.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from planner_server.models.tokenizer import mlp
+
+
+def option_features(obs: torch.Tensor, skill_slice, n_points: int = 8) -> torch.Tensor:
+    """(B, H, state_dim) normalized option observations -> (B, n_points * skill_dim + state_dim)."""
+    h = obs.shape[1]
+    idx = torch.linspace(h / n_points - 1, h - 1, n_points).round().long()
+    pos = obs[:, idx, skill_slice[0]:skill_slice[1]].flatten(1)
+    return torch.cat([pos, obs[:, -1]], -1)
+
+
+class QHead(nn.Module):
+    def __init__(self, state_dim: int, option_dim: int, codebook_size: int, hidden: int, n_layers: int,
+                 mask_emb: int):
+        super().__init__()
+        self.mask_net = nn.Linear(codebook_size, mask_emb)
+        self.net = mlp(state_dim + option_dim + mask_emb, hidden, 1, n_layers)
+
+    def embed(self, mask: torch.Tensor) -> torch.Tensor:
+        """(B, L) mask -> (B, mask_emb); computed once per mask and shared by all its candidates."""
+        return torch.tanh(self.mask_net(mask) / mask.sum(-1, keepdim=True).clamp_min(1.0).sqrt())
+
+    def forward(self, state, option, mask=None, emb=None):
+        if emb is None:
+            emb = self.embed(mask)
+        return self.net(torch.cat([state, option, emb], -1)).squeeze(-1)
+
+
+class MaskedCritic(nn.Module):
+    def __init__(self, state_dim: int, option_dim: int, codebook_size: int, hidden: int = 256,
+                 n_layers: int = 3, mask_emb: int = 128):
+        super().__init__()
+        self.q1 = QHead(state_dim, option_dim, codebook_size, hidden, n_layers, mask_emb)
+        self.q2 = QHead(state_dim, option_dim, codebook_size, hidden, n_layers, mask_emb)
+
+    def forward(self, state, option, mask):
+        return self.q1(state, option, mask), self.q2(state, option, mask)
+
+    def q_min(self, state, option, mask=None, emb=None):
+        """min(Q1, Q2); ``emb`` is a pair of precomputed mask embeddings (one per head)."""
+        e1, e2 = emb if emb is not None else (self.q1.embed(mask), self.q2.embed(mask))
+        return torch.minimum(self.q1(state, option, emb=e1), self.q2(state, option, emb=e2))

@@ -1,0 +1,98 @@
+"""Option diffuser (paper section 4.2): D(tau | s) over H-step observation-action sub-trajectories.
+
+A DDPM with a short schedule (16 denoising steps by default) and an MLP denoiser that predicts
+the noise from (x_t, start state, step). Inputs are normalized flat trajectories (B, H * (obs + act));
+the first observation is the start state itself and is imposed at every step (inpainting).
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from planner_server.models.tokenizer import mlp
+
+
+def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:
+    t = torch.linspace(0, n_steps, n_steps + 1) / n_steps
+    abar = torch.cos((t + s) / (1 + s) * math.pi / 2) ** 2
+    abar = abar / abar[0]
+    betas = 1 - abar[1:] / abar[:-1]
+    return betas.clamp(1e-5, 0.999)
+
+
+class OptionDiffuser(nn.Module):
+    def __init__(self, horizon: int, obs_dim: int, act_dim: int, hidden: int = 384, n_layers: int = 4,
+                 n_steps: int = 16, t_emb: int = 32):
+        super().__init__()
+        self.horizon, self.obs_dim, self.act_dim, self.n_steps = horizon, obs_dim, act_dim, n_steps
+        self.x_dim = horizon * (obs_dim + act_dim)
+        self.t_emb = t_emb
+        self.net = mlp(self.x_dim + obs_dim + t_emb, hidden, self.x_dim, n_layers)
+        betas = cosine_betas(n_steps)
+        alphas = 1 - betas
+        abar = torch.cumprod(alphas, 0)
+        self.register_buffer("betas", betas, persistent=False)
+        self.register_buffer("alphas", alphas, persistent=False)
+        self.register_buffer("abar", abar, persistent=False)
+        self.register_buffer("abar_prev", torch.cat([torch.ones(1), abar[:-1]]), persistent=False)
+
+    def _temb(self, t: torch.Tensor) -> torch.Tensor:
+        half = self.t_emb // 2
+        f = torch.exp(-math.log(1000.0) * torch.arange(half, device=t.device) / half)
+        a = t.float()[:, None] * f[None] * (1000.0 / self.n_steps)
+        return torch.cat([a.sin(), a.cos()], -1)
+
+    def eps(self, x_t: torch.Tensor, cond: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([x_t, cond, self._temb(t)], -1))
+
+    def split(self, x: torch.Tensor):
+        """Flat (B, x_dim) -> observations (B, H, obs_dim), actions (B, H, act_dim)."""
+        x = x.view(-1, self.horizon, self.obs_dim + self.act_dim)
+        return x[..., :self.obs_dim], x[..., self.obs_dim:]
+
+    def join(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return torch.cat([obs, act], -1).flatten(1)
+
+    def _impose(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        obs, act = self.split(x)
+        obs = obs.clone()
+        obs[:, 0] = cond
+        return self.join(obs, act)
+
+    def loss(self, x0: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        b = len(x0)
+        t = torch.randint(0, self.n_steps, (b,), device=x0.device)
+        noise = torch.randn_like(x0)
+        ab = self.abar[t][:, None]
+        x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+        x_t = self._impose(x_t, cond)
+        return F.mse_loss(self.eps(x_t, cond, t), noise)
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, generator: Optional[torch.Generator] = None,
+               noise: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """One trajectory per row of ``cond`` (B, obs_dim) -> (B, x_dim), normalized units.
+
+        ``noise`` (n_steps + 1, B, x_dim), if given, supplies every Gaussian draw (reproducible per row).
+        """
+        b = len(cond)
+        if noise is None:
+            noise = torch.randn(self.n_steps + 1, b, self.x_dim, generator=generator, device=cond.device)
+        x = noise[self.n_steps]
+        for i in reversed(range(self.n_steps)):
+            x = self._impose(x, cond)
+            t = torch.full((b,), i, dtype=torch.long, device=cond.device)
+            eps = self.eps(x, cond, t)
+            ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
+            x0 = ((x - (1 - ab).sqrt() * eps) / ab.sqrt()).clamp(-5, 5)
+            mean = (ab_prev.sqrt() * beta / (1 - ab)) * x0 + ((1 - beta).sqrt() * (1 - ab_prev) / (1 - ab)) * x
+            if i > 0:
+                var = beta * (1 - ab_prev) / (1 - ab)
+                x = mean + var.sqrt() * noise[i]
+            else:
+                x = mean
+        return self._impose(x, cond)

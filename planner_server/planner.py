@@ -1,0 +1,220 @@
+"""The planner: the one object the Zenoh service and the in-process runner both call.
+
+It owns configuration, normalization and dict I/O around three I/O-free modules:
+mask inference (section 4.3) and batched option selection (Algorithm 2).
+
+Shapes: ``state`` (state_dim,), ``demo`` (T, skill_dim), ``mask`` (L,) bool; a plan is a dict with
+``observations`` (H, state_dim), ``actions`` (H, action_dim), ``token``, ``q``, ``n_feasible``,
+``fallback`` (None, or why no feasible candidate was found) and ``diagnostics``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from planner_server import artifacts as art
+from planner_server.config import MSTTConfig
+from planner_server.models.critic import option_features
+from planner_server.normalize import Normalizer
+from shared.specs import WorldSpec
+
+EMBEDDED = Path(__file__).parent / "embedded"
+
+
+def embedded_artifacts() -> List[Path]:
+    """The artifact folders shipped inside the package (one per env)."""
+    if not EMBEDDED.is_dir():
+        return []
+    return sorted(p for p in EMBEDDED.iterdir() if (p / art.MANIFEST).is_file())
+
+
+def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Resample a path by arc length at a constant ``spacing`` (keeps both ends)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return points[:1].copy()
+    n = int(np.floor(s[-1] / spacing)) + 1
+    q = np.linspace(0.0, spacing * (n - 1), n)
+    if s[-1] - q[-1] > 1e-9:
+        q = np.append(q, s[-1])
+    return np.stack([np.interp(q, s, points[:, i]) for i in range(points.shape[1])], axis=1)
+
+
+class Planner:
+    def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
+                 obs_norm: Normalizer, act_norm: Normalizer, critic, data_speed: float,
+                 manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None):
+        self.spec, self.config = spec, config
+        self.tokenizer, self.tok_norm = tokenizer.eval(), tok_norm
+        self.diffuser, self.obs_norm, self.act_norm = diffuser.eval(), obs_norm, act_norm
+        self.critic = critic.eval()
+        self.data_speed = float(data_speed)
+        self.codebook_size = int(tokenizer.codebook_size)
+        self.manifest_hash, self.path, self.manifest = manifest_hash, path, manifest or {}
+        self._rng = torch.Generator().manual_seed(config.seed)
+        with torch.no_grad():
+            self._code_traj = tokenizer.code_trajectories()          # (L, H, skill_dim) normalized
+
+    # ------------------------------------------------------------------ metadata
+    def info(self) -> dict:
+        return {"env": self.spec.name, "horizon": self.spec.horizon, "state_dim": self.spec.state_dim,
+                "action_dim": self.spec.action_dim, "skill_slice": list(self.spec.skill_slice),
+                "codebook_size": self.codebook_size, "manifest_hash": self.manifest_hash,
+                "n_candidates": self.config.plan.n_candidates, "max_rounds": self.config.plan.max_rounds,
+                "execution": self.config.plan.execution, "data_speed": self.data_speed,
+                "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version")}
+
+    # ------------------------------------------------------------------ mask inference (section 4.3)
+    def demo_windows(self, demo: np.ndarray) -> np.ndarray:
+        demo = np.asarray(demo, dtype=np.float64)
+        h = self.spec.horizon
+        if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
+            raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
+        if not np.isfinite(demo).all():
+            raise ValueError("demo holds non-finite numbers")
+        if len(demo) < h:
+            raise ValueError(f"demo has {len(demo)} points, shorter than the horizon H={h}")
+        if self.config.plan.demo_resample:
+            demo = resample_polyline(demo, self.data_speed)
+            if len(demo) < h:   # a short path: pad with its last point so one window exists
+                demo = np.concatenate([demo, np.repeat(demo[-1:], h - len(demo), 0)])
+        idx = np.arange(len(demo) - h + 1)[:, None] + np.arange(h)[None]
+        return demo[idx]
+
+    def demo_tokens(self, demo: np.ndarray) -> np.ndarray:
+        win = torch.from_numpy(self.demo_windows(demo)).float()
+        return self.tokenizer.tokens(self.tok_norm(win)).numpy()
+
+    def infer_mask(self, demo: np.ndarray) -> np.ndarray:
+        """Every H-window of the demo is encoded; the tokens seen are feasible, all others not."""
+        mask = np.zeros(self.codebook_size, dtype=bool)
+        mask[self.demo_tokens(demo)] = True
+        return mask
+
+    # ------------------------------------------------------------------ option selection (Algorithm 2)
+    def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
+        """Sampler noise (steps+1, B*n, x_dim): per-request seeded so results do not depend on batching."""
+        shape = (self.diffuser.n_steps + 1, n, self.diffuser.x_dim)
+        parts = []
+        for sd in seeds:
+            g = torch.Generator().manual_seed(int(sd)) if sd is not None else self._rng
+            parts.append(torch.randn(shape, generator=g))
+        return torch.cat(parts, 1)
+
+    @torch.no_grad()
+    def _candidates(self, states_n: torch.Tensor, noise: torch.Tensor):
+        x = self.diffuser.sample(states_n, noise=noise)
+        obs_n, act_n = self.diffuser.split(x)
+        a, b = self.spec.skill_slice
+        obs = self.obs_norm.inverse(obs_n)
+        tokens = self.tokenizer.tokens(self.tok_norm(obs[..., a:b]))
+        return obs_n, obs, self.act_norm.inverse(act_n), tokens
+
+    @torch.no_grad()
+    def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
+        t0 = time.perf_counter()
+        states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim)
+        masks_t = torch.as_tensor(np.asarray(masks, dtype=bool)).reshape(len(states), self.codebook_size)
+        bsz = len(states)
+        n = int(n_candidates or self.config.plan.n_candidates)
+        seeds = list(seeds) if seeds is not None else [None] * bsz
+        s_n = self.obs_norm(states)
+        maskf = masks_t.float()
+        emb = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
+        best = [None] * bsz
+        pending = list(range(bsz))
+        rounds = [0] * bsz
+        n_feasible = [0] * bsz
+        n_sampled = [0] * bsz
+        last = {}
+        for rnd in range(self.config.plan.max_rounds):
+            if not pending:
+                break
+            rows = torch.tensor(pending)
+            rseeds = [None if seeds[i] is None else int(seeds[i]) * 1000 + rnd for i in pending]
+            noise = self._noise(rseeds, n)
+            cond = s_n[rows].repeat_interleave(n, 0)
+            obs_n, obs, act, tok = self._candidates(cond, noise)
+            feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
+            feat = option_features(obs_n, self.spec.skill_slice)
+            e = (emb[0][rows].repeat_interleave(n, 0), emb[1][rows].repeat_interleave(n, 0))
+            q = self.critic.q_min(cond, feat, emb=e).view(len(pending), n)
+            feas = feas.view(len(pending), n)
+            still = []
+            for j, i in enumerate(pending):
+                rounds[i] = rnd + 1
+                n_sampled[i] += n
+                nf = int(feas[j].sum())
+                n_feasible[i] += nf
+                sl = slice(j * n, (j + 1) * n)
+                last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl])
+                if nf:
+                    qj = q[j].masked_fill(~feas[j], float("-inf"))
+                    k = int(qj.argmax())
+                    best[i] = (obs[sl][k], act[sl][k], int(tok[sl][k]), float(q[j][k]), None)
+                else:
+                    still.append(i)
+            pending = still
+        for i in pending:       # no feasible candidate after K rounds: a defined, reported fallback
+            obs, act, tok, q, obs_n = last[i]
+            if not masks_t[i].any():
+                k, why = int(q.argmax()), "empty_mask"
+            else:
+                a, b = self.spec.skill_slice
+                cand = self.tok_norm(obs[..., a:b])                                  # (n, H, d)
+                codes = self._code_traj[masks_t[i]]                                  # (F, H, d)
+                d = ((cand[:, None] - codes[None]) ** 2).mean((-1, -2)).min(1).values
+                k, why = int(d.argmin()), "nearest_feasible_code"
+            best[i] = (obs[k], act[k], int(tok[k]), float(q[k]), why)
+        dt = (time.perf_counter() - t0) * 1000
+        out = []
+        for i in range(bsz):
+            obs, act, tok, q, why = best[i]
+            out.append({"observations": obs.numpy().astype(np.float32), "actions": act.numpy().astype(np.float32),
+                        "token": tok, "q": q, "n_feasible": n_feasible[i], "fallback": why,
+                        "diagnostics": {"rounds": rounds[i], "n_sampled": n_sampled[i],
+                                        "rejection_rate": 1 - n_feasible[i] / max(1, n_sampled[i]),
+                                        "batch_size": bsz, "plan_ms": dt}})
+        return out
+
+    def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
+        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
+
+
+def load_planner(path) -> Planner:
+    """Load (and verify) an artifact folder written by ``mstt-train``."""
+    from planner_server.train.critic import build_critic
+    from planner_server.train.diffuser import build_diffuser
+    from planner_server.train.tokenizer import build_tokenizer
+    from shared.specs import WorldSpec
+
+    path = Path(path)
+    manifest = art.verify(path)
+    cfg_all = art.load_config(path)
+    cfg = MSTTConfig.from_dict(cfg_all["mstt"])
+    spec = WorldSpec.from_dict(cfg_all["spec"])
+    tt = art.load_tensors(path, "tokenizer")
+    dt = art.load_tensors(path, "diffuser")
+    ct = art.load_tensors(path, "critic")
+
+    def sub(t, prefix):
+        return {k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")}
+
+    try:
+        tok = build_tokenizer(cfg.tokenizer, cfg.horizon, spec.skill_dim)
+        tok.load_state_dict(sub(tt, "model"))
+        dif = build_diffuser(cfg.diffuser, cfg.horizon, spec.state_dim, spec.action_dim)
+        dif.load_state_dict(sub(dt, "model"))
+        option_dim = int(cfg_all["critic_option_dim"])
+        cri = build_critic(cfg.critic, spec.state_dim, option_dim, tok.codebook_size)
+        cri.load_state_dict(sub(ct, "model"))
+    except (RuntimeError, KeyError) as e:
+        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
+    return Planner(spec, cfg, tok, Normalizer.from_state(tt, "norm.skill"), dif, Normalizer.from_state(dt, "norm.obs"),
+                   Normalizer.from_state(dt, "norm.act"), cri, data_speed=float(cfg_all["data_speed"]),
+                   manifest_hash=art.manifest_hash(path), path=path, manifest=manifest)

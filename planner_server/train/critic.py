@@ -1,0 +1,214 @@
+"""Train the mask-conditioned critic with masked Bellman updates (Eq. 4, Algorithm 1).
+
+Cheap path: instead of running the diffuser inside every critic step, each dataset end state
+gets a precomputed *bank* of the K dataset options that start nearest to it (in normalized
+state), with their tokens. A step then is: sample options and random masks, filter each bank by
+its mask, pick the best feasible target option by target Q1, smooth it with clipped noise, take
+min(Q1', Q2') there (clipped double Q), or the terminal reward r(s') where no option is feasible
+(Eq. 2), and regress both critics on R(o) + gamma^H * V. Targets follow by Polyak averaging.
+Rewards are scaled by (1 - gamma) so values lie in [0, 1].
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from planner_server.config import CriticConfig
+from planner_server.models.critic import MaskedCritic, option_features
+from planner_server.normalize import Normalizer
+from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
+
+
+def build_critic(cfg: CriticConfig, state_dim: int, option_dim: int, codebook_size: int) -> MaskedCritic:
+    return MaskedCritic(state_dim, option_dim, codebook_size, hidden=cfg.hidden, n_layers=cfg.n_layers,
+                        mask_emb=cfg.mask_emb)
+
+
+@dataclass
+class CriticTables:
+    """Per-window tables (index = position in ``win.starts``)."""
+
+    s: torch.Tensor          # (M, state_dim) normalized start state
+    feat: torch.Tensor       # (M, F) option features
+    ret: torch.Tensor        # (M,) scaled discounted return over the option
+    s_end: torch.Tensor      # (M, state_dim) normalized end state
+    r_end: torch.Tensor      # (M,) scaled reward at the end state (Eq. 2's terminal value)
+    tokens: torch.Tensor     # (M,)
+    bank: torch.Tensor       # (M, K) positions of the target candidates at the end state
+
+
+def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_size: int,
+                 gamma: float, vel_weight: float = 0.3, key_cap: int = 40_000, show_progress: bool = True) -> CriticTables:
+    h, spec = win.horizon, win.spec
+    starts = win.starts
+    # windows whose end state is itself a window start keep a bank entry for their own continuation
+    with torch.no_grad():
+        feats = []
+        for i in range(0, len(starts), 8192):
+            feats.append(option_features(obs_norm(win.obs_windows(starts[i:i + 8192])), spec.skill_slice))
+        feat = torch.cat(feats)
+        rew = torch.from_numpy(spec.reward(win.obs[:, spec.skill_slice[0]:spec.skill_slice[1]].numpy())).float()
+        disc = gamma ** torch.arange(h).float()
+        ret = (rew[starts[:, None] + 1 + torch.arange(h)] * disc).sum(1) * (1 - gamma)
+        end = starts + h
+        s_end = obs_norm(win.obs[end])
+        r_end = rew[end] * (1 - gamma)
+        # nearest dataset options to every end state
+        w = torch.ones(spec.state_dim)
+        a, b = spec.skill_slice
+        w[:] = vel_weight
+        w[a:b] = 1.0
+        stride = max(1, len(starts) // key_cap)
+        key_pos = torch.arange(0, len(starts), stride)
+        keys = obs_norm(win.obs[starts[key_pos]]) * w
+        queries = s_end * w
+        bank = torch.empty(len(starts), bank_size, dtype=torch.long)
+        bar = progress(len(starts), "critic bank", show_progress)
+        for i in range(0, len(starts), 1024):
+            d = torch.cdist(queries[i:i + 1024], keys)
+            bank[i:i + 1024] = key_pos[d.topk(bank_size, largest=False).indices]
+            bar.update(min(1024, len(starts) - i))
+        bar.close()
+        # the true continuation is always a candidate when it exists
+        pos_of = torch.full((len(win.obs) + 1,), -1, dtype=torch.long)
+        pos_of[starts] = torch.arange(len(starts))
+        cont = pos_of[end.clamp(max=len(win.obs))]
+        has = cont >= 0
+        bank[has, 0] = cont[has]
+    return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank)
+
+
+class MaskSampler:
+    """Random skill masks for training (Algorithm 1, line 4), in three flavours.
+
+    - ``stretch``: the tokens of a random stretch of dataset driving (the shape of a demo's mask),
+      containing the sample's own option with probability ``own``, plus a few random tokens;
+    - ``bernoulli``: independent Bernoulli(0.5) bits (the paper's literal choice);
+    - ``mixed``: half and half.
+    """
+
+    def __init__(self, tokens: torch.Tensor, codebook_size: int, cfg: CriticConfig, horizon: int):
+        self.tokens, self.L, self.cfg, self.h = tokens, codebook_size, cfg, horizon
+
+    def __call__(self, pos: torch.Tensor) -> torch.Tensor:
+        b = len(pos)
+        kind = self.cfg.mask_kind
+        if kind == "bernoulli":
+            return (torch.rand(b, self.L) < 0.5).float()
+        m = self._stretch(pos)
+        if kind == "mixed":
+            bern = (torch.rand(b, self.L) < 0.5).float()
+            pick = (torch.rand(b, 1) < 0.5).float()
+            m = pick * bern + (1 - pick) * m
+        return m
+
+    def _stretch(self, pos: torch.Tensor) -> torch.Tensor:
+        c, b, m_total = self.cfg, len(pos), len(self.tokens)
+        n_win = torch.randint(c.stretch_min, c.stretch_max + 1, (b,)) - self.h + 1
+        n_win = n_win.clamp(min=1)
+        own = torch.rand(b) < c.own_stretch
+        lo_own = pos - (torch.rand(b) * n_win.float()).long()
+        lo_rand = (torch.rand(b) * (m_total - n_win).float()).long()
+        lo = torch.where(own, lo_own, lo_rand).clamp(0, m_total - 1)
+        span = int(n_win.max())
+        idx = lo[:, None] + torch.arange(span)[None]
+        valid = (torch.arange(span)[None] < n_win[:, None]) & (idx < m_total)
+        tok = self.tokens[idx.clamp(max=m_total - 1)]
+        m = torch.zeros(b, self.L)
+        m.scatter_(1, torch.where(valid, tok, tok[:, :1]), 1.0)
+        m = torch.maximum(m, (torch.rand(b, self.L) < c.mask_extra).float())
+        return m
+
+
+def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask: torch.Tensor,
+               gamma_h: float, noise: float, noise_clip: float):
+    """Masked Bellman targets y = R(o) + gamma^H * V^m(s') for the options at ``pos`` (Eq. 4 + Eq. 2)."""
+    b = len(pos)
+    bk = tab.bank[pos]                                      # (B, K)
+    k = bk.shape[1]
+    feas = mask.gather(1, tab.tokens[bk]) > 0.5             # (B, K)
+    s2 = tab.s_end[pos]
+    e1, e2 = target.q1.embed(mask), target.q2.embed(mask)
+    s2k = s2[:, None].expand(b, k, -1).reshape(b * k, -1)
+    o2k = tab.feat[bk].reshape(b * k, -1)
+    q1 = target.q1(s2k, o2k, emb=e1[:, None].expand(b, k, -1).reshape(b * k, -1)).view(b, k)
+    q1 = q1.masked_fill(~feas, float("-inf"))
+    best = q1.argmax(1)
+    o_best = tab.feat[bk[torch.arange(b), best]]
+    if noise > 0:
+        o_best = o_best + (torch.randn_like(o_best) * noise).clamp(-noise_clip, noise_clip)
+    v = torch.minimum(target.q1(s2, o_best, emb=e1), target.q2(s2, o_best, emb=e2))
+    any_feas = feas.any(1)
+    v = torch.where(any_feas, v, tab.r_end[pos])
+    return tab.ret[pos] + gamma_h * v, any_feas
+
+
+def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_norm: Normalizer, cfg: CriticConfig,
+                 gamma: float, seed: int = 0, log_dir: Optional[Path] = None, resume: bool = False,
+                 show_progress: bool = True):
+    torch.manual_seed(seed)
+    tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress)
+    m_total = len(win.starts)
+    n_hold = int(m_total * cfg.holdout)
+    train_pos = torch.arange(0, m_total - n_hold)
+    hold_pos = torch.arange(m_total - n_hold, m_total)
+    critic = build_critic(cfg, win.obs.shape[1], tab.feat.shape[1], codebook_size)
+    target = copy.deepcopy(critic).requires_grad_(False)
+    opt = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
+    ckpt = Checkpointer(log_dir, "critic", every=max(1, cfg.steps // 5))
+    start = ckpt.load({"critic": critic, "target": target}, opt) if resume else 0
+    sampler = MaskSampler(tokens, codebook_size, cfg, win.horizon)
+    gamma_h = gamma ** win.horizon
+    log = StepLogger(log_dir / "critic_log.csv" if log_dir else None, ["loss", "q_mean", "target_mean",
+                                                                        "no_feasible_frac", "holdout_loss"])
+    bar = progress(cfg.steps, "critic", show_progress, start)
+    hold_loss = None
+    for step in range(start + 1, cfg.steps + 1):
+        pos = train_pos[torch.randint(0, len(train_pos), (cfg.batch,))]
+        mask = sampler(pos)
+        with torch.no_grad():
+            y, any_feas = td_targets(target, tab, pos, mask, gamma_h, cfg.target_noise, cfg.target_noise_clip)
+        q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
+        loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            for p, tp in zip(critic.parameters(), target.parameters()):
+                tp.lerp_(p, cfg.tau)
+        if step % 200 == 0 or step == cfg.steps:
+            hold_loss = holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h)
+        if step % 10 == 0 or step == cfg.steps:
+            log.log(step, loss=loss.item(), q_mean=q1.mean().item(), target_mean=y.mean().item(),
+                    no_feasible_frac=1 - any_feas.float().mean().item(),
+                    holdout_loss=hold_loss if step % 200 == 0 or step == cfg.steps else None)
+        ckpt.maybe_save(step, {"critic": critic, "target": target}, opt)
+        bar.update(1)
+        if step % 100 == 0:
+            bar.set_postfix(loss=f"{loss.item():.5f}", q=f"{q1.mean().item():.3f}")
+    bar.close()
+    log.close()
+    stats = {"holdout_masked_bellman_loss": holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h),
+             "final_train_loss": float(loss.item()), "n_windows": m_total, "n_holdout": n_hold}
+    return critic.eval(), stats
+
+
+@torch.no_grad()
+def holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h, n: int = 2048) -> Optional[float]:
+    if len(hold_pos) == 0:
+        return None
+    g = torch.Generator().manual_seed(1234)
+    pos = hold_pos[torch.randint(0, len(hold_pos), (min(n, len(hold_pos)),), generator=g)]
+    state = torch.get_rng_state()
+    torch.manual_seed(4321)
+    mask = sampler(pos)
+    y, _ = td_targets(target, tab, pos, mask, gamma_h, 0.0, 0.0)
+    torch.set_rng_state(state)
+    q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
+    return float(0.5 * (F.mse_loss(q1, y) + F.mse_loss(q2, y)))

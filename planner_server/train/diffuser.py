@@ -1,0 +1,56 @@
+"""Train the option diffuser D(tau | s) on observation-action windows of the dataset."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+from planner_server.config import DiffuserConfig
+from planner_server.models.diffuser import OptionDiffuser
+from planner_server.normalize import Normalizer
+from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
+
+
+def build_diffuser(cfg: DiffuserConfig, horizon: int, state_dim: int, action_dim: int) -> OptionDiffuser:
+    return OptionDiffuser(horizon, state_dim, action_dim, hidden=cfg.hidden, n_layers=cfg.n_layers,
+                          n_steps=cfg.n_steps)
+
+
+def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Optional[Path] = None,
+                   resume: bool = False, show_progress: bool = True):
+    torch.manual_seed(seed)
+    obs_norm = Normalizer.fit(win.obs)
+    act_norm = Normalizer.fit(win.act)
+    model = build_diffuser(cfg, win.horizon, win.obs.shape[1], win.act.shape[1])
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps, eta_min=cfg.lr * 0.1)
+    ckpt = Checkpointer(log_dir, "diffuser", every=max(1, cfg.steps // 5))
+    start = ckpt.load({"model": model}, opt) if resume else 0
+    for _ in range(start):
+        sched.step()
+    log = StepLogger(log_dir / "diffuser_log.csv" if log_dir else None, ["loss"])
+    bar = progress(cfg.steps, "diffuser", show_progress, start)
+    model.train()
+    ema = None
+    for step in range(start + 1, cfg.steps + 1):
+        t = win.starts[torch.randint(0, len(win.starts), (cfg.batch,))]
+        obs = obs_norm(win.obs_windows(t))
+        x0 = model.join(obs, act_norm(win.act_windows(t)))
+        loss = model.loss(x0, obs[:, 0])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        ema = loss.item() if ema is None else 0.98 * ema + 0.02 * loss.item()
+        if step % 10 == 0 or step == cfg.steps:
+            log.log(step, loss=loss.item())
+        ckpt.maybe_save(step, {"model": model}, opt)
+        bar.update(1)
+        if step % 100 == 0:
+            bar.set_postfix(loss=f"{ema:.4f}")
+    bar.close()
+    log.close()
+    model.eval()
+    return model, obs_norm, act_norm, {"final_loss_ema": ema}

@@ -1,0 +1,248 @@
+"""``sim-client eval``: the paper's protocol — one observation-only demo per target, N trials each.
+
+Metrics per target (mean ± std over episodes): Return (sum of rewards over the episode), Steps (to
+first reach the goal; the episode length if never), Goal %; FetchReach adds Cost and Failure %.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from shared.specs import get_spec
+
+PAPER_MSTT = {
+    "maze2d": {"T1": {"return": "163.97±67.11", "steps": "186.92±66.85", "goal": "89%"},
+               "T2": {"return": "145.51±50.93", "steps": "211.01±46.74", "goal": "95%"},
+               "T3": {"return": "111.59±34.74", "steps": "249.33±35.02", "goal": "99%"}},
+    "fetch": {"Target": {"return": "-37.26±7.43", "cost": "0.0±0.0", "goal": "88%", "failure": "0%"}},
+}
+FLOOR_STEPS = {"maze2d": {"T1": 120, "T2": 120, "T3": 160}}
+
+
+class InProcess:
+    """The planner loaded in this process (torch imported here, on demand)."""
+
+    def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None):
+        from planner_server.planner import embedded_artifacts, load_planner
+
+        if artifacts is None:
+            found = [p for p in embedded_artifacts() if p.name == env]
+            if not found:
+                raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
+            artifacts = str(found[0])
+        self.planner = load_planner(artifacts)
+        if self.planner.spec.name != env:
+            raise ValueError(f"{artifacts} holds {self.planner.spec.name} artifacts, not {env}")
+        self.n_candidates = n_candidates
+
+    def info(self) -> dict:
+        return self.planner.info()
+
+    def mask(self, demo: np.ndarray):
+        m = self.planner.infer_mask(demo)
+        return m, int(m.sum())
+
+    def plan_fn(self, handle):
+        return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates)
+
+    def close(self):
+        pass
+
+
+class OverZenoh:
+    """A planner server reached over Zenoh (sim_client.remote.RemotePlanner)."""
+
+    def __init__(self, env: str, connect: str, timeout: float, n_candidates: Optional[int], run: str,
+                 prefix: str = "mstt"):
+        from sim_client.remote import RemotePlanner
+
+        self.remote = RemotePlanner(env=env, connect=[connect], prefix=prefix, run_id=run,
+                                    wait_timeout=timeout)
+        self.n_candidates = n_candidates
+        self._demo = None
+
+    def info(self) -> dict:
+        return self.remote.info()
+
+    def mask(self, demo: np.ndarray):
+        self._demo = demo
+        self.remote.publish_demo(demo)
+        mask_id, feasible = self.remote.infer_mask(demo)
+        return mask_id, len(feasible)
+
+    def plan_fn(self, handle):
+        return lambda state, seed: self.remote.plan(state, mask_id=handle, demo=self._demo, seed=seed,
+                                                    n_candidates=self.n_candidates)
+
+    def publish(self, rec: dict, episode: str) -> None:
+        self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
+
+    def close(self):
+        self.remote.close()
+
+
+def _ms(x: np.ndarray) -> Dict[str, float]:
+    return {"mean": float(np.mean(x)), "std": float(np.std(x))}
+
+
+def summarize(env: str, episodes: List[dict]) -> dict:
+    ret = np.array([e["return"] for e in episodes])
+    steps = np.array([e["steps"] for e in episodes])
+    goal = np.array([e["goal"] for e in episodes])
+    fb = [f for e in episodes for f in e["fallbacks"]]
+    n_dec = max(1, len(fb))
+    out = {"episodes": len(episodes), "goal_rate": float(goal.mean()),
+           "return_mean": float(ret.mean()), "return_std": float(ret.std()),
+           "steps_mean": float(steps.mean()), "steps_std": float(steps.std()),
+           "decisions": len(fb), "fallback_rate": sum(f is not None for f in fb) / n_dec,
+           "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))}
+    if env == "fetch":
+        cost = np.array([e["cost"] for e in episodes])
+        out.update({"cost_mean": float(cost.mean()), "cost_std": float(cost.std()),
+                    "failure_rate": float(np.mean([e["failed"] for e in episodes]))})
+    return out
+
+
+def format_table(env: str, results: Dict[str, dict]) -> str:
+    lines = []
+    if env == "maze2d":
+        hdr = f"{'target':<7}{'Return':>18}{'Steps':>18}{'Goal':>7}{'floor':>7}   | paper MSTT: Return / Steps / Goal"
+        lines.append(hdr)
+        lines.append("-" * len(hdr))
+        for t, r in results.items():
+            p = PAPER_MSTT[env].get(t, {})
+            lines.append(f"{t:<7}{r['return_mean']:>10.2f}±{r['return_std']:<7.2f}{r['steps_mean']:>10.2f}±"
+                         f"{r['steps_std']:<7.2f}{r['goal_rate'] * 100:>6.0f}%{FLOOR_STEPS[env].get(t, 0):>7}"
+                         f"   | {p.get('return', '-')} / {p.get('steps', '-')} / {p.get('goal', '-')}")
+    else:
+        hdr = f"{'target':<8}{'Return':>16}{'Cost':>16}{'Goal':>7}{'Failure':>9}   | paper MSTT: Return / Cost / Goal / Failure"
+        lines.append(hdr)
+        lines.append("-" * len(hdr))
+        for t, r in results.items():
+            p = PAPER_MSTT[env].get(t, {})
+            lines.append(f"{t:<8}{r['return_mean']:>9.2f}±{r['return_std']:<6.2f}{r['cost_mean']:>9.2f}±"
+                         f"{r['cost_std']:<6.2f}{r['goal_rate'] * 100:>6.0f}%{r['failure_rate'] * 100:>8.0f}%"
+                         f"   | {p.get('return')} / {p.get('cost')} / {p.get('goal')} / {p.get('failure')}")
+    return "\n".join(lines)
+
+
+def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], out: Path, n_paths: int = 20) -> None:
+    from sim_client.plots import _plt
+
+    plt = _plt()
+    if env == "maze2d":
+        from sim_client.plots import draw_maze
+
+        fig, ax = plt.subplots(figsize=(7, 5.6))
+        draw_maze(ax, target)
+        for e in episodes[:n_paths]:
+            c = "#2980b9" if e["goal"] else "#8e44ad"
+            ax.plot(e["states"][:, 0], e["states"][:, 1], color=c, lw=0.8, alpha=0.6)
+        for o in episodes[0]["options"]:
+            ax.plot(o[:, 0], o[:, 1], color="#f39c12", lw=2.0, alpha=0.9)
+        ax.plot(demo[:, 0], demo[:, 1], "--", color="#27ae60", lw=2.0, label="demo")
+        ax.plot([], [], color="#2980b9", label="executed (goal)")
+        ax.plot([], [], color="#8e44ad", label="executed (no goal)")
+        ax.plot([], [], color="#f39c12", lw=2, label="chosen options (episode 1)")
+        ax.legend(loc="lower right", fontsize=7)
+        goal = np.mean([e["goal"] for e in episodes]) * 100
+        ax.set_title(f"Maze2D {target}: goal {goal:.0f}% over {len(episodes)} episodes", fontsize=10)
+        fig.tight_layout()
+    else:
+        from sim_client.worlds.fetch import draw_fetch_scene
+
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
+        draw_fetch_scene(axes, demo=demo, paths=[e["states"][:, :3] for e in episodes[:n_paths]])
+        goal = np.mean([e["goal"] for e in episodes]) * 100
+        fig.suptitle(f"FetchReach {target}: goal {goal:.0f}% over {len(episodes)} episodes")
+        fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
+             execution: str = "track", png_dir: Optional[Path] = None, progress: bool = True,
+             publish: bool = False) -> Dict[str, dict]:
+    from tqdm import tqdm
+
+    from sim_client.demos import builtin_demo, load_demo
+    from sim_client.runner import run_episode
+
+    results, records = {}, {}
+    for target in targets:
+        demo = load_demo(demo_file, env) if demo_file else builtin_demo(env, target, seed=seed)
+        handle, n_feasible_tokens = planner.mask(demo)
+        plan_fn = planner.plan_fn(handle)
+        eps = []
+        for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
+            pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
+            eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub))
+        res = summarize(env, eps)
+        res["feasible_tokens"] = n_feasible_tokens
+        res["demo_points"] = int(len(demo))
+        results[target] = res
+        records[target] = eps
+        if png_dir is not None:
+            plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
+    return results
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("eval", help="evaluate a planner on target worlds (paper protocol)")
+    e.add_argument("--env", choices=["maze2d", "fetch"], default="maze2d")
+    e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
+    e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
+    e.add_argument("--connect", default="tcp/127.0.0.1:7447", help="Zenoh endpoint of a router or server")
+    e.add_argument("--prefix", default="mstt")
+    e.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a live planner")
+    e.add_argument("--run", default=None, help="run id used in the published key expressions")
+    e.add_argument("--n-candidates", type=int, default=None)
+    e.add_argument("--execution", choices=["track", "open_loop"], default=None,
+                   help="how an option is executed (default: the artifact's plan.execution)")
+    e.add_argument("--json", help="write the results JSON here")
+    e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=_eval_cmd)
+
+
+def _eval_cmd(args) -> int:
+    spec = get_spec(args.env)
+    targets = args.targets.split(",") if args.targets else list(spec.targets)
+    for t in targets:
+        if t not in spec.targets:
+            raise ValueError(f"unknown target {t!r} for {args.env}; choose from {', '.join(spec.targets)}")
+    run = args.run or time.strftime("run%Y%m%d-%H%M%S")
+    if args.in_process:
+        planner = InProcess(args.artifacts, args.env, args.n_candidates)
+    else:
+        planner = OverZenoh(args.env, args.connect, args.wait, args.n_candidates, run, args.prefix)
+    try:
+        info = planner.info()
+        execution = args.execution or info.get("execution", "track")
+        t0 = time.perf_counter()
+        results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
+                           execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
+                           progress=not args.quiet, publish=not args.in_process)
+        wall = time.perf_counter() - t0
+    finally:
+        planner.close()
+    print(format_table(args.env, results))
+    print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
+          f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
+          f"PNGs in {args.png_dir})")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({args.env: results, "meta": {
+            "episodes": args.episodes, "seed": args.seed, "execution": execution,
+            "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
+    return 0

@@ -1,0 +1,95 @@
+"""One episode: a world, any planner (in-process or over Zenoh), and optional publishing.
+
+The planner side is reached through two callables so the runner never knows which it is:
+``plan_fn(state, seed) -> plan dict`` (observations (H, state_dim), actions (H, action_dim), token,
+q, n_feasible, fallback) and, optionally, ``publish(episode_record)``.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, Optional
+
+import gymnasium as gym
+import numpy as np
+
+from shared.specs import WorldSpec, get_spec
+
+import sim_client  # noqa: F401  (registers the world ids)
+
+
+def env_id(env: str, target: str) -> str:
+    if env == "maze2d":
+        return f"mstt/Maze2D-{target}-v0"
+    if env == "fetch":
+        return f"mstt/FetchReachBox-{target}-v0"
+    raise ValueError(f"unknown env {env!r}")
+
+
+def make_tracker(env: str) -> Callable:
+    """A low-level law that follows an option's states: ``f(state, plan, h) -> action``."""
+    if env == "maze2d":
+        def track(state, plan, h, kp: float = 10.0, kd: float = 1.0):
+            obs, act = plan["observations"], plan["actions"]
+            nxt = obs[min(h + 1, len(obs) - 1)]
+            if h + 1 >= len(obs):   # past the last planned state: extrapolate one step
+                nxt = obs[-1].copy()
+                nxt[:2] = obs[-1][:2] + obs[-1][2:] * 0.01
+            a = act[h] + kp * (nxt[:2] - state[:2]) + kd * (nxt[2:] - state[2:]) * 0.1
+            return np.clip(a, -1.0, 1.0)
+        return track
+    from sim_client.worlds import fetch as fetch_world
+
+    return fetch_world.tracking_action
+
+
+def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "track",
+                publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None) -> dict:
+    spec: WorldSpec = get_spec(env)
+    own = world is None
+    world = world or gym.make(env_id(env, target))
+    track = make_tracker(env) if execution == "track" else None
+    obs, info = world.reset(seed=seed)
+    states, actions, rewards = [obs["observation"].copy()], [], []
+    options, tokens, fallbacks, plan_ms, n_feas = [], [], [], [], []
+    cost, failed, first = 0.0, False, None
+    t, k = 0, 0
+    done = False
+    while not done:
+        state = obs["observation"]
+        t0 = time.perf_counter()
+        plan = plan_fn(state, seed * 1000 + k)
+        plan_ms.append((time.perf_counter() - t0) * 1000)
+        k += 1
+        options.append(np.asarray(plan["observations"], dtype=np.float32))
+        tokens.append(int(plan["token"]))
+        fallbacks.append(plan.get("fallback"))
+        n_feas.append(int(plan.get("n_feasible", 0)))
+        acts = np.asarray(plan["actions"], dtype=np.float64)
+        for h in range(spec.horizon):
+            s = obs["observation"]
+            a = track(s, plan, h) if track else np.clip(acts[h], -1, 1)
+            obs, r, term, trunc, info = world.step(a)
+            t += 1
+            states.append(obs["observation"].copy())
+            actions.append(np.asarray(a, dtype=np.float32))
+            rewards.append(float(r))
+            cost += float(info.get("cost", 0.0))
+            failed = failed or bool(info.get("failed", False))
+            if info.get("success") and first is None:
+                first = t
+            if term or trunc:
+                done = True
+                break
+    if own:
+        world.close()
+    rec = {
+        "seed": seed, "target": target,
+        "return": float(np.sum(rewards)), "steps": int(first if first is not None else t),
+        "goal": first is not None, "cost": cost, "failed": failed,
+        "states": np.asarray(states, dtype=np.float32), "actions": np.asarray(actions, dtype=np.float32),
+        "rewards": np.asarray(rewards, dtype=np.float32), "options": options, "tokens": tokens,
+        "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas,
+    }
+    if publish is not None:
+        publish(rec)
+    return rec
