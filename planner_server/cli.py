@@ -1,0 +1,188 @@
+"""``planner-server``: serve planners over Zenoh.
+
+    planner-server                                   # embedded artifacts, a router on tcp/127.0.0.1:7447
+    planner-server --artifacts runs/maze2d --artifacts runs/fetch
+    planner-server --connect tcp/router:7447         # a client of an existing router (compose)
+    planner-server --config compose/config/server.json5
+
+Without ``--connect`` (and without ``--mode``/``--config``) the server is its own router listening
+on ``--listen`` (default tcp/127.0.0.1:7447), so sim clients and a recorder can connect to it
+directly. ``--router`` forces that even with ``--connect`` (a router that also joins another one).
+Multicast scouting stays off unless ``--scouting`` (or the config file) turns it on.
+
+``--planner-factory MODULE:CALLABLE`` loads planners from a callable returning one planner or a
+list (tests, benchmarks, baselines): it replaces the artifact loader and needs no torch.
+SIGINT/SIGTERM: the liveliness token and queryables are withdrawn, queued requests are answered
+``shutting_down``, the session is closed, exit status 0.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Optional
+
+from shared.protocol import DEFAULT_ENDPOINT, RequestLimits
+from shared.zenoh_config import MODES, config_summary, make_config
+
+log = logging.getLogger("mstt.planner_server")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="planner-server", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--artifacts", action="append", metavar="DIR", default=None,
+                   help="an artifact folder (repeatable: one env each); default: the embedded artifacts")
+    p.add_argument("--planner-factory", action="append", metavar="MODULE:CALLABLE", default=None,
+                   help="load planners from a callable instead of artifacts (repeatable)")
+    z = p.add_argument_group("zenoh")
+    z.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT} when routing)")
+    z.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
+                   help="router endpoint to connect to (repeatable); makes the server a zenoh client")
+    z.add_argument("--mode", choices=MODES, default=None, help="zenoh mode (overrides the rules above)")
+    z.add_argument("--config", metavar="FILE.json5", default=None, help="a zenoh JSON5 config (flags override it)")
+    z.add_argument("--scouting", action="store_true", help="turn multicast scouting on (off by default)")
+    z.add_argument("--router", action="store_true", help="also act as a zenoh router listening on --listen")
+    z.add_argument("--prefix", default="mstt", help="key-expression prefix (default mstt)")
+    b = p.add_argument_group("service")
+    b.add_argument("--max-batch", type=int, default=16, help="rows per plan_batch call (default 16; 1 = no batching)")
+    b.add_argument("--max-wait-ms", type=float, default=2.0, help="longest wait to fill a batch (default 2 ms)")
+    b.add_argument("--workers", type=int, default=1, help="plan workers per env (default 1)")
+    b.add_argument("--queue-limit", type=int, default=256, help="waiting requests per env before 'overloaded'")
+    b.add_argument("--mask-cache", type=int, default=1024, help="masks kept per env (LRU, default 1024)")
+    b.add_argument("--max-payload-bytes", type=int, default=RequestLimits.max_payload_bytes)
+    b.add_argument("--server-id", default=None, help="liveliness id (default: the zenoh session id)")
+    b.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (artifact planners)")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def zenoh_config_from_args(args):
+    """The zenoh config for these flags (see the module docstring for the rules)."""
+    mode, listen, connect = args.mode, args.listen, args.connect
+    if args.router:
+        mode = "router"
+        listen = listen or [DEFAULT_ENDPOINT]
+        connect = connect or []
+    elif args.config is None and mode is None:
+        if connect:
+            mode, listen = "client", listen or []
+        else:
+            mode, listen, connect = "router", listen or [DEFAULT_ENDPOINT], []
+    elif args.config is None and mode in ("router", "peer"):
+        listen = listen or ([DEFAULT_ENDPOINT] if mode == "router" else [])
+        connect = connect or []
+    return make_config(mode, connect=connect, listen=listen, config_file=args.config,
+                       scouting=True if args.scouting else None)
+
+
+def _load_factory(spec: str):
+    if ":" not in spec:
+        raise SystemExit(f"planner-server: --planner-factory wants MODULE:CALLABLE, got {spec!r}")
+    mod, _, attr = spec.partition(":")
+    fn = getattr(importlib.import_module(mod), attr)
+    out = fn()
+    return list(out) if isinstance(out, (list, tuple)) else [out]
+
+
+def load_planners(args) -> list[tuple[object, str]]:
+    """[(planner, source)] from --planner-factory, --artifacts, or the embedded artifacts."""
+    found: list[tuple[object, str]] = []
+    for spec in args.planner_factory or []:
+        found += [(p, f"factory {spec}") for p in _load_factory(spec)]
+    paths = [Path(a) for a in (args.artifacts or [])]
+    if not paths and not found:
+        try:
+            from planner_server.planner import embedded_artifacts
+        except (ImportError, AttributeError) as e:
+            raise SystemExit("planner-server: no --artifacts given and the embedded artifacts are unavailable "
+                             f"(planner_server.planner.embedded_artifacts: {e}); pass --artifacts DIR") from None
+        paths = list(embedded_artifacts())
+        if not paths:
+            raise SystemExit("planner-server: no --artifacts given and no embedded artifacts are installed "
+                             "(planner_server/embedded/<env>/); train some with mstt-train and pass --artifacts DIR")
+    if paths:
+        if args.torch_threads:
+            import torch
+
+            torch.set_num_threads(int(args.torch_threads))
+        from planner_server.planner import load_planner
+
+        for path in paths:
+            if not path.is_dir():
+                raise SystemExit(f"planner-server: --artifacts {path}: not a folder")
+            found.append((load_planner(path), str(path)))
+    return found
+
+
+def main(argv: Optional[list] = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    if logging.getLogger().level > logging.DEBUG:
+        logging.getLogger("zenoh").setLevel(logging.WARNING)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        log.info("signal %d: shutting down", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    try:
+        loaded = load_planners(args)
+    except SystemExit:
+        raise
+    except Exception as e:
+        print(f"planner-server: cannot load planners: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+    envs = [p.spec.name for p, _ in loaded]
+    if len(set(envs)) != len(envs):
+        print(f"planner-server: two planners for the same env in {envs}", file=sys.stderr)
+        return 2
+
+    import zenoh
+
+    from planner_server.service import PlannerService
+
+    cfg = zenoh_config_from_args(args)
+    summary = config_summary(cfg)
+    try:
+        session = zenoh.open(cfg)
+    except Exception as e:
+        print(f"planner-server: cannot open the zenoh session ({json.dumps(summary)}): {e}", file=sys.stderr)
+        return 1
+    svc = None
+    try:
+        svc = PlannerService(session, [p for p, _ in loaded], prefix=args.prefix, max_batch=args.max_batch,
+                             max_wait_ms=args.max_wait_ms, workers=args.workers, queue_limit=args.queue_limit,
+                             mask_cache_size=args.mask_cache, server_id=args.server_id,
+                             limits=RequestLimits(max_payload_bytes=args.max_payload_bytes)).start()
+        log.info("planner-server %s up: server_id=%s mode=%s listen=%s connect=%s multicast=%s prefix=%s",
+                 svc.version, svc.server_id, summary["mode"], summary["listen"], summary["connect"],
+                 summary["multicast_scouting"], args.prefix)
+        for (planner, source), env in zip(loaded, envs):
+            s = planner.spec
+            log.info("serving env=%s H=%d state_dim=%d action_dim=%d skill_slice=%s L=%d manifest=%s from %s",
+                     env, s.horizon, s.state_dim, s.action_dim, list(s.skill_slice), planner.codebook_size,
+                     planner.manifest_hash, source)
+        log.info("ready: %s", ", ".join(svc.keys.plan(e) for e in envs))
+        while not stop.wait(0.5):
+            pass
+    finally:
+        if svc is not None:
+            svc.close()
+        session.close()
+        log.info("stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
