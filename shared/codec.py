@@ -129,6 +129,10 @@ def encode(obj: Any, *, max_bytes: int | None = None) -> bytes:
 
 
 def _sorted(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        obj = array_to_wire(obj)
+    elif isinstance(obj, np.generic):
+        obj = _default(obj)
     if isinstance(obj, Mapping):
         return {k: _sorted(obj[k]) for k in sorted(obj)}
     if isinstance(obj, (list, tuple)):
@@ -137,7 +141,9 @@ def _sorted(obj: Any) -> Any:
 
 
 def encode_canonical(obj: Any) -> bytes:
-    """Like ``encode`` but with every map's keys sorted: equal content gives equal bytes."""
+    """Like ``encode`` but canonical: arrays become their tagged maps first, then every map's keys
+    are sorted (so an array map is ``{"__nd__", "data", "shape"}`` in that order); ints take their
+    shortest msgpack form, floats are float64, bytes are bin. Equal content gives equal bytes."""
     return encode(_sorted(obj))
 
 

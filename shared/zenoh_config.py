@@ -19,6 +19,7 @@ import zenoh
 from shared.protocol import DEFAULT_ENDPOINT
 
 MODES = ("client", "peer", "router")
+RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 def _as_list(v: Optional[Iterable[str] | str]) -> list[str]:
@@ -37,11 +38,14 @@ def make_config(
     config_file: Optional[str | Path] = None,
     scouting: Optional[bool] = None,
     extra: Optional[dict] = None,
+    connect_timeout_s: Optional[float] = None,
 ) -> zenoh.Config:
     """A zenoh config.
 
     ``mode``/``connect``/``listen`` left as None keep what the file says (or the defaults below when
     there is no file). ``scouting=None`` means "off unless the file turns it on".
+    ``connect_timeout_s`` (clients): how long ``zenoh.open`` keeps trying to reach a router that is
+    not up yet. Clients retry a lost router every 0.1-1 s.
     ``extra`` maps config paths (``"transport/link/tx/lease"``) to JSON-able values.
     """
     if config_file is not None:
@@ -66,6 +70,12 @@ def make_config(
         cfg.insert_json5("listen/endpoints", json.dumps(_as_list(listen)))
     if scouting is not None:
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(scouting)))
+    if mode == "client" or (mode is None and config_file is None):
+        # come back quickly after a router restart (zenoh's defaults back off to longer periods)
+        cfg.insert_json5("connect/retry", json.dumps(RETRY))
+        if connect_timeout_s is not None:
+            # open() keeps trying this long for a router that is not up yet, then fails
+            cfg.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_s * 1000)))
     for key, value in (extra or {}).items():
         cfg.insert_json5(key, json.dumps(value))
     return cfg

@@ -102,13 +102,14 @@ class RemotePlanner:
         if session is None:
             cfg = make_config(mode if (mode or config_file) else "client",
                               connect=self.connect if (self.connect or config_file is None) else None,
-                              listen=listen, config_file=config_file)
+                              listen=listen, config_file=config_file, connect_timeout_s=self.wait_s)
             try:
                 session = zenoh.open(cfg)
             except Exception as e:
                 raise PlannerUnavailable(
-                    f"cannot open a zenoh session to {self.connect or config_file} ({e}); is a router or "
-                    f"`planner-server` running there? (set --connect)") from None
+                    f"no zenoh router or planner reachable at {self.connect or config_file} after "
+                    f"{self.wait_s:.0f} s ({e}); start `planner-server` (it listens on {DEFAULT_ENDPOINT} "
+                    f"by default) or point --connect at your router") from None
         self.session = session
         self._closed = False
         self.counters = {"requests": 0, "retries": 0, "timeouts": 0, "no_route": 0, "resent_demo": 0,
