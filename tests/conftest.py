@@ -14,3 +14,13 @@ def maze_data_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("data") / "maze2d"
     collect_to_minari("maze2d", out, steps=20_000, seed=0, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_artifacts(maze_data_dir, tmp_path_factory):
+    """Tiny Maze2D artifacts trained by the real CLI (seconds)."""
+    from planner_server.train.cli import main
+
+    out = tmp_path_factory.mktemp("art") / "maze2d"
+    assert main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(out), "--tiny", "--quiet"]) == 0
+    return out

@@ -70,6 +70,9 @@ class StepLogger:
             row = {"step": step, "time_s": round(time.perf_counter() - self.t0, 3)}
             row.update({k: (round(float(v), 6) if v is not None else "") for k, v in values.items()})
             self._w.writerow(row)
+            self._n = getattr(self, "_n", 0) + 1
+            if self._n % 50 == 0:
+                self._f.flush()
 
     def close(self):
         if self._f is not None:

@@ -168,7 +168,7 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
     log = StepLogger(log_dir / "critic_log.csv" if log_dir else None, ["loss", "q_mean", "target_mean",
                                                                         "no_feasible_frac", "holdout_loss"])
     bar = progress(cfg.steps, "critic", show_progress, start)
-    hold_loss = None
+    hold_loss, loss = None, None
     for step in range(start + 1, cfg.steps + 1):
         pos = train_pos[torch.randint(0, len(train_pos), (cfg.batch,))]
         mask = sampler(pos)
@@ -195,7 +195,7 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
     bar.close()
     log.close()
     stats = {"holdout_masked_bellman_loss": holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h),
-             "final_train_loss": float(loss.item()), "n_windows": m_total, "n_holdout": n_hold}
+             "final_train_loss": None if loss is None else float(loss.item()), "n_windows": m_total, "n_holdout": n_hold}
     return critic.eval(), stats
 
 

@@ -1,0 +1,66 @@
+import torch
+
+from planner_server.models.critic import MaskedCritic, option_features
+from planner_server.models.diffuser import OptionDiffuser
+from planner_server.models.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
+
+
+def test_fsq_levels_give_240_distinct_codes():
+    q = FSQ([8, 6, 5])
+    assert q.codebook_size == 240
+    lat = q.code_latents()
+    assert lat.shape == (240, 3) and lat.min() >= -1 and lat.max() <= 1
+    # the code latents quantize back to their own token
+    z = torch.atanh(lat.clamp(-0.999, 0.999))
+    assert torch.equal(q(z).tokens, torch.arange(240))
+
+
+def test_tokenizer_contract_and_gradients():
+    for quant in ("fsq", "vq"):
+        tok = SkillTokenizer(horizon=8, obs_dim=2, hidden=32, quantizer=quant, codebook_size=16, latent_dim=4)
+        x = torch.randn(64, 8, 2)
+        out = tok(x)
+        assert out["recon"].shape == x.shape
+        assert out["tokens"].dtype == torch.int64
+        assert int(out["tokens"].min()) >= 0 and int(out["tokens"].max()) < tok.codebook_size
+        out["loss"].backward()
+        assert tok.encoder[0].weight.grad is not None and tok.encoder[0].weight.grad.abs().sum() > 0
+        assert tok.code_trajectories().shape == (tok.codebook_size, 8, 2)
+
+
+def test_vq_reseeds_dead_codes():
+    vq = EMAVectorQuantizer(codebook_size=32, dim=2, decay=0.5)
+    vq.codebook.fill_(100.0)          # every code far from the data: all dead
+    vq.codebook[0] = 0.0
+    vq.train()
+    z = torch.randn(256, 2)
+    for _ in range(20):
+        vq(z)
+    assert len(torch.unique(vq(z).tokens)) > 8
+
+
+def test_diffuser_shapes_and_seeded_noise():
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=32, n_layers=2, n_steps=4)
+    x0 = torch.randn(16, 8 * 6)
+    cond = torch.randn(16, 4)
+    loss = d.loss(x0, cond)
+    loss.backward()
+    noise = torch.randn(5, 3, 48, generator=torch.Generator().manual_seed(0))
+    c = torch.randn(3, 4)
+    a, b = d.sample(c, noise=noise), d.sample(c, noise=noise)
+    assert torch.equal(a, b)
+    obs, act = d.split(a)
+    assert obs.shape == (3, 8, 4) and act.shape == (3, 8, 2)
+    assert torch.allclose(obs[:, 0], c)           # the start state is imposed
+
+
+def test_critic_heads_and_shared_mask_embedding():
+    c = MaskedCritic(state_dim=4, option_dim=20, codebook_size=240, hidden=32, mask_emb=8)
+    s, o = torch.randn(5, 4), torch.randn(5, 20)
+    m = (torch.rand(5, 240) < 0.1).float()
+    q1, q2 = c(s, o, m)
+    assert q1.shape == (5,) and q2.shape == (5,)
+    e = (c.q1.embed(m), c.q2.embed(m))
+    assert torch.allclose(c.q_min(s, o, emb=e), torch.minimum(q1, q2))
+    feats = option_features(torch.randn(5, 32, 4), (0, 2))
+    assert feats.shape == (5, 20)

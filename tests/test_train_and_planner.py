@@ -1,0 +1,131 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from planner_server import artifacts as art
+from planner_server.config import ConfigError, MSTTConfig, preset
+from planner_server.planner import load_planner, resample_polyline
+from planner_server.train.cli import main as train_main
+from sim_client.demos import maze2d_demo, polyline
+
+
+def test_artifact_folder_layout(tiny_artifacts):
+    names = {p.name for p in tiny_artifacts.iterdir()}
+    assert {"config.json", "manifest.json", "tokenizer.safetensors", "diffuser.safetensors",
+            "critic.safetensors"} <= names
+    man = json.loads((tiny_artifacts / "manifest.json").read_text())
+    assert man["seed"] == 0 and man["dataset_id"] == "mstt/maze2d-source-v0"
+    assert len(man["dataset_sha256"]) == 64
+    for name, digest in man["files"].items():
+        assert art.sha256_file(tiny_artifacts / name) == digest
+    assert not any(n.startswith(".") for n in names)            # no temp leftovers
+
+
+def test_corrupt_and_missing_files_are_clear_errors(tiny_artifacts, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_artifacts, bad)
+    p = bad / "critic.safetensors"
+    p.write_bytes(p.read_bytes()[:-8] + b"00000000")
+    with pytest.raises(art.ArtifactError, match="critic.safetensors is corrupt"):
+        load_planner(bad)
+    p.unlink()
+    with pytest.raises(art.ArtifactError, match="missing file critic.safetensors"):
+        load_planner(bad)
+    with pytest.raises(art.ArtifactError, match="not an artifact folder"):
+        load_planner(tmp_path)
+
+
+def test_only_one_stage_and_resume(maze_data_dir, tiny_artifacts, tmp_path):
+    work = tiny_artifacts.with_name(tiny_artifacts.name + ".work")
+    tok_before = (work / "stage_tokenizer.safetensors").read_bytes()
+    out = tmp_path / "again"
+    assert train_main(["--data", str(maze_data_dir), "--out", str(out), "--work", str(work), "--tiny",
+                       "--quiet", "--only", "critic", "--resume"]) == 0
+    assert (work / "stage_tokenizer.safetensors").read_bytes() == tok_before   # not retrained
+    assert load_planner(out).codebook_size == 240
+    log = (work / "critic_log.csv").read_text().splitlines()
+    assert log[0].startswith("step,time_s,loss")
+
+
+def test_config_validation():
+    cfg = preset("maze2d", "tiny")
+    d = cfg.to_dict()
+    assert MSTTConfig.from_dict(d).critic.steps == cfg.critic.steps
+    d["critic"]["mask_kind"] = "nonsense"
+    with pytest.raises(ConfigError, match="mask_kind"):
+        MSTTConfig.from_dict(d)
+    with pytest.raises(ConfigError, match="unknown config keys"):
+        MSTTConfig.from_dict({"bogus": 1})
+
+
+def test_mask_inference_and_errors(tiny_artifacts):
+    p = load_planner(tiny_artifacts)
+    demo = maze2d_demo("T1")
+    mask = p.infer_mask(demo)
+    assert mask.dtype == bool and mask.shape == (240,) and 0 < mask.sum() < 240
+    with pytest.raises(ValueError, match="shorter than the horizon"):
+        p.infer_mask(demo[:10])
+    with pytest.raises(ValueError, match=r"must be \(T, 2\)"):
+        p.infer_mask(np.zeros((50, 3)))
+
+
+def test_resample_polyline_spacing():
+    pts = polyline([(1, 1), (1, 4), (4, 4)], 0.11)
+    r = resample_polyline(pts, 0.04)
+    gaps = np.linalg.norm(np.diff(r, axis=0), axis=1)
+    assert np.allclose(gaps[:-1], 0.04, atol=2e-3)           # corners cut slightly; spacing otherwise exact
+    assert np.allclose(r[0], pts[0]) and np.allclose(r[-1], pts[-1])
+
+
+def test_plan_contract_determinism_and_batching(tiny_artifacts):
+    p = load_planner(tiny_artifacts)
+    mask = p.infer_mask(maze2d_demo("T2"))
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    a = p.plan(s, mask, seed=7)
+    assert a["observations"].shape == (32, 4) and a["actions"].shape == (32, 2)
+    assert np.allclose(a["observations"][0], s, atol=1e-5)
+    assert 0 <= a["token"] < 240 and np.isfinite(a["q"])
+    if a["fallback"] is None:
+        assert mask[a["token"]]
+    b = p.plan(s, mask, seed=7)
+    assert np.array_equal(a["observations"], b["observations"])
+    batch = p.plan_batch(np.stack([s, s + 0.1]), np.stack([mask, mask]), seeds=[7, 8])
+    assert np.array_equal(batch[0]["observations"], a["observations"])
+
+
+def test_fallbacks_are_reported(tiny_artifacts):
+    p = load_planner(tiny_artifacts)
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    r = p.plan(s, np.zeros(240, bool), seed=1)
+    assert r["fallback"] == "empty_mask" and r["n_feasible"] == 0
+    # a mask whose only token is one the generator never produces here
+    seen = set()
+    for sd in range(3):
+        for rr in p.plan_batch(np.stack([s]), np.ones((1, 240), bool), seeds=[sd], n_candidates=64):
+            seen.add(rr["token"])
+    cand = p._candidates(p.obs_norm(__import__("torch").tensor(s)[None]).repeat(64, 1),
+                         p._noise([5], 64))[3].numpy()
+    unseen = [t for t in range(240) if t not in set(cand.tolist()) | seen]
+    m = np.zeros(240, bool)
+    m[unseen[0]] = True
+    r = p.plan(s, m, seed=5, n_candidates=8)
+    if r["n_feasible"] == 0:
+        assert r["fallback"] == "nearest_feasible_code"
+    else:
+        assert r["token"] == unseen[0]
+
+
+def test_eval_cli_in_process(tiny_artifacts, tmp_path, capsys):
+    from sim_client.cli import main as sim_main
+
+    out = tmp_path / "eval.json"
+    rc = sim_main(["eval", "--env", "maze2d", "--targets", "T1", "--episodes", "1", "--in-process",
+                   "--artifacts", str(tiny_artifacts), "--json", str(out), "--png-dir", str(tmp_path), "--quiet"])
+    assert rc == 0
+    res = json.loads(out.read_text())["maze2d"]["T1"]
+    assert set(res) >= {"episodes", "goal_rate", "return_mean", "return_std", "steps_mean", "steps_std"}
+    assert res["episodes"] == 1 and 0 <= res["goal_rate"] <= 1 and res["steps_mean"] <= 350
+    assert (tmp_path / "maze2d_T1.png").stat().st_size > 5000
+    assert "paper MSTT" in capsys.readouterr().out
