@@ -12,8 +12,8 @@ included, is sent from a worker, and every query is finalized (``with query:``) 
 
 Batching: a plan worker takes the first waiting request, then keeps taking requests until it has
 ``max_batch`` of them or ``max_wait_ms`` has passed; it waits only when there is evidence of
-concurrency (requests already queued, or the previous batch had more than one row), so a lone
-client pays no batching delay. Requests with different ``n_candidates`` run as separate
+concurrency (the request arrived while the worker was busy, others are already queued, or the
+previous batch had more than one row), so a lone client pays no batching delay. Requests with different ``n_candidates`` run as separate
 ``plan_batch`` calls. A failing batch is retried row by row so one bad row cannot fail the others.
 
 This module imports no torch: planners are handed in already loaded.
@@ -49,6 +49,7 @@ from shared.protocol import (
     plan_reply,
     sanitize_chunk,
 )
+from shared.zenoh_config import close_at_exit
 
 log = logging.getLogger("mstt.planner_server")
 
@@ -326,6 +327,7 @@ class PlannerService:
         self.server_id = sanitize_chunk(server_id or str(session.zid()))
         self._reject_q: "queue.Queue" = queue.Queue()
         self._closing = False
+        self._drain_deadline = float("inf")
         self._started = False
         self._closed = False
         self._reject_thread: Optional[threading.Thread] = None
@@ -341,6 +343,7 @@ class PlannerService:
         if self._started:
             return self
         self._started = True
+        close_at_exit(self)
         self._reject_thread = threading.Thread(target=self._reject_worker, name="mstt-reject", daemon=True)
         self._reject_thread.start()
         for env, es in self.envs.items():
@@ -359,11 +362,13 @@ class PlannerService:
             es.token = self.session.liveliness().declare_token(self.keys.alive(env, self.server_id))
         return self
 
-    def close(self, timeout: float = 5.0) -> None:
-        """Withdraw the token and queryables, answer what is queued with ``shutting_down``, join."""
+    def close(self, timeout: float = 5.0, drain_s: float = 1.0) -> None:
+        """Withdraw the token and queryables, keep answering what is already queued for up to
+        ``drain_s`` seconds, answer the rest ``shutting_down``, join the workers."""
         if self._closed:
             return
         self._closed = True
+        self._drain_deadline = time.perf_counter() + max(0.0, drain_s)
         for es in self.envs.values():
             if es.token is not None:
                 _quiet(es.token.undeclare)
@@ -434,6 +439,8 @@ class PlannerService:
     def _finish(self, es: Optional[_EnvServer], item: _Item, payload: Optional[bytes] = None,
                 err: Optional[ProtocolError] = None) -> None:
         query = item.query
+        if es is not None:          # counted first so a client never sees stats lag its own reply
+            es.stats.done(item.kind, None if err is None else err.code)
         try:
             with query:
                 if err is None:
@@ -442,8 +449,6 @@ class PlannerService:
                     query.reply_err(err.to_bytes())
         except Exception as e:          # the querier may be gone; nothing else to do
             log.debug("reply on %s failed: %r", item.key, e)
-        if es is not None:
-            es.stats.done(item.kind, None if err is None else err.code)
 
     def _fail(self, es: _EnvServer, item: _Item, e: BaseException) -> None:
         if isinstance(e, ProtocolError):
@@ -500,6 +505,8 @@ class PlannerService:
     def _admit(self, es: _EnvServer, item: _Item, batch: list) -> None:
         es.stats.request("plan")
         try:
+            if time.perf_counter() > self._drain_deadline:
+                raise ProtocolError(ErrorCode.SHUTTING_DOWN, "the server is shutting down; retry on a live server")
             if time.perf_counter() - item.t > self.max_queue_age_s:
                 raise ProtocolError(ErrorCode.OVERLOADED, f"request waited over {self.max_queue_age_s:.0f} s in the queue")
             req = parse_plan_request(_payload_bytes(item.query), es.dims, self.limits)
@@ -516,15 +523,19 @@ class PlannerService:
             self._fail(es, item, e)
 
     def _plan_worker(self, es: _EnvServer) -> None:
-        prev = 1
+        prev = 1                # rows in the previous batch
+        idle_since = 0.0        # when the previous batch was answered
         stop = False
         while not stop:
             item = es.plan_q.get()
             if item is _STOP:
                 break
             batch: list[_Ready] = []
+            # wait for company only when there is evidence of concurrency: the request came in while
+            # we were busy, others are already waiting, or the last batch had several rows
+            busy = item.t < idle_since or prev > 1 or not es.plan_q.empty()
             self._admit(es, item, batch)
-            wait = self.max_wait_s if (prev > 1 or not es.plan_q.empty()) else 0.0
+            wait = self.max_wait_s if busy else 0.0
             deadline = time.perf_counter() + wait
             while len(batch) < self.max_batch:
                 remaining = deadline - time.perf_counter()
@@ -543,6 +554,7 @@ class PlannerService:
                     for r in batch:
                         self._fail(es, r.item, e)
                 prev = len(batch)
+                idle_since = time.perf_counter()
         self._drain(es.plan_q, es)
 
     def _call_planner(self, es: _EnvServer, rows: list[_Ready], n_candidates: Optional[int]) -> list:
@@ -596,9 +608,9 @@ class PlannerService:
                 except Exception as e:
                     self._fail(es, r.item, RuntimeError(f"unusable planner output: {e}"))
                     continue
-                self._finish(es, r.item, payload)
                 es.stats.latency("plan_queue_ms", queue_ms)
                 es.stats.latency("plan_server_ms", (time.perf_counter() - r.item.t) * 1e3)
+                self._finish(es, r.item, payload)
 
 
 def _quiet(fn) -> None:

@@ -9,8 +9,11 @@ Rules shared by every MSTT process:
 """
 from __future__ import annotations
 
+import atexit
 import json
 import socket
+import threading
+import weakref
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
 
@@ -131,3 +134,30 @@ def open_router(listen: Sequence[str] | str, *, config_file: Optional[str | Path
     """An in-process zenoh router (a Python session in router mode is a full router)."""
     return zenoh.open(make_config("router", listen=listen, connect=[], config_file=config_file,
                                   scouting=False if config_file is None else None))
+
+
+def close_at_exit(obj) -> None:
+    """Call ``obj.close()`` at interpreter exit if it is still alive.
+
+    A zenoh session with Python callbacks still declared keeps the interpreter from exiting;
+    closing it first avoids that (for objects a caller forgot to close).
+    """
+    ref = weakref.ref(obj)
+
+    def hook():
+        o = ref()
+        if o is not None:
+            try:
+                o.close()
+            except Exception:
+                pass
+
+    # zenoh runs Python callbacks on non-daemon threads, which the interpreter joins *before* the
+    # atexit hooks run; threading's own exit hooks run before that join (concurrent.futures uses them)
+    reg = getattr(threading, "_register_atexit", None)
+    try:
+        if reg is None:
+            raise RuntimeError
+        reg(hook)
+    except RuntimeError:        # no such hook, or the interpreter is already shutting down
+        atexit.register(hook)

@@ -47,6 +47,7 @@ import zenoh
 
 from shared import codec
 from shared.codec import Limits as CodecLimits
+from shared.zenoh_config import close_at_exit
 from shared.protocol import (
     DEFAULT_PREFIX,
     Keys,
@@ -331,6 +332,7 @@ class Recorder:
         t.start()
         self._threads.append(t)
         self._started = True
+        close_at_exit(self)
         return self
 
     def wait_idle(self, timeout: float = 5.0) -> bool:

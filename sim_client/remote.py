@@ -51,10 +51,11 @@ from shared.protocol import (
     traj_message,
 )
 from shared.specs import WorldSpec
-from shared.zenoh_config import make_config
+from shared.zenoh_config import close_at_exit, make_config
 
 log = logging.getLogger("mstt.remote")
 
+ZENOH_TIMEOUT = b"Timeout"
 REPLY_LIMITS = CodecLimits(max_bytes=64 << 20, max_elements=16 << 20)
 
 
@@ -112,6 +113,7 @@ class RemotePlanner:
                     f"by default) or point --connect at your router") from None
         self.session = session
         self._closed = False
+        close_at_exit(self)
         self.counters = {"requests": 0, "retries": 0, "timeouts": 0, "no_route": 0, "resent_demo": 0,
                          "errors": 0, "published": 0}
         self._info: Optional[dict] = None
@@ -208,7 +210,10 @@ class RemotePlanner:
             dt = time.perf_counter() - t0
             if r.ok is not None:
                 return "ok", r.ok.payload.to_bytes(), dt
-            return "err", r.err.payload.to_bytes(), dt
+            data = r.err.payload.to_bytes()
+            if data == ZENOH_TIMEOUT:            # zenoh's own error reply when the query times out
+                return "timeout", None, dt
+            return "err", data, dt
         dt = time.perf_counter() - t0
         return ("timeout" if dt >= 0.9 * timeout else "none"), None, dt
 
@@ -414,9 +419,9 @@ class RemotePlanner:
             try:
                 with query:
                     qk = query.key_expr
-                    if str(qk) == self.keys.sim_manifest(self.env, self.run_id):
-                        query.reply(str(qk), codec.encode(self.published()))
-                        continue
+                    mk = self.keys.sim_manifest(self.env, self.run_id)
+                    if qk.intersects(zenoh.KeyExpr(mk)):
+                        query.reply(mk, codec.encode(self.published()))
                     with self._hist_lock:
                         items = [(k, data) for k, (_, data, _) in self._history.items()]
                     for k, data in items:
