@@ -107,6 +107,9 @@ def load_planners(args) -> list[tuple[object, str]]:
         if not paths:
             raise SystemExit("planner-server: no --artifacts given and no embedded artifacts are installed "
                              "(planner_server/embedded/<env>/); train some with mstt-train and pass --artifacts DIR")
+    for path in paths:
+        if not path.is_dir():
+            raise SystemExit(f"planner-server: --artifacts {path}: not a folder")
     if paths:
         if args.torch_threads:
             import torch
@@ -115,8 +118,6 @@ def load_planners(args) -> list[tuple[object, str]]:
         from planner_server.planner import load_planner
 
         for path in paths:
-            if not path.is_dir():
-                raise SystemExit(f"planner-server: --artifacts {path}: not a folder")
             found.append((load_planner(path), str(path)))
     return found
 

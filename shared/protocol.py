@@ -416,7 +416,7 @@ def traj_digest(arrays: Mapping[str, np.ndarray], meta: Optional[Mapping] = None
 def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server_version: str,
                server_id: str, planner_info: Optional[dict] = None, limits: RequestLimits = DEFAULT_REQUEST_LIMITS,
                batching: Optional[dict] = None) -> dict:
-    return {
+    info = {
         "schema": SCHEMA_VERSION,
         "env": env,
         "horizon": int(spec.horizon),
@@ -433,6 +433,11 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
         "limits": limits.to_dict(),
         "batching": batching or {},
     }
+    # the planner's own metadata also appears flat (as in-process callers see it), never
+    # overriding a protocol field
+    for k, v in (planner_info or {}).items():
+        info.setdefault(str(k), v)
+    return info
 
 
 def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:

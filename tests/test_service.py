@@ -484,3 +484,40 @@ def test_mask_cache_is_a_bounded_lru():
     c.put("c", e)
     assert "b" not in c and "a" in c and "c" in c and len(c) == 2
     assert c.stats()["evictions"] == 1 and c.stats()["hits"] == 1
+
+
+# ---------------------------------------------------------------------------- planner-server CLI
+
+
+def test_cli_zenoh_rules():
+    from planner_server.cli import build_parser, zenoh_config_from_args
+    from shared.zenoh_config import config_summary
+
+    def summ(*argv):
+        return config_summary(zenoh_config_from_args(build_parser().parse_args(list(argv))))
+
+    s = summ()
+    assert s["mode"] == "router" and s["listen"] == ["tcp/127.0.0.1:7447"] and s["multicast_scouting"] is False
+    s = summ("--connect", "tcp/127.0.0.1:9000")
+    assert s["mode"] == "client" and s["connect"] == ["tcp/127.0.0.1:9000"] and s["listen"] == []
+    s = summ("--router", "--connect", "tcp/127.0.0.1:9000", "--listen", "tcp/127.0.0.1:9001")
+    assert s["mode"] == "router" and s["listen"] == ["tcp/127.0.0.1:9001"] and s["connect"] == ["tcp/127.0.0.1:9000"]
+    s = summ("--config", str(ROOT / "compose" / "config" / "server.json5"), "--connect", "tcp/127.0.0.1:9002")
+    assert s["mode"] == "client" and s["connect"] == ["tcp/127.0.0.1:9002"]
+    assert summ("--scouting")["multicast_scouting"] is True
+
+
+def test_cli_without_any_artifacts_says_what_to_do(monkeypatch):
+    import types
+
+    from planner_server import cli
+
+    stub = types.ModuleType("planner_server.planner")
+    stub.embedded_artifacts = lambda: []
+    monkeypatch.setitem(sys.modules, "planner_server.planner", stub)
+    with pytest.raises(SystemExit, match="--artifacts"):
+        cli.load_planners(cli.build_parser().parse_args([]))
+    with pytest.raises(SystemExit, match="not a folder"):
+        cli.load_planners(cli.build_parser().parse_args(["--artifacts", "/nonexistent/x"]))
+    loaded = cli.load_planners(cli.build_parser().parse_args(["--planner-factory", "tests.fakes:fake_both"]))
+    assert sorted(p.spec.name for p, _ in loaded) == ["fetch", "maze2d"]

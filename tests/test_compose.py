@@ -1,0 +1,219 @@
+"""compose/: the compose file's commands exist in our CLIs, the zenoh configs load and do what they
+say (plain, TLS, access control), and the local launcher runs the same topology as processes."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from planner_server.service import PlannerService
+from shared import codec
+from shared.protocol import Keys
+from shared.zenoh_config import free_port, make_config
+from tests.fakes import FakePlanner, demo_for
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "compose"
+CONFIG = COMPOSE / "config"
+NONE = zenoh.ConsolidationMode.NONE
+
+
+def _launcher():
+    spec = importlib.util.spec_from_file_location("mstt_launch_local", COMPOSE / "launch_local.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+LAUNCH = _launcher()
+
+
+@pytest.fixture(scope="module")
+def services():
+    return LAUNCH.load_compose(COMPOSE / "docker-compose.yml")["services"]
+
+
+def test_compose_file_has_the_topology(services):
+    assert set(services) == {"router", "planner", "sim-client", "recorder"}
+    assert services["router"]["image"].startswith("eclipse/zenoh")
+    assert services["sim-client"]["deploy"]["replicas"] >= 2               # scalable clients
+    assert LAUNCH.order(services).index("router") < LAUNCH.order(services).index("planner")
+    for name in ("planner", "sim-client", "recorder"):
+        assert services[name]["image"] == "mstt:latest"
+        assert isinstance(services[name]["command"], list)
+    assert (ROOT / services["planner"]["build"]["context"].replace("..", ".")).exists()
+    assert (COMPOSE / "Dockerfile").is_file()
+
+
+def test_the_yaml_subset_reader_rejects_what_it_does_not_understand(tmp_path):
+    for bad in ("a:\n  - b: c\n", "a: &x 1\n", "a: 'single'\n", "a:\n\tb: 1\n", "a: 1\na: 2\n", "a: [unclosed\n"):
+        p = tmp_path / "bad.yml"
+        p.write_text(bad)
+        with pytest.raises(ValueError):
+            LAUNCH.load_compose(p)
+    p = tmp_path / "ok.yml"
+    p.write_text('# c\nx:\n  y: "q # not a comment"  # a comment\n  z: [1, "a"]\n  w:\n    - "i"\n    - j\n  e: {}\n')
+    assert LAUNCH.load_compose(p) == {"x": {"y": "q # not a comment", "z": [1, "a"], "w": ["i", "j"], "e": {}}}
+
+
+def _container_paths_exist(svc, cmd):
+    """Every /etc/mstt/... or /etc/zenoh/... path in a command maps onto a file we ship."""
+    vols = LAUNCH.volume_map(svc, COMPOSE, Path("/nonexistent-run-dir"))
+    for tok in cmd:
+        if str(tok).startswith("/etc/"):
+            hosts = [h + str(tok)[len(d):] for d, h in vols if str(tok).startswith(d)]
+            assert hosts and Path(hosts[0]).exists(), (tok, hosts)
+
+
+def test_planner_and_recorder_commands_parse_with_our_clis(services):
+    from planner_server.cli import build_parser as planner_parser
+    from sim_client.cli import build_parser as sim_parser
+
+    cmd = services["planner"]["command"]
+    assert cmd[0] == "planner-server"
+    args = planner_parser().parse_args(cmd[1:])
+    assert args.config and Path(args.config).name == "server.json5"
+    _container_paths_exist(services["planner"], cmd)
+
+    cmd = services["recorder"]["command"]
+    assert cmd[:2] == ["sim-client", "record"]
+    args = sim_parser().parse_args(cmd[1:])
+    assert args.func.__module__ == "sim_client.recorder" and args.out == "/data/records"
+    _container_paths_exist(services["recorder"], cmd)
+
+    rcmd = services["router"]["command"]
+    assert rcmd[0] == "-c"
+    _container_paths_exist(services["router"], rcmd)
+
+
+def test_sim_client_eval_command_parses_with_our_cli(services):
+    from sim_client.cli import build_parser as sim_parser
+
+    cmd = services["sim-client"]["command"]
+    assert cmd[:2] == ["sim-client", "eval"]
+    try:
+        import sim_client.evaluate  # noqa: F401
+    except ImportError:
+        pytest.skip("sim_client.evaluate (sim-client eval) is not there yet")
+    args = sim_parser().parse_args(cmd[1:])
+    assert args.cmd == "eval" and not args.in_process and args.connect == "tcp/router:7447"
+
+
+def test_console_scripts_point_at_our_mains():
+    text = (ROOT / "pyproject.toml").read_text()
+    assert 'planner-server = "planner_server.cli:main"' in text
+    assert 'sim-client = "sim_client.cli:main"' in text
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIG.glob("*.json5")))
+def test_every_json5_config_loads(name):
+    cfg = zenoh.Config.from_file(str(CONFIG / name))
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    mode = json.loads(cfg.get_json("mode"))
+    assert mode == ("router" if name.startswith("router") else "client")
+
+
+# ---------------------------------------------------------------------------- the variants, enforced
+
+
+def _open(config, *, listen=None, connect=None, extra=None, mode=None, timeout=5.0):
+    return zenoh.open(make_config(mode, listen=listen, connect=connect, config_file=config, extra=extra,
+                                  connect_timeout_s=timeout if connect else None))
+
+
+def test_acl_variant_only_lets_the_planner_declare_planner_queryables():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = _open(CONFIG / "router-acl.json5", listen=[ep], mode="router",
+                   extra={"transport/auth/usrpwd/dictionary_file": str(CONFIG / "credentials.txt")})
+    opened = [router]
+    try:
+        planner = _open(CONFIG / "server-acl.json5", connect=[ep])
+        impostor = _open(CONFIG / "client-acl.json5", connect=[ep])                      # user "sim"
+        user = _open(CONFIG / "client-acl.json5", connect=[ep])
+        opened += [planner, impostor, user]
+        with pytest.raises(Exception):
+            _open(None, connect=[ep], mode="client", timeout=1.0)                          # no login
+        svc = PlannerService(planner, [FakePlanner("maze2d")]).start()
+        opened.insert(1, svc)
+
+        def fake(query):
+            with query:
+                query.reply(str(query.key_expr), b"impostor")
+
+        impostor.declare_queryable("mstt/planner/maze2d/plan", fake)
+        impostor.liveliness().declare_token("mstt/planner/maze2d/alive/impostor")
+        impostor.declare_queryable("mstt/sim/maze2d/imp/manifest", fake)                  # allowed for sims
+        time.sleep(0.5)
+        k = Keys()
+        body = codec.encode({"state": np.zeros(4, np.float32), "demo": demo_for(FakePlanner().spec)})
+        replies = [r.ok.payload.to_bytes() for r in user.get(k.plan("maze2d"), payload=body, consolidation=NONE,
+                                                              target=zenoh.QueryTarget.ALL, timeout=3)
+                   if r.ok is not None]
+        assert len(replies) == 1 and codec.decode(replies[0])["observations"].shape == (32, 4)
+        alive = [str(r.ok.key_expr) for r in user.liveliness().get(k.alive("maze2d"), timeout=2) if r.ok]
+        assert alive == [k.alive("maze2d", svc.server_id)]
+        sims = [r.ok.payload.to_bytes() for r in user.get("mstt/sim/**", consolidation=NONE, timeout=2) if r.ok]
+        assert sims == [b"impostor"]
+    finally:
+        for x in reversed(opened):
+            x.close()
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make certificates")
+def test_tls_variant_serves_plans_and_refuses_plain_clients(tmp_path):
+    subprocess.run(["bash", str(COMPOSE / "make_certs.sh"), str(tmp_path)], check=True, capture_output=True,
+                   timeout=60)
+    ep = f"tls/127.0.0.1:{free_port()}"
+    tls = {"transport/link/tls/listen_certificate": str(tmp_path / "router.pem"),
+           "transport/link/tls/listen_private_key": str(tmp_path / "router-key.pem"),
+           "transport/link/tls/root_ca_certificate": str(tmp_path / "ca.pem")}
+    ca = {"transport/link/tls/root_ca_certificate": str(tmp_path / "ca.pem")}
+    router = _open(CONFIG / "router-tls.json5", listen=[ep], mode="router", extra=tls)
+    opened = [router]
+    try:
+        srv = _open(CONFIG / "client-tls.json5", connect=[ep], extra=ca)
+        opened.append(srv)
+        svc = PlannerService(srv, [FakePlanner("maze2d")]).start()
+        opened.insert(1, svc)
+        from sim_client.remote import RemotePlanner
+
+        client_conf = tmp_path / "client-tls.json5"           # the shipped file, with this test's CA
+        client_conf.write_text((CONFIG / "client-tls.json5").read_text().replace("/etc/mstt/certs", str(tmp_path)))
+        rp = RemotePlanner("maze2d", connect=ep, config_file=str(client_conf), wait_s=5)
+        opened.append(rp)
+        assert rp.plan(np.zeros(4), demo=demo_for(rp.spec), seed=1)["observations"].shape == (32, 4)
+        with pytest.raises(Exception):
+            _open(None, connect=[ep], mode="client", timeout=1.0)   # no CA: the handshake fails
+    finally:
+        for x in reversed(opened):
+            x.close()
+
+
+# ---------------------------------------------------------------------------- the launcher
+
+
+def test_launcher_runs_the_compose_topology_as_processes(tmp_path):
+    port = free_port()
+    cmd = [sys.executable, str(COMPOSE / "launch_local.py"), "--port", str(port), "--run-dir", str(tmp_path),
+           "--sim-clients", "2", "--ready-timeout", "30", "--timeout", "60",
+           "--append", "planner=--planner-factory tests.fakes:fake_maze2d",
+           "--set", "sim-client=python examples/external_client.py --connect {connect} --publish-run ext-{i} --steps 2"]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    assert summary["ok"] and summary["exit_codes"] == {"planner": [0], "recorder": [0], "sim-client": [0, 0]}
+    from sim_client.recorder import load_message, read_index
+
+    rows = read_index(tmp_path / "records")
+    assert sorted(r["run"] for r in rows) == ["ext-0", "ext-1"]           # both clients' trajectories, once
+    for r in rows:
+        assert load_message(tmp_path / "records" / r["file"])["sha256"] == r["sha256"]
+    assert "planner-server" in (tmp_path / "logs" / "planner-0.log").read_text()
