@@ -11,7 +11,8 @@ the queue is full or the service is closing, on the reject queue); every reply, 
 included, is sent from a worker, and every query is finalized (``with query:``) exactly once.
 
 Batching: a plan worker takes the first waiting request, then keeps taking requests until it has
-``max_batch`` of them or ``max_wait_ms`` has passed; it waits only when there is evidence of
+``max_batch`` of them, or as many as in its previous batch with none left waiting, or
+``max_wait_ms`` has passed; it waits only when there is evidence of
 concurrency (the request arrived while the worker was busy, others are already queued, or the
 previous batch had more than one row), so a lone client pays no batching delay. Requests with different ``n_candidates`` run as separate
 ``plan_batch`` calls. A failing batch is retried row by row so one bad row cannot fail the others.
@@ -536,8 +537,12 @@ class PlannerService:
             busy = item.t < idle_since or prev > 1 or not es.plan_q.empty()
             self._admit(es, item, batch)
             wait = self.max_wait_s if busy else 0.0
+            # stop waiting once as many rows as last time are in (the clients we know of)
+            target = min(self.max_batch, max(prev, 2))
             deadline = time.perf_counter() + wait
             while len(batch) < self.max_batch:
+                if len(batch) >= target and es.plan_q.empty():
+                    break
                 remaining = deadline - time.perf_counter()
                 try:
                     nxt = es.plan_q.get(timeout=remaining) if remaining > 0 else es.plan_q.get_nowait()
@@ -548,13 +553,13 @@ class PlannerService:
                     break
                 self._admit(es, nxt, batch)
             if batch:
+                idle_since = time.perf_counter()
                 try:
-                    self._run_batch(es, batch)
+                    idle_since = self._run_batch(es, batch)
                 except BaseException as e:      # _run_batch replies itself; this is the last guard
                     for r in batch:
                         self._fail(es, r.item, e)
                 prev = len(batch)
-                idle_since = time.perf_counter()
         self._drain(es.plan_q, es)
 
     def _call_planner(self, es: _EnvServer, rows: list[_Ready], n_candidates: Optional[int]) -> list:
@@ -568,7 +573,10 @@ class PlannerService:
             raise RuntimeError(f"plan_batch returned {len(outs)} rows for {len(rows)} requests")
         return outs
 
-    def _run_batch(self, es: _EnvServer, batch: list[_Ready]) -> None:
+    def _run_batch(self, es: _EnvServer, batch: list[_Ready]) -> float:
+        """Plan and reply; returns when the first replies started going out (requests that arrive
+        after that may be answers to our replies, not concurrent load)."""
+        first_reply = None
         groups: dict[Optional[int], list[_Ready]] = defaultdict(list)
         for r in batch:
             groups[r.n_candidates].append(r)
@@ -588,6 +596,8 @@ class PlannerService:
                     except Exception as e1:
                         outs.append(e1)
             t1 = time.perf_counter()
+            if first_reply is None:
+                first_reply = t1
             es.stats.batch(len(rows))
             compute_ms = (t1 - t0) * 1e3
             es.stats.latency("plan_compute_ms", compute_ms)
@@ -611,6 +621,7 @@ class PlannerService:
                 es.stats.latency("plan_queue_ms", queue_ms)
                 es.stats.latency("plan_server_ms", (time.perf_counter() - r.item.t) * 1e3)
                 self._finish(es, r.item, payload)
+        return first_reply if first_reply is not None else time.perf_counter()
 
 
 def _quiet(fn) -> None:
