@@ -7,8 +7,9 @@ without batching.
     python benchmarks/bench_service.py --artifacts runs/maze2d --torch-threads 1
 
 1. latency: the same plan query answered in-process (``planner.plan``) and over Zenoh
-   (``RemotePlanner.plan`` -> router -> ``planner-server`` in another process), one query at a time,
-   in one run: p50 / p99 and the Zenoh overhead (difference of the medians).
+   (``RemotePlanner.plan`` -> ``planner-server`` in another process, which is its own router), one
+   query at a time, in one run (in-process phase first, then Zenoh): p50 / p99 and the Zenoh
+   overhead (difference of the medians). ``OMP_WAIT_POLICY=PASSIVE`` unless set.
 2. throughput: 1, 4 and 16 concurrent clients (threads, one zenoh session each) for ``--duration``
    seconds against a server with batching (``--max-batch 16``) and without (``--max-batch 1``):
    completed plans per second, p50 / p99 latency and the mean batch size the server saw.
@@ -34,6 +35,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# idle OpenMP threads sleep instead of spinning: server and clients share the cores
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from shared.specs import get_spec  # noqa: E402
 from shared.zenoh_config import free_port  # noqa: E402
@@ -53,6 +56,7 @@ def demo_for(spec, T=None):
 def start_server(args, ep, max_batch):
     env = dict(os.environ, PYTHONPATH=str(ROOT), MSTT_FAKE_DELAY_MS=str(args.fake_delay_ms),
                MSTT_FAKE_PER_ROW_MS=str(args.fake_per_row_ms))
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     cmd = [sys.executable, "-m", "planner_server.cli", "--listen", ep, "--log-level", "WARNING",
            "--max-batch", str(max_batch), "--max-wait-ms", str(args.max_wait_ms)]
     if args.fake:
@@ -97,22 +101,28 @@ def bench_latency(args, ep, spec, demo):
     mid, _ = rp.infer_mask(demo)
     local, remote, server = [], [], []
     n, w = args.queries, args.warmup
+    # two phases, not interleaved: with torch, one process's OpenMP threads still spin right after
+    # its forward pass and would slow the other process's call down
     try:
-        for i in range(n + w):           # interleaved so both see the same machine state
+        for i in range(n + w):
             t0 = time.perf_counter()
             planner.plan(state, mask, seed=i)
+            if i >= w:
+                local.append((time.perf_counter() - t0) * 1e3)
+        time.sleep(0.5)
+        for i in range(n + w):
             t1 = time.perf_counter()
             out = rp.plan(state, mask_id=mid, seed=i)
-            t2 = time.perf_counter()
             if i >= w:
-                local.append((t1 - t0) * 1e3)
-                remote.append((t2 - t1) * 1e3)
+                remote.append((time.perf_counter() - t1) * 1e3)
                 server.append(out["timing"]["server_ms"])
+        st = rp.stats()["latency_ms"]
     finally:
         rp.close(flush=False)
     res = {"in_process": {"p50": pct(local, 50), "p99": pct(local, 99)},
            "zenoh": {"p50": pct(remote, 50), "p99": pct(remote, 99)},
            "server_side": {"p50": pct(server, 50), "p99": pct(server, 99)},
+           "server_breakdown_p50": {k: st[k].get("p50") for k in ("plan_queue_ms", "plan_compute_ms", "plan_server_ms")},
            "queries": n}
     res["overhead_p50_ms"] = res["zenoh"]["p50"] - res["in_process"]["p50"]
     res["overhead_p99_ms"] = res["zenoh"]["p99"] - res["in_process"]["p99"]
@@ -202,6 +212,9 @@ def main(argv=None) -> int:
         print(f"  in-process   p50 {lat['in_process']['p50']:7.3f} ms   p99 {lat['in_process']['p99']:7.3f} ms")
         print(f"  over zenoh   p50 {lat['zenoh']['p50']:7.3f} ms   p99 {lat['zenoh']['p99']:7.3f} ms   "
               f"(server side p50 {lat['server_side']['p50']:.3f} ms)")
+        b = lat["server_breakdown_p50"]
+        print(f"  server stats (all queries): p50 total {b['plan_server_ms']:.3f} ms = queue {b['plan_queue_ms']:.3f} "
+              f"+ plan_batch {b['plan_compute_ms']:.3f} + decode/encode/reply")
         print(f"  overhead     p50 {lat['overhead_p50_ms']:7.3f} ms   p99 {lat['overhead_p99_ms']:7.3f} ms", flush=True)
         if not args.skip_throughput:
             results["throughput"] = {"batching": []}

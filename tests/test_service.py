@@ -521,3 +521,44 @@ def test_cli_without_any_artifacts_says_what_to_do(monkeypatch):
         cli.load_planners(cli.build_parser().parse_args(["--artifacts", "/nonexistent/x"]))
     loaded = cli.load_planners(cli.build_parser().parse_args(["--planner-factory", "tests.fakes:fake_both"]))
     assert sorted(p.spec.name for p, _ in loaded) == ["fetch", "maze2d"]
+
+
+# ---------------------------------------------------------------------------- the real planner
+
+
+@pytest.mark.slow
+def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifacts):
+    """The torch planner behind the service: same masks and, seed for seed, the same options as
+    calling it in-process, also when two clients' requests share a batch."""
+    from planner_server.planner import load_planner
+
+    served, local = load_planner(tiny_artifacts), load_planner(tiny_artifacts)
+    demo = demo_for(local.spec)
+    mask = local.infer_mask(demo)
+    with serving(router, [served], prefix=prefix, max_batch=8, max_wait_ms=20):
+        clients = [remote(router, prefix, timeout_s=30), remote(router, prefix, timeout_s=30)]
+        try:
+            assert clients[0].info()["manifest_hash"] == local.manifest_hash
+            mid, feasible = clients[0].infer_mask(demo)
+            assert feasible == np.flatnonzero(mask).tolist()
+            outs = {}
+
+            def work(ci):
+                for k in range(3):
+                    state = np.array([1.0 + 0.5 * ci, 1.0 + 0.3 * k, 0.0, 0.0])
+                    outs[(ci, k)] = (state, clients[ci].plan(state, mask_id=mid, seed=10 * ci + k))
+
+            threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join(120)
+            assert len(outs) == 6
+            for (ci, k), (state, out) in outs.items():
+                ref = local.plan(state.astype(np.float32), mask, seed=10 * ci + k)
+                assert np.array_equal(out["observations"], ref["observations"]), (ci, k)
+                assert np.array_equal(out["actions"], ref["actions"]) and out["token"] == ref["token"]
+                assert out["fallback"] == ref["fallback"] and out["n_feasible"] == ref["n_feasible"]
+        finally:
+            for c in clients:
+                c.close()
