@@ -194,7 +194,7 @@ class RequestLimits:
     """What the server accepts; also reported in the info handshake."""
 
     max_payload_bytes: int = 1 << 20
-    max_demo_len: int = 100_000
+    max_demo_len: int = 20_000
     max_candidates: int = 4096
     max_request_id_len: int = 128
 

@@ -218,15 +218,34 @@ class RemotePlanner:
         return ("timeout" if dt >= 0.9 * timeout else "none"), None, dt
 
     def _request(self, key: str, payload: Optional[bytes], *, timeout: Optional[float] = None) -> tuple[bytes, float]:
-        """Send with retries; returns (reply bytes, seconds of the successful try) or raises."""
+        """Send with retries; returns (reply bytes, seconds of the successful try) or raises.
+
+        A timeout or an ``overloaded``/``shutting_down`` reply uses up one of ``retries``; finding
+        no queryable at all (the planner is gone, e.g. restarting) does not, but waits for a live
+        planner for at most ``wait_s`` in total.
+        """
         timeout = self.timeout_s if timeout is None else timeout
         attempt = 0
         backoff = 0.05
+        no_route_deadline = None
         self.counters["requests"] += 1
         while True:
             status, data, dt = self._get_once(key, payload, timeout)
             if status == "ok":
                 return data, dt
+            if status == "none":
+                self.counters["no_route"] += 1
+                now = time.monotonic()
+                if no_route_deadline is None:
+                    no_route_deadline = now + self.wait_s
+                if now >= no_route_deadline:
+                    raise PlannerUnavailable(f"nobody answers {key} (no live planner for {self.wait_s:.1f} s); "
+                                             f"start `planner-server` or check --connect / --prefix")
+                self._forget_live()          # the token we saw may be stale: ask the router again
+                self.wait_for_planner(max(0.1, no_route_deadline - now))
+                time.sleep(min(backoff, 0.2))
+                backoff = min(1.0, backoff * 2)
+                continue
             if status == "err":
                 err = ProtocolError.from_bytes(data)
                 if err.code not in RETRYABLE_CODES:
@@ -235,17 +254,17 @@ class RemotePlanner:
                 reason = err.code
             else:
                 reason = status
-                self.counters["timeouts" if status == "timeout" else "no_route"] += 1
+                self.counters["timeouts"] += 1
             attempt += 1
             if attempt > self.retries:
                 if status == "err":
                     raise ProtocolError.from_bytes(data)
-                raise PlannerTimeout(f"no reply on {key} after {attempt} tries ({reason}, timeout {timeout:.1f} s each)")
+                raise PlannerTimeout(f"no reply on {key} after {attempt} tries (timeout {timeout:.1f} s each)")
             self.counters["retries"] += 1
             log.info("retrying %s (%s), try %d of %d", key, reason, attempt + 1, self.retries + 1)
             if reason == ErrorCode.SHUTTING_DOWN.value:
                 self._forget_live()
-            if reason in ("none", "timeout", ErrorCode.SHUTTING_DOWN.value):
+            if reason in ("timeout", ErrorCode.SHUTTING_DOWN.value):
                 self.wait_for_planner()
             time.sleep(backoff)
             backoff = min(1.0, backoff * 2)
