@@ -125,6 +125,9 @@ def bench_latency(args, ep, spec, demo):
            "server_breakdown_p50": {k: st[k].get("p50") for k in ("plan_queue_ms", "plan_compute_ms", "plan_server_ms")},
            "queries": n}
     res["overhead_p50_ms"] = res["zenoh"]["p50"] - res["in_process"]["p50"]
+    # the same difference against the planner's time inside the server process (free of the
+    # process-to-process differences in compute speed that a shared machine shows)
+    res["service_overhead_p50_ms"] = res["zenoh"]["p50"] - (res["server_breakdown_p50"]["plan_compute_ms"] or 0.0)
     res["overhead_p99_ms"] = res["zenoh"]["p99"] - res["in_process"]["p99"]
     return res
 
@@ -215,7 +218,8 @@ def main(argv=None) -> int:
         b = lat["server_breakdown_p50"]
         print(f"  server stats (all queries): p50 total {b['plan_server_ms']:.3f} ms = queue {b['plan_queue_ms']:.3f} "
               f"+ plan_batch {b['plan_compute_ms']:.3f} + decode/encode/reply")
-        print(f"  overhead     p50 {lat['overhead_p50_ms']:7.3f} ms   p99 {lat['overhead_p99_ms']:7.3f} ms", flush=True)
+        print(f"  overhead     p50 {lat['overhead_p50_ms']:7.3f} ms   p99 {lat['overhead_p99_ms']:7.3f} ms   "
+              f"(zenoh p50 - server plan_batch p50: {lat['service_overhead_p50_ms']:.3f} ms)", flush=True)
         if not args.skip_throughput:
             results["throughput"] = {"batching": []}
             for c in [int(x) for x in args.clients.split(",")]:
