@@ -44,12 +44,14 @@ class DiffuserConfig:
     hidden: int = 384
     n_layers: int = 4
     n_steps: int = 16
-    steps: int = 12000
+    predict: str = "x0"                  # "x0" (clean trajectory) or "eps" (noise)
+    steps: int = 6000
     batch: int = 256
     lr: float = 5e-4
 
     def validate(self):
         _check(self.n_steps >= 1, "diffuser.n_steps must be >= 1")
+        _check(self.predict in ("x0", "eps"), f"diffuser.predict must be 'x0' or 'eps', got {self.predict!r}")
         _check(self.hidden >= 8 and self.n_layers >= 2, "diffuser.hidden >= 8 and n_layers >= 2")
         _check(self.steps >= 1 and self.batch >= 1, "diffuser.steps and batch must be >= 1")
 
@@ -72,6 +74,9 @@ class CriticConfig:
     mask_extra: float = 0.05             # fraction of random tokens added to a stretch mask
     own_stretch: float = 0.5             # probability the stretch contains the sample's own option
     holdout: float = 0.05
+    # value where no target option is feasible: "terminal_reward" = r(s') (Eq. 2, right for rewards >= 0);
+    # "min_return" = the worst return r_min / (1 - gamma) (a dead end must not look good when rewards are < 0)
+    dead_end: str = "terminal_reward"
 
     def validate(self):
         _check(self.mask_kind in ("stretch", "bernoulli", "mixed"),
@@ -80,19 +85,27 @@ class CriticConfig:
         _check(0 < self.tau <= 1, "critic.tau must be in (0, 1]")
         _check(0 < self.stretch_min <= self.stretch_max, "critic.stretch_min <= stretch_max, both > 0")
         _check(0 <= self.holdout < 0.5, "critic.holdout must be in [0, 0.5)")
+        _check(self.dead_end in ("terminal_reward", "min_return"), "critic.dead_end: terminal_reward or min_return")
 
 
 @dataclass
 class PlanConfig:
     n_candidates: int = 64
     max_rounds: int = 4                  # K: resample rounds when no candidate is feasible
-    execution: str = "track"             # "track" (PD on the option's states) or "open_loop"
-    demo_resample: bool = True           # resample demos by arc length to the dataset's median speed
+    fallback_quantile: float = 0.25      # fallback: best Q among this share of candidates nearest a feasible code
+    execution: str = "open_loop"         # "open_loop" (the option's actions) or "track" (PD on its states)
+    replan_every: int = 16               # steps of each option executed before the next decision (H = paper)
+    # Demos are resampled by arc length at these multiples of the dataset's median speed and the
+    # tokens of all resamplings are united: a demo says where one can go, not how fast ([] = as given).
+    demo_speeds: List[float] = field(default_factory=lambda: [0.6, 0.8, 1.0, 1.2])
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
         _check(self.max_rounds >= 1, "plan.max_rounds must be >= 1")
+        _check(0 < self.fallback_quantile <= 1, "plan.fallback_quantile must be in (0, 1]")
+        _check(self.replan_every >= 1, "plan.replan_every must be >= 1")
         _check(self.execution in ("track", "open_loop"), "plan.execution must be 'track' or 'open_loop'")
+        _check(all(0.05 <= float(v) <= 20 for v in self.demo_speeds), "plan.demo_speeds must lie in [0.05, 20]")
 
 
 @dataclass
@@ -138,7 +151,8 @@ def preset(env: str, size: str = "full") -> MSTTConfig:
     spec = get_spec(env)
     cfg = MSTTConfig(env=env, horizon=spec.horizon)
     if env == "fetch":
-        cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=80)
+        cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=80, dead_end="min_return")
+        cfg.plan = replace(cfg.plan, replan_every=spec.horizon)
     if size == "tiny":
         cfg.tokenizer = replace(cfg.tokenizer, hidden=64, steps=150, batch=128)
         cfg.diffuser = replace(cfg.diffuser, hidden=64, n_layers=3, steps=150, batch=64)

@@ -19,7 +19,7 @@ import torch
 from planner_server import artifacts as art
 from planner_server.config import MSTTConfig
 from planner_server.models.critic import option_features
-from planner_server.normalize import Normalizer
+from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
 EMBEDDED = Path(__file__).parent / "embedded"
@@ -47,11 +47,11 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
 
 class Planner:
     def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
-                 obs_norm: Normalizer, act_norm: Normalizer, critic, data_speed: float,
+                 obs_norm: Normalizer, codec: TrajCodec, critic, data_speed: float,
                  manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None):
         self.spec, self.config = spec, config
         self.tokenizer, self.tok_norm = tokenizer.eval(), tok_norm
-        self.diffuser, self.obs_norm, self.act_norm = diffuser.eval(), obs_norm, act_norm
+        self.diffuser, self.obs_norm, self.codec = diffuser.eval(), obs_norm, codec
         self.critic = critic.eval()
         self.data_speed = float(data_speed)
         self.codebook_size = int(tokenizer.codebook_size)
@@ -66,11 +66,13 @@ class Planner:
                 "action_dim": self.spec.action_dim, "skill_slice": list(self.spec.skill_slice),
                 "codebook_size": self.codebook_size, "manifest_hash": self.manifest_hash,
                 "n_candidates": self.config.plan.n_candidates, "max_rounds": self.config.plan.max_rounds,
-                "execution": self.config.plan.execution, "data_speed": self.data_speed,
+                "execution": self.config.plan.execution, "replan_every": self.config.plan.replan_every,
+                "data_speed": self.data_speed,
                 "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version")}
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
+        """Every H-window of the demo, at each resampling speed: (W, H, skill_dim)."""
         demo = np.asarray(demo, dtype=np.float64)
         h = self.spec.horizon
         if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
@@ -79,12 +81,13 @@ class Planner:
             raise ValueError("demo holds non-finite numbers")
         if len(demo) < h:
             raise ValueError(f"demo has {len(demo)} points, shorter than the horizon H={h}")
-        if self.config.plan.demo_resample:
-            demo = resample_polyline(demo, self.data_speed)
-            if len(demo) < h:   # a short path: pad with its last point so one window exists
-                demo = np.concatenate([demo, np.repeat(demo[-1:], h - len(demo), 0)])
-        idx = np.arange(len(demo) - h + 1)[:, None] + np.arange(h)[None]
-        return demo[idx]
+        versions = [resample_polyline(demo, self.data_speed * f) for f in self.config.plan.demo_speeds] or [demo]
+        out = []
+        for d in versions:
+            if len(d) < h:   # a short path at this speed: pad with its last point so one window exists
+                d = np.concatenate([d, np.repeat(d[-1:], h - len(d), 0)])
+            out.append(d[np.arange(len(d) - h + 1)[:, None] + np.arange(h)[None]])
+        return np.concatenate(out)
 
     def demo_tokens(self, demo: np.ndarray) -> np.ndarray:
         win = torch.from_numpy(self.demo_windows(demo)).float()
@@ -107,13 +110,13 @@ class Planner:
         return torch.cat(parts, 1)
 
     @torch.no_grad()
-    def _candidates(self, states_n: torch.Tensor, noise: torch.Tensor):
-        x = self.diffuser.sample(states_n, noise=noise)
-        obs_n, act_n = self.diffuser.split(x)
+    def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
+        """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens)."""
+        x = self.diffuser.sample(self.obs_norm(states), noise=noise)
+        obs, act = self.codec.decode(x, states)
         a, b = self.spec.skill_slice
-        obs = self.obs_norm.inverse(obs_n)
         tokens = self.tokenizer.tokens(self.tok_norm(obs[..., a:b]))
-        return obs_n, obs, self.act_norm.inverse(act_n), tokens
+        return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens
 
     @torch.no_grad()
     def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
@@ -139,7 +142,7 @@ class Planner:
             rseeds = [None if seeds[i] is None else int(seeds[i]) * 1000 + rnd for i in pending]
             noise = self._noise(rseeds, n)
             cond = s_n[rows].repeat_interleave(n, 0)
-            obs_n, obs, act, tok = self._candidates(cond, noise)
+            obs_n, obs, act, tok = self._candidates(states[rows].repeat_interleave(n, 0), noise)
             feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
             feat = option_features(obs_n, self.spec.skill_slice)
             e = (emb[0][rows].repeat_interleave(n, 0), emb[1][rows].repeat_interleave(n, 0))
@@ -169,7 +172,9 @@ class Planner:
                 cand = self.tok_norm(obs[..., a:b])                                  # (n, H, d)
                 codes = self._code_traj[masks_t[i]]                                  # (F, H, d)
                 d = ((cand[:, None] - codes[None]) ** 2).mean((-1, -2)).min(1).values
-                k, why = int(d.argmin()), "nearest_feasible_code"
+                # the candidates nearest to a feasible code (closest quarter), then the best by Q among them
+                near = d <= torch.quantile(d, self.config.plan.fallback_quantile)
+                k, why = int(q.masked_fill(~near, float("-inf")).argmax()), "nearest_feasible_code"
             best[i] = (obs[k], act[k], int(tok[k]), float(q[k]), why)
         dt = (time.perf_counter() - t0) * 1000
         out = []
@@ -186,8 +191,11 @@ class Planner:
         return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
 
 
-def load_planner(path) -> Planner:
-    """Load (and verify) an artifact folder written by ``mstt-train``."""
+def load_planner(path, plan_overrides: Optional[dict] = None) -> Planner:
+    """Load (and verify) an artifact folder written by ``mstt-train``.
+
+    ``plan_overrides`` changes test-time settings only (``PlanConfig`` fields, e.g. n_candidates).
+    """
     from planner_server.train.critic import build_critic
     from planner_server.train.diffuser import build_diffuser
     from planner_server.train.tokenizer import build_tokenizer
@@ -196,7 +204,10 @@ def load_planner(path) -> Planner:
     path = Path(path)
     manifest = art.verify(path)
     cfg_all = art.load_config(path)
-    cfg = MSTTConfig.from_dict(cfg_all["mstt"])
+    mstt = cfg_all["mstt"]
+    if plan_overrides:
+        mstt = dict(mstt, plan={**mstt.get("plan", {}), **plan_overrides})
+    cfg = MSTTConfig.from_dict(mstt)
     spec = WorldSpec.from_dict(cfg_all["spec"])
     tt = art.load_tensors(path, "tokenizer")
     dt = art.load_tensors(path, "diffuser")
@@ -216,5 +227,5 @@ def load_planner(path) -> Planner:
     except (RuntimeError, KeyError) as e:
         raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
     return Planner(spec, cfg, tok, Normalizer.from_state(tt, "norm.skill"), dif, Normalizer.from_state(dt, "norm.obs"),
-                   Normalizer.from_state(dt, "norm.act"), cri, data_speed=float(cfg_all["data_speed"]),
+                   TrajCodec.from_state(dt, "norm.traj", cfg.horizon, spec.state_dim, spec.action_dim), cri, data_speed=float(cfg_all["data_speed"]),
                    manifest_hash=art.manifest_hash(path), path=path, manifest=manifest)

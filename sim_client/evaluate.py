@@ -61,8 +61,7 @@ class OverZenoh:
                  prefix: str = "mstt"):
         from sim_client.remote import RemotePlanner
 
-        self.remote = RemotePlanner(env=env, connect=[connect], prefix=prefix, run_id=run,
-                                    wait_timeout=timeout)
+        self.remote = RemotePlanner(env=env, connect=[connect], prefix=prefix, run_id=run, wait_s=timeout)
         self.n_candidates = n_candidates
         self._demo = None
 
@@ -76,7 +75,7 @@ class OverZenoh:
         return mask_id, len(feasible)
 
     def plan_fn(self, handle):
-        return lambda state, seed: self.remote.plan(state, mask_id=handle, demo=self._demo, seed=seed,
+        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
                                                     n_candidates=self.n_candidates)
 
     def publish(self, rec: dict, episode: str) -> None:
@@ -90,16 +89,26 @@ def _ms(x: np.ndarray) -> Dict[str, float]:
     return {"mean": float(np.mean(x)), "std": float(np.std(x))}
 
 
+def _rejection(episodes: List[dict]) -> Optional[float]:
+    """Share of sampled candidates whose token the mask rejects (None when the planner does not say)."""
+    sampled = sum(sum(e["n_sampled"]) for e in episodes)
+    return None if sampled == 0 else 1 - sum(sum(e["n_feasible"]) for e in episodes) / sampled
+
+
 def summarize(env: str, episodes: List[dict]) -> dict:
     ret = np.array([e["return"] for e in episodes])
     steps = np.array([e["steps"] for e in episodes])
     goal = np.array([e["goal"] for e in episodes])
     fb = [f for e in episodes for f in e["fallbacks"]]
     n_dec = max(1, len(fb))
+    # decisions taken before the goal was first reached (the ones that decide success)
+    fb_pre = [f for e in episodes for f, t in zip(e["fallbacks"], e["plan_t"]) if not e["goal"] or t < e["steps"]]
     out = {"episodes": len(episodes), "goal_rate": float(goal.mean()),
            "return_mean": float(ret.mean()), "return_std": float(ret.std()),
            "steps_mean": float(steps.mean()), "steps_std": float(steps.std()),
            "decisions": len(fb), "fallback_rate": sum(f is not None for f in fb) / n_dec,
+           "fallback_rate_before_goal": sum(f is not None for f in fb_pre) / max(1, len(fb_pre)),
+           "rejection_rate": _rejection(episodes),
            "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))}
     if env == "fetch":
         cost = np.array([e["cost"] for e in episodes])
@@ -168,7 +177,7 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "track", png_dir: Optional[Path] = None, progress: bool = True,
-             publish: bool = False) -> Dict[str, dict]:
+             publish: bool = False, replan_every: Optional[int] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
@@ -182,7 +191,8 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         eps = []
         for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
             pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
-            eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub))
+            eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
+                                   replan_every=replan_every))
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
         res["demo_points"] = int(len(demo))
@@ -209,6 +219,8 @@ def add_parser(sub) -> None:
     e.add_argument("--n-candidates", type=int, default=None)
     e.add_argument("--execution", choices=["track", "open_loop"], default=None,
                    help="how an option is executed (default: the artifact's plan.execution)")
+    e.add_argument("--replan-every", type=int, default=None,
+                   help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
@@ -228,21 +240,24 @@ def _eval_cmd(args) -> int:
         planner = OverZenoh(args.env, args.connect, args.wait, args.n_candidates, run, args.prefix)
     try:
         info = planner.info()
-        execution = args.execution or info.get("execution", "track")
+        execution = args.execution or info.get("execution", "open_loop")
+        replan_every = args.replan_every or info.get("replan_every")
         t0 = time.perf_counter()
         results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
-                           progress=not args.quiet, publish=not args.in_process)
+                           progress=not args.quiet, publish=not args.in_process,
+                           replan_every=replan_every)
         wall = time.perf_counter() - t0
     finally:
         planner.close()
     print(format_table(args.env, results))
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
+          f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
           f"PNGs in {args.png_dir})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({args.env: results, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "execution": execution,
+            "episodes": args.episodes, "seed": args.seed, "execution": execution, "replan_every": replan_every,
             "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
     return 0

@@ -39,18 +39,23 @@ def make_tracker(env: str) -> Callable:
         return track
     from sim_client.worlds import fetch as fetch_world
 
+    if not hasattr(fetch_world, "tracking_action"):
+        raise ValueError("execution 'track' is not available for fetch; use --execution open_loop")
     return fetch_world.tracking_action
 
 
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "track",
-                publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None) -> dict:
+                publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
+                replan_every: Optional[int] = None) -> dict:
+    """Run one episode; each option is executed for ``replan_every`` steps (default: all H)."""
     spec: WorldSpec = get_spec(env)
     own = world is None
     world = world or gym.make(env_id(env, target))
     track = make_tracker(env) if execution == "track" else None
     obs, info = world.reset(seed=seed)
     states, actions, rewards = [obs["observation"].copy()], [], []
-    options, tokens, fallbacks, plan_ms, n_feas = [], [], [], [], []
+    options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
+    steps_per_option = min(spec.horizon, replan_every or spec.horizon)
     cost, failed, first = 0.0, False, None
     t, k = 0, 0
     done = False
@@ -60,12 +65,14 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         plan = plan_fn(state, seed * 1000 + k)
         plan_ms.append((time.perf_counter() - t0) * 1000)
         k += 1
+        plan_t.append(t)
         options.append(np.asarray(plan["observations"], dtype=np.float32))
         tokens.append(int(plan["token"]))
         fallbacks.append(plan.get("fallback"))
         n_feas.append(int(plan.get("n_feasible", 0)))
+        n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
         acts = np.asarray(plan["actions"], dtype=np.float64)
-        for h in range(spec.horizon):
+        for h in range(steps_per_option):
             s = obs["observation"]
             a = track(s, plan, h) if track else np.clip(acts[h], -1, 1)
             obs, r, term, trunc, info = world.step(a)
@@ -88,7 +95,8 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         "goal": first is not None, "cost": cost, "failed": failed,
         "states": np.asarray(states, dtype=np.float32), "actions": np.asarray(actions, dtype=np.float32),
         "rewards": np.asarray(rewards, dtype=np.float32), "options": options, "tokens": tokens,
-        "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas,
+        "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas, "plan_t": plan_t,
+        "n_sampled": n_samp,
     }
     if publish is not None:
         publish(rec)

@@ -3,6 +3,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from planner_server import artifacts as art
 from planner_server.config import ConfigError, MSTTConfig, preset
@@ -105,8 +106,7 @@ def test_fallbacks_are_reported(tiny_artifacts):
     for sd in range(3):
         for rr in p.plan_batch(np.stack([s]), np.ones((1, 240), bool), seeds=[sd], n_candidates=64):
             seen.add(rr["token"])
-    cand = p._candidates(p.obs_norm(__import__("torch").tensor(s)[None]).repeat(64, 1),
-                         p._noise([5], 64))[3].numpy()
+    cand = p._candidates(torch.tensor(s)[None].repeat(64, 1), p._noise([5], 64))[3].numpy()
     unseen = [t for t in range(240) if t not in set(cand.tolist()) | seen]
     m = np.zeros(240, bool)
     m[unseen[0]] = True

@@ -1,8 +1,10 @@
 """Option diffuser (paper section 4.2): D(tau | s) over H-step observation-action sub-trajectories.
 
-A DDPM with a short schedule (16 denoising steps by default) and an MLP denoiser that predicts
-the noise from (x_t, start state, step). Inputs are normalized flat trajectories (B, H * (obs + act));
-the first observation is the start state itself and is imposed at every step (inpainting).
+A DDPM with a short schedule (16 denoising steps by default) and an MLP denoiser conditioned on
+(x_t, start state, step). It predicts the clean trajectory (``predict="x0"``, as Diffuser does for
+Maze2D; better than noise prediction at 16 steps) or the noise (``predict="eps"``). Inputs are flat
+normalized trajectories (B, H * (obs + act)); how a trajectory is laid out and normalized is the
+planner's business (see ``planner_server.normalize.TrajCodec``).
 """
 from __future__ import annotations
 
@@ -26,8 +28,11 @@ def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:
 
 class OptionDiffuser(nn.Module):
     def __init__(self, horizon: int, obs_dim: int, act_dim: int, hidden: int = 384, n_layers: int = 4,
-                 n_steps: int = 16, t_emb: int = 32):
+                 n_steps: int = 16, t_emb: int = 32, predict: str = "x0"):
         super().__init__()
+        if predict not in ("x0", "eps"):
+            raise ValueError(f"predict must be 'x0' or 'eps', got {predict!r}")
+        self.predict = predict
         self.horizon, self.obs_dim, self.act_dim, self.n_steps = horizon, obs_dim, act_dim, n_steps
         self.x_dim = horizon * (obs_dim + act_dim)
         self.t_emb = t_emb
@@ -57,20 +62,14 @@ class OptionDiffuser(nn.Module):
     def join(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, act], -1).flatten(1)
 
-    def _impose(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        obs, act = self.split(x)
-        obs = obs.clone()
-        obs[:, 0] = cond
-        return self.join(obs, act)
-
     def loss(self, x0: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         b = len(x0)
         t = torch.randint(0, self.n_steps, (b,), device=x0.device)
         noise = torch.randn_like(x0)
         ab = self.abar[t][:, None]
         x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * noise
-        x_t = self._impose(x_t, cond)
-        return F.mse_loss(self.eps(x_t, cond, t), noise)
+        out = self.eps(x_t, cond, t)
+        return F.mse_loss(out, x0 if self.predict == "x0" else noise)
 
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: Optional[torch.Generator] = None,
@@ -84,15 +83,15 @@ class OptionDiffuser(nn.Module):
             noise = torch.randn(self.n_steps + 1, b, self.x_dim, generator=generator, device=cond.device)
         x = noise[self.n_steps]
         for i in reversed(range(self.n_steps)):
-            x = self._impose(x, cond)
             t = torch.full((b,), i, dtype=torch.long, device=cond.device)
-            eps = self.eps(x, cond, t)
+            out = self.eps(x, cond, t)
             ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
-            x0 = ((x - (1 - ab).sqrt() * eps) / ab.sqrt()).clamp(-5, 5)
+            x0 = out if self.predict == "x0" else (x - (1 - ab).sqrt() * out) / ab.sqrt()
+            x0 = x0.clamp(-6, 6)
             mean = (ab_prev.sqrt() * beta / (1 - ab)) * x0 + ((1 - beta).sqrt() * (1 - ab_prev) / (1 - ab)) * x
             if i > 0:
                 var = beta * (1 - ab_prev) / (1 - ab)
                 x = mean + var.sqrt() * noise[i]
             else:
                 x = mean
-        return self._impose(x, cond)
+        return x

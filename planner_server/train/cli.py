@@ -84,9 +84,9 @@ def run(args) -> dict:
 
     if "diffuser" in stages or not done("diffuser"):
         t0 = time.perf_counter()
-        dif, obs_norm, act_norm, st = train_diffuser(win, cfg.diffuser, cfg.seed, work, args.resume, show)
+        dif, obs_norm, codec, st = train_diffuser(win, cfg.diffuser, cfg.seed, work, args.resume, show)
         save_file({**_prefixed("model", dif.state_dict()), **obs_norm.state_dict("norm.obs"),
-                   **act_norm.state_dict("norm.act")}, str(work / "stage_diffuser.safetensors"))
+                   **codec.state_dict("norm.traj")}, str(work / "stage_diffuser.safetensors"))
         timings["diffuser_s"] = round(time.perf_counter() - t0, 1)
         (work / "stage_diffuser.json").write_text(json.dumps({**st, "seconds": timings["diffuser_s"]}))
     dt = load_file(str(work / "stage_diffuser.safetensors"))

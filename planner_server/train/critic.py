@@ -44,7 +44,8 @@ class CriticTables:
 
 
 def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_size: int,
-                 gamma: float, vel_weight: float = 0.3, key_cap: int = 40_000, show_progress: bool = True) -> CriticTables:
+                 gamma: float, vel_weight: float = 0.3, key_cap: int = 40_000, show_progress: bool = True,
+                 dead_end: str = "terminal_reward") -> CriticTables:
     h, spec = win.horizon, win.spec
     starts = win.starts
     # windows whose end state is itself a window start keep a bank entry for their own continuation
@@ -58,7 +59,10 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         ret = (rew[starts[:, None] + 1 + torch.arange(h)] * disc).sum(1) * (1 - gamma)
         end = starts + h
         s_end = obs_norm(win.obs[end])
-        r_end = rew[end] * (1 - gamma)
+        if dead_end == "min_return":            # r_min / (1 - gamma), scaled by (1 - gamma)
+            r_end = torch.full((len(end),), float(rew.min()))
+        else:                                    # Eq. 2: the terminal reward r(s')
+            r_end = rew[end] * (1 - gamma)
         # nearest dataset options to every end state
         w = torch.ones(spec.state_dim)
         a, b = spec.skill_slice
@@ -153,7 +157,8 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
                  gamma: float, seed: int = 0, log_dir: Optional[Path] = None, resume: bool = False,
                  show_progress: bool = True):
     torch.manual_seed(seed)
-    tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress)
+    tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress,
+                       dead_end=cfg.dead_end)
     m_total = len(win.starts)
     n_hold = int(m_total * cfg.holdout)
     train_pos = torch.arange(0, m_total - n_hold)

@@ -8,20 +8,21 @@ import torch
 
 from planner_server.config import DiffuserConfig
 from planner_server.models.diffuser import OptionDiffuser
-from planner_server.normalize import Normalizer
+from planner_server.normalize import Normalizer, TrajCodec
 from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
 
 
 def build_diffuser(cfg: DiffuserConfig, horizon: int, state_dim: int, action_dim: int) -> OptionDiffuser:
     return OptionDiffuser(horizon, state_dim, action_dim, hidden=cfg.hidden, n_layers=cfg.n_layers,
-                          n_steps=cfg.n_steps)
+                          n_steps=cfg.n_steps, predict=cfg.predict)
 
 
 def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Optional[Path] = None,
                    resume: bool = False, show_progress: bool = True):
     torch.manual_seed(seed)
     obs_norm = Normalizer.fit(win.obs)
-    act_norm = Normalizer.fit(win.act)
+    sample = win.starts[torch.randperm(len(win.starts))[:20000]]
+    codec = TrajCodec.fit(win.obs_windows(sample), win.act_windows(sample))
     model = build_diffuser(cfg, win.horizon, win.obs.shape[1], win.act.shape[1])
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps, eta_min=cfg.lr * 0.1)
@@ -35,9 +36,9 @@ def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Op
     ema = None
     for step in range(start + 1, cfg.steps + 1):
         t = win.starts[torch.randint(0, len(win.starts), (cfg.batch,))]
-        obs = obs_norm(win.obs_windows(t))
-        x0 = model.join(obs, act_norm(win.act_windows(t)))
-        loss = model.loss(x0, obs[:, 0])
+        obs = win.obs_windows(t)
+        x0 = codec.encode(obs, win.act_windows(t))
+        loss = model.loss(x0, obs_norm(obs[:, 0]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -53,4 +54,4 @@ def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Op
     bar.close()
     log.close()
     model.eval()
-    return model, obs_norm, act_norm, {"final_loss_ema": ema}
+    return model, obs_norm, codec, {"final_loss_ema": ema}

@@ -1,0 +1,66 @@
+"""How well a demo's mask separates the routes: leak and coverage over the dataset's windows.
+
+leak     = share of dataset windows that touch a blocked cell of the target whose token the mask admits
+coverage = share of dataset windows that stay within 0.35 of the open route whose token the mask admits
+
+    python benchmarks/mask_quality.py --artifacts DIR --data DATA [--speeds 0.5,1,1.5]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from planner_server.planner import load_planner
+from planner_server.train.common import Windows
+from planner_server.train.tokenizer import encode_all
+from shared.dataset import load_offline
+from sim_client.demos import maze2d_demo, polyline
+from sim_client.worlds.maze2d import BLOCKED, OPEN_ROUTE, ROUTES, cell_of
+
+
+def dist_to_polyline(p: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """(N, 2) points -> (N,) distance to the polyline."""
+    best = np.full(len(p), np.inf)
+    for a, b in zip(line[:-1], line[1:]):
+        ab = b - a
+        t = np.clip(((p - a) @ ab) / (ab @ ab), 0, 1)
+        best = np.minimum(best, np.linalg.norm(p - (a + t[:, None] * ab), axis=1))
+    return best
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--artifacts", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--speeds", default="0.5,1.0,1.5", help="hand-drawn demo spacing as multiples of data speed")
+    args = ap.parse_args(argv)
+    p = load_planner(args.artifacts)
+    data = load_offline(args.data)
+    win = Windows.from_data(data, p.spec, p.spec.horizon)
+    tokens = encode_all(p.tokenizer, win, p.tok_norm).numpy()
+    xy = win.obs_windows(win.starts)[..., :2].numpy()                     # (M, H, 2)
+    cells = cell_of(xy)
+    out = {}
+    for target, route in OPEN_ROUTE.items():
+        blocked = np.zeros(len(xy), bool)
+        for c in BLOCKED[target]:
+            blocked |= (cells == np.asarray(c)).all(-1).any(-1)
+        line = np.asarray(ROUTES[route], float)
+        on_route = dist_to_polyline(xy.reshape(-1, 2), line).reshape(len(xy), -1).max(1) < 0.35
+        demos = {"controller": maze2d_demo(target)}
+        for f in [float(v) for v in args.speeds.split(",")]:
+            demos[f"drawn x{f:g}"] = polyline(line, p.data_speed * f)
+        out[target] = {}
+        for name, demo in demos.items():
+            m = p.infer_mask(demo)
+            adm = m[tokens]
+            out[target][name] = {"tokens": int(m.sum()), "leak": float(adm[blocked].mean()),
+                                 "coverage": float(adm[on_route].mean())}
+    print(json.dumps({"codebook_used": int(len(np.unique(tokens))), "masks": out}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,53 @@
+"""The README's main job: a planner server (acting as the Zenoh router) on the embedded default
+artifacts, ``sim-client eval`` on every Maze2D target through Zenoh, and the table.
+
+Plain processes, the same topology as ``compose/``: ``planner-server --router`` listens on a
+loopback endpoint; the evaluation client connects to it. Environment knobs: ``MSTT_EPISODES``
+(default 100), ``MSTT_PORT`` (default 7447), ``MSTT_OUT`` (default ``out/``).
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _bin(name: str) -> str:
+    here = Path(sys.executable).parent / name
+    return str(here) if here.exists() else (shutil.which(name) or name)
+
+
+def main() -> int:
+    episodes = os.environ.get("MSTT_EPISODES", "100")
+    port = os.environ.get("MSTT_PORT", "7447")
+    out = Path(os.environ.get("MSTT_OUT", "out"))
+    out.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    log = open(out / "planner-server.log", "w")
+    server = subprocess.Popen([_bin("planner-server"), "--router", "--listen", endpoint], stdout=log,
+                              stderr=subprocess.STDOUT)
+    print(f"planner-server (router) starting on {endpoint}; log: {out / 'planner-server.log'}", flush=True)
+    try:
+        rc = subprocess.call([_bin("sim-client"), "eval", "--env", "maze2d", "--targets", "T1,T2,T3",
+                              "--episodes", episodes, "--connect", endpoint, "--wait", "120",
+                              "--json", str(out / "eval_maze2d.json"), "--png-dir", str(out)])
+        if server.poll() is not None:
+            print(f"planner-server exited early with code {server.returncode}; see {out / 'planner-server.log'}")
+            return 1
+        print(f"results: {out / 'eval_maze2d.json'}; pictures: {out}/maze2d_T*.png")
+        return rc
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            server.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            server.kill()
+        log.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
