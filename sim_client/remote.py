@@ -75,7 +75,7 @@ class RemotePlanner:
     def __init__(
         self,
         env: str = "maze2d",
-        connect: Optional[Sequence[str] | str] = DEFAULT_ENDPOINT,
+        connect: Optional[Sequence[str] | str] = None,
         *,
         session: Optional[zenoh.Session] = None,
         config_file: Optional[str] = None,
@@ -88,8 +88,23 @@ class RemotePlanner:
         run_id: Optional[str] = None,
         history: bool = True,
         history_limit: int = 100_000,
+        history_max_bytes: int = 512 << 20,
         flush_timeout_s: float = 10.0,
     ):
+        """
+        env: the world to plan for (``maze2d``, ``fetch``, ...).
+        connect: router/planner endpoint(s); default ``tcp/127.0.0.1:7447`` (the file's with ``config_file``).
+        session: use this open zenoh session instead of opening one (it is then not closed here).
+        config_file, mode, listen: a zenoh JSON5 config and overrides (default: client mode).
+        prefix: key-expression prefix (``mstt``).
+        timeout_s: per-query timeout; retries: how many times a timed-out / overloaded query is re-sent.
+        wait_s: how long to wait for a router at start and for a live planner (at start and after
+            a planner goes away).
+        run_id: the ``<run>`` chunk of published keys (default: host-pid-random).
+        history, history_limit, history_max_bytes: keep published messages to answer recorders'
+            catch-up queries (oldest dropped first beyond the limits).
+        flush_timeout_s: how long ``close()`` waits for live recorders to hold everything.
+        """
         self.env = check_chunk(env, "env")
         self.keys = Keys(prefix)
         self.prefix = self.keys.prefix
@@ -98,11 +113,13 @@ class RemotePlanner:
         self.wait_s = float(wait_s)
         self.flush_timeout_s = float(flush_timeout_s)
         self.run_id = check_chunk(run_id, "run id") if run_id else default_run_id()
+        if connect is None and config_file is None and session is None:
+            connect = DEFAULT_ENDPOINT              # with a config file, its endpoints are used
         self.connect = [connect] if isinstance(connect, str) else list(connect or [])
         self._owns_session = session is None
         if session is None:
             cfg = make_config(mode if (mode or config_file) else "client",
-                              connect=self.connect if (self.connect or config_file is None) else None,
+                              connect=self.connect or None,
                               listen=listen, config_file=config_file, connect_timeout_s=self.wait_s)
             try:
                 session = zenoh.open(cfg)
@@ -131,6 +148,8 @@ class RemotePlanner:
         # history of what this run published (answers recorders' catch-up queries)
         self._history_enabled = history
         self._history_limit = int(history_limit)
+        self._history_max_bytes = int(history_max_bytes)
+        self._history_bytes = 0
         self._history: "OrderedDict[str, tuple[str, bytes, str]]" = OrderedDict()  # key -> (episode, bytes, sha)
         self._dropped = 0
         self._seq = 0
@@ -383,10 +402,15 @@ class RemotePlanner:
         data = codec.encode(msg)
         if self._history_enabled:
             with self._hist_lock:
+                old = self._history.pop(key, None)
+                if old is not None:
+                    self._history_bytes -= len(old[1])
                 self._history[key] = (episode, data, msg["sha256"])
-                self._history.move_to_end(key)
-                while len(self._history) > self._history_limit:
-                    self._history.popitem(last=False)
+                self._history_bytes += len(data)
+                while len(self._history) > 1 and (len(self._history) > self._history_limit
+                                                  or self._history_bytes > self._history_max_bytes):
+                    _, (_, gone, _) = self._history.popitem(last=False)
+                    self._history_bytes -= len(gone)
                     self._dropped += 1
         self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
         self.counters["published"] += 1
