@@ -233,7 +233,9 @@ def _eval_cmd(args) -> int:
     for t in targets:
         if t not in spec.targets:
             raise ValueError(f"unknown target {t!r} for {args.env}; choose from {', '.join(spec.targets)}")
-    run = args.run or time.strftime("run%Y%m%d-%H%M%S")
+    from sim_client.remote import default_run_id
+
+    run = args.run or default_run_id()
     if args.in_process:
         planner = InProcess(args.artifacts, args.env, args.n_candidates)
     else:
