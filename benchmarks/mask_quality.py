@@ -59,7 +59,10 @@ def main(argv=None):
             adm = m[tokens]
             out[target][name] = {"tokens": int(m.sum()), "leak": float(adm[blocked].mean()),
                                  "coverage": float(adm[on_route].mean())}
-    print(json.dumps({"codebook_used": int(len(np.unique(tokens))), "masks": out}, indent=1))
+    masks = {t: p.infer_mask(maze2d_demo(t)) for t in OPEN_ROUTE}
+    overlap = {f"{a}&{b}": int((masks[a] & masks[b]).sum()) for a in masks for b in masks if a < b}
+    print(json.dumps({"codebook_used": int(len(np.unique(tokens))), "masks": out,
+                      "shared_tokens_between_route_masks": overlap}, indent=1))
 
 
 if __name__ == "__main__":

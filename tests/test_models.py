@@ -1,8 +1,10 @@
+import pytest
 import torch
 
 from planner_server.models.critic import MaskedCritic, option_features
 from planner_server.models.diffuser import OptionDiffuser
 from planner_server.models.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
+from planner_server.normalize import TrajCodec
 
 
 def test_fsq_levels_give_240_distinct_codes():
@@ -51,7 +53,21 @@ def test_diffuser_shapes_and_seeded_noise():
     assert torch.equal(a, b)
     obs, act = d.split(a)
     assert obs.shape == (3, 8, 4) and act.shape == (3, 8, 2)
-    assert torch.allclose(obs[:, 0], c)           # the start state is imposed
+    with pytest.raises(ValueError, match="predict"):
+        OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, predict="v")
+
+
+def test_traj_codec_round_trip_and_start_imposed():
+    obs = torch.randn(50, 8, 4).cumsum(1)
+    act = torch.rand(50, 8, 2) * 2 - 1
+    codec = TrajCodec.fit(obs, act)
+    x = codec.encode(obs, act)
+    assert x.shape == (50, 8 * 6)
+    o2, a2 = codec.decode(x, obs[:, 0])
+    assert torch.allclose(o2, obs, atol=1e-4) and torch.allclose(a2, act, atol=1e-5)
+    start = torch.randn(50, 4)
+    o3, _ = codec.decode(x + 0.3, start)
+    assert torch.equal(o3[:, 0], start)           # the start state is imposed exactly
 
 
 def test_critic_heads_and_shared_mask_embedding():
