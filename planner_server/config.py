@@ -77,6 +77,10 @@ class CriticConfig:
     # value where no target option is feasible: "terminal_reward" = r(s') (Eq. 2, right for rewards >= 0);
     # "min_return" = the worst return r_min / (1 - gamma) (a dead end must not look good when rewards are < 0)
     dead_end: str = "terminal_reward"
+    # an end state that earns the best reward of the data is absorbing: V = r_max / (1 - gamma), as if
+    # the agent stayed there (a goal one can hold; the source data passes through goals and leaves,
+    # so without this a goal visit is worth only the few steps spent inside it). Off by default.
+    absorb_best_reward: bool = False
 
     def validate(self):
         _check(self.mask_kind in ("stretch", "bernoulli", "mixed"),
@@ -151,8 +155,12 @@ def preset(env: str, size: str = "full") -> MSTTConfig:
     spec = get_spec(env)
     cfg = MSTTConfig(env=env, horizon=spec.horizon)
     if env == "fetch":
-        cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=80, dead_end="min_return")
-        cfg.plan = replace(cfg.plan, replan_every=spec.horizon)
+        # -1 per step: a dead end is the worst return, and the goal (which the source data passes
+        # through and leaves) is absorbing, else the critic converges to -1 everywhere (docs/fetch.md).
+        # Half the masks Bernoulli: a distance-to-goal signal wherever the data reaches the goal.
+        cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=200, dead_end="min_return",
+                             absorb_best_reward=True, mask_kind="mixed", tau=0.01, steps=6000)
+        cfg.plan = replace(cfg.plan, replan_every=spec.horizon, n_candidates=256, execution="track")
     if size == "tiny":
         cfg.tokenizer = replace(cfg.tokenizer, hidden=64, steps=150, batch=128)
         cfg.diffuser = replace(cfg.diffuser, hidden=64, n_layers=3, steps=150, batch=64)

@@ -41,11 +41,13 @@ class CriticTables:
     r_end: torch.Tensor      # (M,) scaled reward at the end state (Eq. 2's terminal value)
     tokens: torch.Tensor     # (M,)
     bank: torch.Tensor       # (M, K) positions of the target candidates at the end state
+    absorb: Optional[torch.Tensor] = None   # (M,) bool: the end state is absorbing (value ``v_absorb``)
+    v_absorb: float = 0.0
 
 
 def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_size: int,
                  gamma: float, vel_weight: float = 0.3, key_cap: int = 40_000, show_progress: bool = True,
-                 dead_end: str = "terminal_reward") -> CriticTables:
+                 dead_end: str = "terminal_reward", absorb_best_reward: bool = False) -> CriticTables:
     h, spec = win.horizon, win.spec
     starts = win.starts
     # windows whose end state is itself a window start keep a bank entry for their own continuation
@@ -85,7 +87,11 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         cont = pos_of[end.clamp(max=len(win.obs))]
         has = cont >= 0
         bank[has, 0] = cont[has]
-    return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank)
+        absorb, v_absorb = None, 0.0
+        if absorb_best_reward and float(rew.max()) > float(rew.min()):
+            # r_max / (1 - gamma), scaled by (1 - gamma)
+            absorb, v_absorb = rew[end] >= rew.max(), float(rew.max())
+    return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank, absorb, v_absorb)
 
 
 class MaskSampler:
@@ -150,6 +156,8 @@ def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask:
     v = torch.minimum(target.q1(s2, o_best, emb=e1), target.q2(s2, o_best, emb=e2))
     any_feas = feas.any(1)
     v = torch.where(any_feas, v, tab.r_end[pos])
+    if tab.absorb is not None:
+        v = torch.where(tab.absorb[pos], torch.full_like(v, tab.v_absorb), v)
     return tab.ret[pos] + gamma_h * v, any_feas
 
 
@@ -158,7 +166,7 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
                  show_progress: bool = True):
     torch.manual_seed(seed)
     tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress,
-                       dead_end=cfg.dead_end)
+                       dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward)
     m_total = len(win.starts)
     n_hold = int(m_total * cfg.holdout)
     train_pos = torch.arange(0, m_total - n_hold)

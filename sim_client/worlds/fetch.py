@@ -349,15 +349,33 @@ class FetchCollectConfig:
     seed: int = 0
     p_gain: float = 10.0          # reach_action gain: full speed until 0.1 m from the goal
     action_noise: float = 0.3     # sigma of the Gaussian added to a[:3], then clipped to [-1, 1]
-    reach_radius: float = 0.05    # a goal counts as reached within this distance
+    # Goals are uniform over the workspace grown by ``goal_margin`` on every side (the floor kept at
+    # ``goal_z_min``, just above where the fingers touch the table), and count as reached within
+    # ``reach_radius``. Task-agnostic: with margin 0 and radius 0.05 the workspace's corners and
+    # faces are thinly covered (a goal is dropped 5 cm before the controller gets there); the
+    # margin and the small radius make the data reach the workspace's edges (docs/fetch.md).
+    goal_margin: float = 0.05
+    goal_z_min: float = 0.42
+    reach_radius: float = 0.02    # a goal counts as reached within this distance
     stuck_steps: int = 100        # draw a new goal after this many steps without reaching one
     chunk: int = 5000             # steps per stored Minari episode
 
 
+def goal_box(cfg: FetchCollectConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """The box the collector draws its goals from: the workspace grown by ``goal_margin``, floor
+    at least ``goal_z_min``. ``goal_margin=0, goal_z_min=0, reach_radius=0.05`` is the first
+    collector (workspace goals)."""
+    low, high = WORKSPACE_LOW - cfg.goal_margin, WORKSPACE_HIGH + cfg.goal_margin
+    low = low.copy()
+    low[2] = max(low[2], cfg.goal_z_min)
+    return low, high
+
+
 def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
             cfg: Optional[FetchCollectConfig] = None) -> Tuple[Dict[str, np.ndarray], dict]:
-    """The Source dataset: a noisy P controller toward uniformly random goals in the workspace,
-    a new goal each time one is reached, no resets (starts from one Source reset).
+    """The Source dataset: a noisy P controller toward uniformly random goals in the workspace
+    (grown by ``cfg.goal_margin``), a new goal each time one is reached, no resets (starts from
+    one Source reset).
 
     Returns the stream (``observations`` (N+1, 10), ``actions`` (N, 4), ``goals`` (N+1, 3),
     ``rewards`` (N,) for the task goal) and its metadata.
@@ -375,7 +393,8 @@ def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
     actions = np.zeros((n, FETCH.action_dim))
     goals = np.empty((n + 1, 3))
     observations[0] = obs["observation"]
-    new_goal = lambda: rng.uniform(WORKSPACE_LOW, WORKSPACE_HIGH)  # noqa: E731
+    goal_low, goal_high = goal_box(cfg)
+    new_goal = lambda: rng.uniform(goal_low, goal_high)  # noqa: E731
     goal, since, n_goals, n_reached = new_goal(), 0, 1, 0
     state = observations[0]
     t0 = time.perf_counter()
@@ -406,6 +425,7 @@ def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
             "start": env.start_position.round(5).tolist(), "goal": GOAL.tolist(),
             "workspace": [WORKSPACE_LOW.tolist(), WORKSPACE_HIGH.tolist()],
             "goals_drawn": int(n_goals), "goals_reached": int(n_reached),
+            "goal_box": [v.round(4).tolist() for v in goal_box(cfg)],
             "frac_in_box_region": float(in_box(pos).mean()),
             "sim_seconds": round(sim_seconds, 3)}
     return {"observations": observations, "actions": actions, "goals": goals, "rewards": rewards}, meta
@@ -457,6 +477,21 @@ def run_route(variant: str, waypoints, seed: int = 0, steps: int = FETCH.episode
     pos = np.asarray(pos)
     return {"positions": pos, "return": ret, "cost": cost, "failed": info["failed"],
             "steps_to_goal": first, "min_box_distance": float(box_distance(pos).min())}
+
+
+def tracking_action(state, plan, h: int, kp: float = 0.6) -> np.ndarray:
+    """Follow an option's planned gripper positions (the runner's ``--execution track``).
+
+    The option's own action at step ``h`` (feedforward) plus a correction toward the position the
+    plan expected now: ``kp * (obs[h] - grip) / 0.05`` (FetchReach moves the mocap by 0.05 per unit
+    action; the weld lags it, so a ``kp`` below 1 closes most of the error in one step). At
+    ``h = 0`` the plan starts at the current state, so this is the open-loop action."""
+    obs = np.asarray(plan["observations"], dtype=np.float64)
+    act = np.asarray(plan["actions"], dtype=np.float64)
+    err = obs[min(h, len(obs) - 1), :3] - np.asarray(state, dtype=np.float64)[:3]
+    a = act[min(h, len(act) - 1)].copy()
+    a[:3] = a[:3] + kp * err / ACTION_SCALE
+    return np.clip(a, -1.0, 1.0)
 
 
 def fetch_demo(target: str = "Target", seed: int = 0, stop_radius: float = 0.02) -> np.ndarray:
