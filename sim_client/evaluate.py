@@ -27,7 +27,8 @@ FLOOR_STEPS = {"maze2d": {"T1": 120, "T2": 120, "T3": 160}}
 class InProcess:
     """The planner loaded in this process (torch imported here, on demand)."""
 
-    def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None):
+    def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
+                 plan_overrides: Optional[dict] = None):
         from planner_server.planner import embedded_artifacts, load_planner
 
         if artifacts is None:
@@ -35,7 +36,7 @@ class InProcess:
             if not found:
                 raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
             artifacts = str(found[0])
-        self.planner = load_planner(artifacts)
+        self.planner = load_planner(artifacts, plan_overrides=plan_overrides)
         if self.planner.spec.name != env:
             raise ValueError(f"{artifacts} holds {self.planner.spec.name} artifacts, not {env}")
         self.n_candidates = n_candidates
@@ -221,6 +222,8 @@ def add_parser(sub) -> None:
                    help="how an option is executed (default: the artifact's plan.execution)")
     e.add_argument("--replan-every", type=int, default=None,
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
+    e.add_argument("--plan-set", action="append", metavar="FIELD=VALUE", default=[],
+                   help="with --in-process: override a test-time plan setting, e.g. --plan-set max_rounds=2")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
@@ -237,7 +240,13 @@ def _eval_cmd(args) -> int:
 
     run = args.run or default_run_id()
     if args.in_process:
-        planner = InProcess(args.artifacts, args.env, args.n_candidates)
+        over = {}
+        for item in args.plan_set:
+            key, sep, val = item.partition("=")
+            if not sep:
+                raise ValueError(f"--plan-set wants FIELD=VALUE, got {item!r}")
+            over[key] = json.loads(val)
+        planner = InProcess(args.artifacts, args.env, args.n_candidates, plan_overrides=over or None)
     else:
         planner = OverZenoh(args.env, args.connect, args.wait, args.n_candidates, run, args.prefix)
     try:
