@@ -24,6 +24,7 @@ def main(argv=None):
     ap.add_argument("--max-rounds", type=int, default=None)
     ap.add_argument("--n-candidates", type=int, default=None)
     ap.add_argument("--episodes", type=int, default=2)
+    ap.add_argument("--no-literal", action="store_true", help="skip the literal Algorithm 2 loop")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -53,7 +54,7 @@ def main(argv=None):
 
     # literal Algorithm 2: one candidate at a time until a feasible token (cap: K*N samples)
     cap = p.config.plan.max_rounds * p.config.plan.n_candidates
-    sub = list(range(0, len(states), max(1, len(states) // 40)))
+    sub = [] if args.no_literal else list(range(0, len(states), max(1, len(states) // 40)))
     lit, lit_samples, lit_fail = [], [], 0
     with torch.no_grad():
         for i in sub:
@@ -67,7 +68,9 @@ def main(argv=None):
                 lit_fail += 1
             lit.append((time.perf_counter() - t0) * 1000)
             lit_samples.append(k + 1)
-    bat = lat[sub]
+    bat = lat[sub] if sub else lat
+    lit = lit or [float("nan")]
+    lit_samples = lit_samples or [0]
     print(json.dumps({
         "artifacts": path, "threads": torch.get_num_threads(), "decisions": int(len(lat)),
         "n_candidates": p.config.plan.n_candidates, "max_rounds": p.config.plan.max_rounds,

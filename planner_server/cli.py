@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--mask-cache", type=int, default=1024, help="masks kept per env (LRU, default 1024)")
     b.add_argument("--max-payload-bytes", type=int, default=RequestLimits.max_payload_bytes)
     b.add_argument("--server-id", default=None, help="liveliness id (default: the zenoh session id)")
-    b.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (artifact planners)")
+    b.add_argument("--torch-threads", type=int, default=1,
+                   help="torch.set_num_threads for artifact planners (default 1: measured fastest on 2 cores)")
     p.add_argument("--log-level", default="INFO")
     return p
 

@@ -19,7 +19,7 @@ def _check(cond: bool, msg: str) -> None:
 
 @dataclass
 class TokenizerConfig:
-    quantizer: str = "fsq"               # "fsq" or "vq"
+    quantizer: str = "vq"                # "vq" (EMA codebook, dead-code re-seeding) or "fsq" (measured: docs/method.md)
     fsq_levels: List[int] = field(default_factory=lambda: [8, 6, 5])
     codebook_size: int = 240             # for "vq" (FSQ's size is the product of its levels)
     latent_dim: int = 8                  # for "vq"
@@ -41,7 +41,7 @@ class TokenizerConfig:
 
 @dataclass
 class DiffuserConfig:
-    hidden: int = 384
+    hidden: int = 256
     n_layers: int = 4
     n_steps: int = 16
     predict: str = "x0"                  # "x0" (clean trajectory) or "eps" (noise)
@@ -95,7 +95,7 @@ class CriticConfig:
 @dataclass
 class PlanConfig:
     n_candidates: int = 64
-    max_rounds: int = 4                  # K: resample rounds when no candidate is feasible
+    max_rounds: int = 2                  # K: resample rounds when no candidate is feasible
     fallback_quantile: float = 0.25      # fallback: best Q among this share of candidates nearest a feasible code
     execution: str = "open_loop"         # "open_loop" (the option's actions) or "track" (PD on its states)
     replan_every: int = 16               # steps of each option executed before the next decision (H = paper)

@@ -29,7 +29,11 @@ class InProcess:
 
     def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
                  plan_overrides: Optional[dict] = None):
+        import torch
+
         from planner_server.planner import embedded_artifacts, load_planner
+
+        torch.set_num_threads(1)        # measured fastest for one planner on 2 cores
 
         if artifacts is None:
             found = [p for p in embedded_artifacts() if p.name == env]

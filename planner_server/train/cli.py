@@ -137,7 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="PART.FIELD=VALUE",
                    help="override one config field, e.g. --set critic.steps=2000")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: two spinning OpenMP pools on 2 shared cores are far slower)")
     p.add_argument("--quiet", action="store_true")
     return p
 
