@@ -94,7 +94,7 @@ class CriticConfig:
 
 @dataclass
 class PlanConfig:
-    n_candidates: int = 64
+    n_candidates: int = 32               # per decision; 64 returns a little more, at 1.5x the latency
     max_rounds: int = 2                  # K: resample rounds when no candidate is feasible
     fallback_quantile: float = 0.25      # fallback: best Q among this share of candidates nearest a feasible code
     execution: str = "open_loop"         # "open_loop" (the option's actions) or "track" (PD on its states)

@@ -129,3 +129,18 @@ def test_eval_cli_in_process(tiny_artifacts, tmp_path, capsys):
     assert res["episodes"] == 1 and 0 <= res["goal_rate"] <= 1 and res["steps_mean"] <= 350
     assert (tmp_path / "maze2d_T1.png").stat().st_size > 5000
     assert "paper MSTT" in capsys.readouterr().out
+
+
+def test_assemble_rebuilds_without_training(maze_data_dir, tiny_artifacts, tmp_path):
+    work = tiny_artifacts.with_name(tiny_artifacts.name + ".work")
+    out = tmp_path / "assembled"
+    assert train_main(["--data", str(maze_data_dir), "--out", str(out), "--work", str(work), "--tiny", "--quiet",
+                       "--assemble", "--set", "plan.n_candidates=8"]) == 0
+    p = load_planner(out)
+    assert p.config.plan.n_candidates == 8
+    from safetensors.torch import load_file
+
+    a, b = load_file(str(out / "critic.safetensors")), load_file(str(work / "stage_critic.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)     # same weights, no training
+    with pytest.raises(SystemExit):
+        train_main(["--data", str(maze_data_dir), "--out", str(out), "--assemble", "--only", "bogus"])

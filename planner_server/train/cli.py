@@ -57,10 +57,15 @@ def run(args) -> dict:
 
     win = Windows.from_data(data, spec, cfg.horizon)
     timings, stats = {}, {}
-    stages = [args.only] if args.only else list(STAGES)
+    stages = [] if args.assemble else [args.only] if args.only else list(STAGES)
 
     def done(name):
         return (work / f"stage_{name}.safetensors").is_file()
+
+    if args.assemble:
+        missing = [n for n in STAGES if not done(n)]
+        if missing:
+            raise ValueError(f"--assemble: {work} has no finished {', '.join(missing)} stage")
 
     # --- tokenizer -----------------------------------------------------------------------------
     from planner_server.train.tokenizer import build_tokenizer, encode_all, train_tokenizer
@@ -132,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", help="logs, checkpoints and stage outputs (default OUT.work)")
     p.add_argument("--only", choices=STAGES, help="(re)train one component; the others come from the work folder")
     p.add_argument("--resume", action="store_true", help="resume interrupted stages from their checkpoints")
+    p.add_argument("--assemble", action="store_true",
+                   help="train nothing: rebuild the artifact folder from the work folder's finished stages "
+                        "(e.g. after changing a plan.* setting)")
     p.add_argument("--tiny", action="store_true", help="tiny configuration (tests: seconds)")
     p.add_argument("--config", help="a JSON config (MSTTConfig.to_dict() layout) instead of a preset")
     p.add_argument("--set", action="append", metavar="PART.FIELD=VALUE",
