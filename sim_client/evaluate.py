@@ -175,9 +175,9 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
         goal = np.mean([e["goal"] for e in episodes]) * 100
         fig.suptitle(f"FetchReach {target}: goal {goal:.0f}% over {len(episodes)} episodes")
         fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    from sim_client.plots import save_figure
+
+    save_figure(fig, out, dpi=110)
 
 
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,

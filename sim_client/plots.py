@@ -16,6 +16,15 @@ def _plt():
     return plt
 
 
+def save_figure(fig, out, dpi: int = 120) -> Path:
+    """Write a figure to ``out`` (parents created) and close it."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    _plt().close(fig)
+    return out
+
+
 def draw_maze(ax, variant: str = "Source", blocked_color: str = "#c0392b") -> None:
     from matplotlib.patches import Rectangle
 
@@ -71,8 +80,5 @@ def show_maze_data(observations: np.ndarray, out: Path, horizon: int = 32, title
     ax.set_title(title or f"{len(xy) - 1} steps; {horizon}-step sub-trajectories per route "
                           f"(A {counts['A']}, B {counts['B']}, C {counts['C']} of {counts['total']})", fontsize=9)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save_figure(fig, out, dpi=120)
     return counts

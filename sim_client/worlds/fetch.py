@@ -523,13 +523,7 @@ VIEWS = ((0, 1), (0, 2), (1, 2))        # x-y (top), x-z (side), y-z (front)
 AXIS_NAMES = "xyz"
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from sim_client.plots import _plt, save_figure  # noqa: E402  (matplotlib itself is imported lazily)
 
 
 def fetch_figure(figsize=(14, 4.6)):
@@ -622,8 +616,5 @@ def show_fetch_data(observations, out_png, title: str = "") -> dict:
                            f"in workspace {100 * counts['frac_in_workspace']:.1f}%, "
                            f"{counts['box_entries']} box entries"), fontsize=10)
     fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out_png, dpi=110)
     return counts
