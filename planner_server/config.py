@@ -160,7 +160,12 @@ def preset(env: str, size: str = "full") -> MSTTConfig:
         # Half the masks Bernoulli: a distance-to-goal signal wherever the data reaches the goal.
         cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=200, dead_end="min_return",
                              absorb_best_reward=True, mask_kind="mixed", tau=0.01, steps=6000)
-        cfg.plan = replace(cfg.plan, replan_every=spec.horizon, n_candidates=256, execution="track")
+        # The shipped Fetch artifacts were trained with FSQ and a 384-wide diffuser (kept: VQ measured
+        # no better here). A decision every 3 steps: 85 % goal / 0 % failure over 100 episodes against
+        # 79 % / 15 % deciding every 8 (docs/fetch.md).
+        cfg.tokenizer = replace(cfg.tokenizer, quantizer="fsq")
+        cfg.diffuser = replace(cfg.diffuser, hidden=384)
+        cfg.plan = replace(cfg.plan, replan_every=3, n_candidates=256, max_rounds=4, execution="track")
     if size == "tiny":
         cfg.tokenizer = replace(cfg.tokenizer, hidden=64, steps=150, batch=128)
         cfg.diffuser = replace(cfg.diffuser, hidden=64, n_layers=3, steps=150, batch=64)
