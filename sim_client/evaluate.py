@@ -269,7 +269,7 @@ def _eval_cmd(args) -> int:
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
-          f"PNGs in {args.png_dir})")
+          f"{'PNGs in ' + args.png_dir if args.png_dir else 'no PNGs'})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({args.env: results, "meta": {
