@@ -11,7 +11,6 @@ import argparse
 import json
 
 import numpy as np
-import torch
 
 from planner_server.planner import load_planner
 from planner_server.train.common import Windows

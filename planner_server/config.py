@@ -5,7 +5,7 @@ Presets: ``full`` (the shipped artifacts) and ``tiny`` (tests: seconds on 2 core
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import List, Optional
+from typing import List
 
 
 class ConfigError(ValueError):

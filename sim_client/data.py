@@ -13,9 +13,9 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, asdict, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict
 
 import numpy as np
 
@@ -47,7 +47,7 @@ def collect_maze2d(cfg: MazeCollectConfig, progress: bool = True) -> Dict[str, n
     from tqdm import tqdm
 
     from shared.specs import MAZE2D
-    from sim_client.worlds.maze2d import Maze2DEnv, cell_of, free_cells, shortest_path
+    from sim_client.worlds.maze2d import OFFSET, Maze2DEnv, cell_of, free_cells, shortest_path
 
     rng = np.random.default_rng(cfg.seed)
     env = Maze2DEnv("Source")
@@ -70,9 +70,7 @@ def collect_maze2d(cfg: MazeCollectConfig, progress: bool = True) -> Dict[str, n
 
     goal, wps = new_plan(obs["observation"][:2])
     wi, since = 0, 0
-    sim = env.sim
-    offset = env.set_state  # noqa: F841  (keeps the API visible; stepping goes straight to the sim below)
-    from sim_client.worlds.maze2d import OFFSET
+    sim = env.sim            # step the MuJoCo point directly (same dynamics as Maze2DEnv.step, no wrappers)
 
     bar = tqdm(total=n, desc="collect maze2d", unit="step", disable=not progress, mininterval=0.5)
     state = observations[0].copy()

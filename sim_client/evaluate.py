@@ -6,7 +6,6 @@ first reach the goal; the episode length if never), Goal %; FetchReach adds Cost
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Dict, List, Optional

@@ -28,7 +28,7 @@ def test_tiny_artifacts_are_fetch(fetch_tiny):
 
     p = load_planner(fetch_tiny / "art")
     assert p.spec.name == "fetch" and p.spec.horizon == 8 and p.codebook_size == 240
-    assert p.config.plan.replan_every == 8 and p.config.critic.dead_end == "min_return"
+    assert p.config.plan.replan_every == 3 and p.config.critic.dead_end == "min_return"
     plan = p.plan(np.zeros(10, np.float32) + [1.5, 0.45, 0.45, 0, 0, 0, 0, 0, 0, 0],
                   p.infer_mask(np.linspace([1.5, 0.45, 0.45], [1.1, 1.1, 0.6], 30)), seed=0)
     assert plan["observations"].shape == (8, 10) and plan["actions"].shape == (8, 4)
@@ -58,5 +58,5 @@ def test_eval_cli_in_process(fetch_tiny, tmp_path, demo):
         assert key in res, key
     assert res["episodes"] == 2 and 0 <= res["failure_rate"] <= 1 and res["cost_mean"] <= 0
     assert -50 <= res["return_mean"] <= 0
-    assert doc["meta"]["transport"] == "in-process" and doc["meta"]["replan_every"] == 8
+    assert doc["meta"]["transport"] == "in-process" and doc["meta"]["replan_every"] == 3
     assert (tmp_path / "fetch_Target.png").stat().st_size > 10_000

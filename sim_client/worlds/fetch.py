@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple
 
 import gymnasium as gym
@@ -358,6 +357,7 @@ class FetchCollectConfig:
     goal_z_min: float = 0.42
     reach_radius: float = 0.02    # a goal counts as reached within this distance
     stuck_steps: int = 100        # draw a new goal after this many steps without reaching one
+    dwell_steps: int = 0          # keep a reached goal this many more steps before the next one
     chunk: int = 5000             # steps per stored Minari episode
 
 
@@ -396,6 +396,7 @@ def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
     goal_low, goal_high = goal_box(cfg)
     new_goal = lambda: rng.uniform(goal_low, goal_high)  # noqa: E731
     goal, since, n_goals, n_reached = new_goal(), 0, 1, 0
+    dwell = -1                    # steps left at a reached goal (-1: not reached yet)
     state = observations[0]
     t0 = time.perf_counter()
     bar = tqdm(total=n, desc="collect fetch", unit="step", disable=not progress, mininterval=0.5)
@@ -408,9 +409,13 @@ def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
         goals[t] = goal
         since += 1
         reached = np.linalg.norm(state[:3] - goal) < cfg.reach_radius
-        if reached or since >= cfg.stuck_steps:
-            n_reached += int(reached)
-            goal, since, n_goals = new_goal(), 0, n_goals + 1
+        if reached and dwell < 0:
+            n_reached += 1
+            dwell = cfg.dwell_steps
+        if dwell == 0 or (dwell < 0 and since >= cfg.stuck_steps):
+            goal, since, n_goals, dwell = new_goal(), 0, n_goals + 1, -1
+        elif dwell > 0:
+            dwell -= 1
         if t % 2000 == 1999:
             bar.update(2000)
     bar.update(n - bar.n)
@@ -601,7 +606,7 @@ def dataset_counts(observations) -> dict:
 def show_fetch_data(observations, out_png, title: str = "") -> dict:
     """Three views (x-y, x-z, y-z) of the dataset's gripper positions as 2-D histograms with
     the box and the workspace drawn; writes ``out_png`` and returns :func:`dataset_counts`."""
-    plt = _plt()
+    _plt()
     from matplotlib.colors import LogNorm
 
     p = np.asarray(observations, dtype=np.float64)[:, :3]

@@ -16,7 +16,7 @@ Maze frame: the centre of the cell in column ``c`` and row-from-the-bottom ``r``
 from __future__ import annotations
 
 from collections import deque
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
