@@ -67,14 +67,12 @@ class OverZenoh:
 
         self.remote = RemotePlanner(env=env, connect=[connect], prefix=prefix, run_id=run, wait_s=timeout)
         self.n_candidates = n_candidates
-        self._demo = None
 
     def info(self) -> dict:
         return self.remote.info()
 
     def mask(self, demo: np.ndarray):
-        self._demo = demo
-        self.remote.publish_demo(demo)
+        self.remote.publish_demo(demo)      # RemotePlanner keeps the demo to re-send after a restart
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
