@@ -102,6 +102,9 @@ class PlanConfig:
     # Demos are resampled by arc length at these multiples of the dataset's median speed and the
     # tokens of all resamplings are united: a demo says where one can go, not how fast ([] = as given).
     demo_speeds: List[float] = field(default_factory=lambda: [0.6, 0.8, 1.0, 1.2])
+    # > 0: a candidate is feasible only if it also lies within this quantile of the dataset windows'
+    # distances to their own code's decoded trajectory (a token names it well); 0 = the token alone
+    code_error_quantile: float = 0.0
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -110,6 +113,8 @@ class PlanConfig:
         _check(self.replan_every >= 1, "plan.replan_every must be >= 1")
         _check(self.execution in ("track", "open_loop"), "plan.execution must be 'track' or 'open_loop'")
         _check(all(0.05 <= float(v) <= 20 for v in self.demo_speeds), "plan.demo_speeds must lie in [0.05, 20]")
+        _check(self.code_error_quantile == 0 or 0.5 <= self.code_error_quantile <= 0.999,
+               "plan.code_error_quantile must be 0 (off) or in [0.5, 0.999]")
 
 
 @dataclass
@@ -165,7 +170,11 @@ def preset(env: str, size: str = "full") -> MSTTConfig:
         # 79 % / 15 % deciding every 8 (docs/fetch.md).
         cfg.tokenizer = replace(cfg.tokenizer, quantizer="fsq")
         cfg.diffuser = replace(cfg.diffuser, hidden=384)
-        cfg.plan = replace(cfg.plan, replan_every=3, n_candidates=256, max_rounds=4, execution="track")
+        # A candidate must also lie near its code's trajectory (within the 0.9 quantile of the dataset's
+        # windows): 8-step tokens are coarse here, and a token alone admitted options leaving the data
+        # (85 % -> 92 % goal over seeds 0-99, docs/fetch.md).
+        cfg.plan = replace(cfg.plan, replan_every=3, n_candidates=256, max_rounds=4, execution="track",
+                           code_error_quantile=0.9)
     if size == "tiny":
         cfg.tokenizer = replace(cfg.tokenizer, hidden=64, steps=150, batch=128)
         cfg.diffuser = replace(cfg.diffuser, hidden=64, n_layers=3, steps=150, batch=64)

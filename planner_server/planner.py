@@ -48,7 +48,8 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
 class Planner:
     def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
                  obs_norm: Normalizer, codec: TrajCodec, critic, data_speed: float,
-                 manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None):
+                 manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None,
+                 code_error: Optional[dict] = None):
         self.spec, self.config = spec, config
         self.tokenizer, self.tok_norm = tokenizer.eval(), tok_norm
         self.diffuser, self.obs_norm, self.codec = diffuser.eval(), obs_norm, codec
@@ -59,6 +60,17 @@ class Planner:
         self._rng = torch.Generator().manual_seed(config.seed)
         with torch.no_grad():
             self._code_traj = tokenizer.code_trajectories()          # (L, H, skill_dim) normalized
+        self.code_error = code_error
+        self.max_code_error = self._code_error_threshold(config.plan.code_error_quantile)
+
+    def _code_error_threshold(self, q: float) -> float:
+        """The distance (normalized MSE) a candidate may lie from its code's trajectory; 0 = unchecked."""
+        if q <= 0:
+            return 0.0
+        if not self.code_error:
+            raise art.ArtifactError("plan.code_error_quantile needs the dataset's code-error table, which this "
+                                    "artifact folder lacks: rebuild it with 'mstt-train --assemble'")
+        return float(np.interp(q, self.code_error["quantiles"], self.code_error["values"]))
 
     # ------------------------------------------------------------------ metadata
     def info(self) -> dict:
@@ -67,7 +79,7 @@ class Planner:
                 "codebook_size": self.codebook_size, "manifest_hash": self.manifest_hash,
                 "n_candidates": self.config.plan.n_candidates, "max_rounds": self.config.plan.max_rounds,
                 "execution": self.config.plan.execution, "replan_every": self.config.plan.replan_every,
-                "data_speed": self.data_speed,
+                "data_speed": self.data_speed, "code_error_quantile": self.config.plan.code_error_quantile,
                 "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version")}
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
@@ -115,8 +127,10 @@ class Planner:
         x = self.diffuser.sample(self.obs_norm(states), noise=noise)
         obs, act = self.codec.decode(x, states)
         a, b = self.spec.skill_slice
-        tokens = self.tokenizer.tokens(self.tok_norm(obs[..., a:b]))
-        return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens
+        skill = self.tok_norm(obs[..., a:b])
+        tokens = self.tokenizer.tokens(skill)
+        code_err = ((skill - self._code_traj[tokens]) ** 2).mean((-1, -2))
+        return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens, code_err
 
     @torch.no_grad()
     def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
@@ -142,8 +156,10 @@ class Planner:
             rseeds = [None if seeds[i] is None else int(seeds[i]) * 1000 + rnd for i in pending]
             noise = self._noise(rseeds, n)
             cond = s_n[rows].repeat_interleave(n, 0)
-            obs_n, obs, act, tok = self._candidates(states[rows].repeat_interleave(n, 0), noise)
+            obs_n, obs, act, tok, code_err = self._candidates(states[rows].repeat_interleave(n, 0), noise)
             feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
+            if self.max_code_error > 0:       # the token must also describe the candidate well
+                feas &= code_err <= self.max_code_error
             feat = option_features(obs_n, self.spec.skill_slice)
             e = (emb[0][rows].repeat_interleave(n, 0), emb[1][rows].repeat_interleave(n, 0))
             q = self.critic.q_min(cond, feat, emb=e).view(len(pending), n)
@@ -228,4 +244,5 @@ def load_planner(path, plan_overrides: Optional[dict] = None) -> Planner:
         raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
     return Planner(spec, cfg, tok, Normalizer.from_state(tt, "norm.skill"), dif, Normalizer.from_state(dt, "norm.obs"),
                    TrajCodec.from_state(dt, "norm.traj", cfg.horizon, spec.state_dim, spec.action_dim), cri, data_speed=float(cfg_all["data_speed"]),
-                   manifest_hash=art.manifest_hash(path), path=path, manifest=manifest)
+                   manifest_hash=art.manifest_hash(path), path=path, manifest=manifest,
+                   code_error=cfg_all.get("code_error"))

@@ -144,3 +144,37 @@ def test_assemble_rebuilds_without_training(maze_data_dir, tiny_artifacts, tmp_p
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)     # same weights, no training
     with pytest.raises(SystemExit):
         train_main(["--data", str(maze_data_dir), "--out", str(out), "--assemble", "--only", "bogus"])
+
+
+def test_code_error_table_and_check(tiny_artifacts, tmp_path):
+    """Artifacts carry the dataset's code-error quantiles; with the check on, fewer candidates pass
+    and every chosen feasible option lies within the quantile's distance of its code's trajectory."""
+    cfg = json.loads((tiny_artifacts / "config.json").read_text())
+    table = cfg["code_error"]
+    assert len(table["quantiles"]) == len(table["values"]) and table["quantiles"][0] == 0.5
+    assert all(a <= b for a, b in zip(table["values"], table["values"][1:])) and table["values"][0] > 0
+    mask = np.ones(240, bool)
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    off = load_planner(tiny_artifacts)
+    on = load_planner(tiny_artifacts, plan_overrides={"code_error_quantile": 0.5})
+    assert off.max_code_error == 0 and on.max_code_error == pytest.approx(table["values"][0])
+    a = off.plan(s, mask, seed=3, n_candidates=64)
+    b = on.plan(s, mask, seed=3, n_candidates=64)
+    assert a["n_feasible"] == 64 and b["n_feasible"] < 64
+    if b["fallback"] is None:
+        skill = on.tok_norm(torch.from_numpy(b["observations"][None, :, :2]))
+        err = float(((skill - on._code_traj[b["token"]]) ** 2).mean())
+        assert err <= on.max_code_error + 1e-6
+    # an artifact folder without the table: a clear error only when the check is asked for
+    old = tmp_path / "old"
+    shutil.copytree(tiny_artifacts, old)
+    del cfg["code_error"]
+    (old / "config.json").write_text(json.dumps(cfg))
+    man = json.loads((old / "manifest.json").read_text())
+    man["files"]["config.json"] = art.sha256_file(old / "config.json")
+    (old / "manifest.json").write_text(json.dumps(man))
+    assert load_planner(old).max_code_error == 0
+    with pytest.raises(art.ArtifactError, match="code-error table"):
+        load_planner(old, plan_overrides={"code_error_quantile": 0.9})
+    with pytest.raises(ConfigError, match="code_error_quantile"):
+        load_planner(tiny_artifacts, plan_overrides={"code_error_quantile": 0.2})

@@ -68,7 +68,7 @@ def run(args) -> dict:
             raise ValueError(f"--assemble: {work} has no finished {', '.join(missing)} stage")
 
     # --- tokenizer -----------------------------------------------------------------------------
-    from planner_server.train.tokenizer import build_tokenizer, encode_all, train_tokenizer
+    from planner_server.train.tokenizer import build_tokenizer, code_error_table, encode_all, train_tokenizer
 
     if "tokenizer" in stages or not done("tokenizer"):
         t0 = time.perf_counter()
@@ -115,7 +115,8 @@ def run(args) -> dict:
     stats["critic"] = json.loads((work / "stage_critic.json").read_text())
 
     config = {"mstt": cfg.to_dict(), "spec": spec.to_dict(), "data_speed": stats["tokenizer"]["data_speed"],
-              "critic_option_dim": stats["critic"]["option_dim"]}
+              "critic_option_dim": stats["critic"]["option_dim"],
+              "code_error": code_error_table(tok, win, tok_norm)}
     art.write_artifacts(out, config, {"tokenizer": tt, "diffuser": dt, "critic": ct},
                         extra_json={"train_stats": stats},
                         manifest_extra={"seed": cfg.seed, "dataset_id": data.meta.get("dataset_id"),

@@ -89,3 +89,20 @@ def encode_all(model: SkillTokenizer, win: Windows, norm: Normalizer, chunk: int
     for i in range(0, len(win.starts), chunk):
         out.append(model.tokens(norm(win.skill_windows(win.starts[i:i + chunk]))))
     return torch.cat(out)
+
+
+CODE_ERROR_QUANTILES = [round(0.5 + 0.01 * i, 2) for i in range(50)] + [0.995, 0.999]
+
+
+@torch.no_grad()
+def code_error_table(model: SkillTokenizer, win: Windows, norm: Normalizer, chunk: int = 8192) -> dict:
+    """Quantiles over the dataset's windows of their distance to their own code's decoded trajectory
+    (mean squared, normalized units): how far a window may lie from the code that names it."""
+    codes = model.code_trajectories()
+    errs = []
+    for i in range(0, len(win.starts), chunk):
+        w = norm(win.skill_windows(win.starts[i:i + chunk]))
+        errs.append(((w - codes[model.tokens(w)]) ** 2).mean((-1, -2)))
+    e = torch.cat(errs).double()
+    q = torch.tensor(CODE_ERROR_QUANTILES, dtype=torch.float64)
+    return {"quantiles": CODE_ERROR_QUANTILES, "values": [float(v) for v in torch.quantile(e, q)]}
