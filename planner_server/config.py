@@ -81,6 +81,9 @@ class CriticConfig:
     # the agent stayed there (a goal one can hold; the source data passes through goals and leaves,
     # so without this a goal visit is worth only the few steps spent inside it). Off by default.
     absorb_best_reward: bool = False
+    # Q = (rewards of the option's own states, computed from them with the task's reward function)
+    # + what the heads learn (the end state's reward and the masked value beyond). Off by default.
+    known_reward: bool = False
 
     def validate(self):
         _check(self.mask_kind in ("stretch", "bernoulli", "mixed"),
@@ -163,8 +166,11 @@ def preset(env: str, size: str = "full") -> MSTTConfig:
         # -1 per step: a dead end is the worst return, and the goal (which the source data passes
         # through and leaves) is absorbing, else the critic converges to -1 everywhere (docs/fetch.md).
         # Half the masks Bernoulli: a distance-to-goal signal wherever the data reaches the goal.
+        # known_reward: Q = the option's own rewards (from its states) + the learned rest, and an option
+        # whose last state is in the goal may stay there: the agent holds the goal (docs/fetch.md).
         cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=200, dead_end="min_return",
-                             absorb_best_reward=True, mask_kind="mixed", tau=0.01, steps=6000)
+                             absorb_best_reward=True, mask_kind="mixed", tau=0.01, steps=12000,
+                             known_reward=True)
         # The shipped Fetch artifacts were trained with FSQ and a 384-wide diffuser (kept: VQ measured
         # no better here). A decision every 3 steps: 85 % goal / 0 % failure over 100 episodes against
         # 79 % / 15 % deciding every 8 (docs/fetch.md).

@@ -18,7 +18,7 @@ import torch
 
 from planner_server import artifacts as art
 from planner_server.config import MSTTConfig
-from planner_server.models.critic import option_features
+from planner_server.models.critic import compose_q, in_option_return, option_features
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -49,7 +49,7 @@ class Planner:
     def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
                  obs_norm: Normalizer, codec: TrajCodec, critic, data_speed: float,
                  manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None,
-                 code_error: Optional[dict] = None):
+                 code_error: Optional[dict] = None, reward_max: Optional[float] = None):
         self.spec, self.config = spec, config
         self.tokenizer, self.tok_norm = tokenizer.eval(), tok_norm
         self.diffuser, self.obs_norm, self.codec = diffuser.eval(), obs_norm, codec
@@ -61,6 +61,7 @@ class Planner:
         with torch.no_grad():
             self._code_traj = tokenizer.code_trajectories()          # (L, H, skill_dim) normalized
         self.code_error = code_error
+        self.reward_max = reward_max          # the best reward in the training data (absorbing, with known_reward)
         self.max_code_error = self._code_error_threshold(config.plan.code_error_quantile)
 
     def _code_error_threshold(self, q: float) -> float:
@@ -132,6 +133,25 @@ class Planner:
         code_err = ((skill - self._code_traj[tokens]) ** 2).mean((-1, -2))
         return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens, code_err
 
+    def known_return(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, H, state_dim) raw option states -> (B,) scaled return of the states after the first."""
+        a, b = self.spec.skill_slice
+        rew = torch.from_numpy(np.asarray(self.spec.reward(obs[:, 1:, a:b].numpy()), dtype=np.float32))
+        return in_option_return(rew, self.spec.gamma)
+
+    def compose_q(self, heads: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """``critic.known_reward``: Q from the heads' output and the candidates' own states, by the
+        same rule as in training (the best reward, earned at the option's last state, is absorbing)."""
+        a, b = self.spec.skill_slice
+        h, g = self.spec.horizon, self.spec.gamma
+        absorbed = torch.zeros(len(obs), dtype=torch.bool)
+        tail = 0.0
+        if self.config.critic.absorb_best_reward and self.reward_max is not None:
+            last = np.asarray(self.spec.reward(obs[:, -1, a:b].numpy()))
+            absorbed = torch.from_numpy(last >= self.reward_max)
+            tail = float(g ** (h - 1) * self.reward_max)
+        return compose_q(heads, self.known_return(obs), absorbed, tail)
+
     @torch.no_grad()
     def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
         t0 = time.perf_counter()
@@ -162,7 +182,10 @@ class Planner:
                 feas &= code_err <= self.max_code_error
             feat = option_features(obs_n, self.spec.skill_slice)
             e = (emb[0][rows].repeat_interleave(n, 0), emb[1][rows].repeat_interleave(n, 0))
-            q = self.critic.q_min(cond, feat, emb=e).view(len(pending), n)
+            q = self.critic.q_min(cond, feat, emb=e)
+            if self.config.critic.known_reward:     # the option's own rewards, from its states
+                q = self.compose_q(q, obs)
+            q = q.view(len(pending), n)
             feas = feas.view(len(pending), n)
             still = []
             for j, i in enumerate(pending):
@@ -245,4 +268,4 @@ def load_planner(path, plan_overrides: Optional[dict] = None) -> Planner:
     return Planner(spec, cfg, tok, Normalizer.from_state(tt, "norm.skill"), dif, Normalizer.from_state(dt, "norm.obs"),
                    TrajCodec.from_state(dt, "norm.traj", cfg.horizon, spec.state_dim, spec.action_dim), cri, data_speed=float(cfg_all["data_speed"]),
                    manifest_hash=art.manifest_hash(path), path=path, manifest=manifest,
-                   code_error=cfg_all.get("code_error"))
+                   code_error=cfg_all.get("code_error"), reward_max=cfg_all.get("reward_max"))

@@ -114,8 +114,12 @@ def summarize(env: str, episodes: List[dict]) -> dict:
            "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))}
     if env == "fetch":
         cost = np.array([e["cost"] for e in episodes])
+        from sim_client.worlds.fetch import box_distance
+
+        clear = np.array([box_distance(e["states"][:, :3]).min() for e in episodes])   # 0 = touched or inside
         out.update({"cost_mean": float(cost.mean()), "cost_std": float(cost.std()),
-                    "failure_rate": float(np.mean([e["failed"] for e in episodes]))})
+                    "failure_rate": float(np.mean([e["failed"] for e in episodes])),
+                    "box_clearance_min": float(clear.min()), "box_clearance_mean": float(clear.mean())})
     return out
 
 

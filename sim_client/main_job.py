@@ -1,9 +1,11 @@
 """The README's main job: a planner server (acting as the Zenoh router) on the embedded default
-artifacts, ``sim-client eval`` on every Maze2D target through Zenoh, and the table.
+artifacts, ``sim-client eval`` through Zenoh on every Maze2D target and on FetchReach's Target,
+and the tables.
 
 Plain processes, the same topology as ``compose/``: ``planner-server --router`` listens on a
-loopback endpoint; the evaluation client connects to it. Environment knobs: ``MSTT_EPISODES``
-(default 100), ``MSTT_PORT`` (default 7447), ``MSTT_OUT`` (default ``out/``).
+loopback endpoint (serving every embedded env); the evaluation client connects to it.
+Environment knobs: ``MSTT_EPISODES`` (default 100), ``MSTT_PORT`` (default 7447), ``MSTT_OUT``
+(default ``out/``), ``MSTT_ENVS`` (default ``maze2d,fetch``).
 """
 from __future__ import annotations
 
@@ -30,14 +32,22 @@ def main() -> int:
     server = subprocess.Popen([_bin("planner-server"), "--router", "--listen", endpoint], stdout=log,
                               stderr=subprocess.STDOUT)
     print(f"planner-server (router) starting on {endpoint}; log: {out / 'planner-server.log'}", flush=True)
+    targets = {"maze2d": "T1,T2,T3", "fetch": "Target"}
+    envs = [e.strip() for e in os.environ.get("MSTT_ENVS", "maze2d,fetch").split(",") if e.strip()]
+    unknown = [e for e in envs if e not in targets]
+    if unknown:
+        print(f"MSTT_ENVS: unknown env(s) {', '.join(unknown)} (choose from {', '.join(targets)})")
+        return 2
     try:
-        rc = subprocess.call([_bin("sim-client"), "eval", "--env", "maze2d", "--targets", "T1,T2,T3",
-                              "--episodes", episodes, "--connect", endpoint, "--wait", "120",
-                              "--json", str(out / "eval_maze2d.json"), "--png-dir", str(out)])
-        if server.poll() is not None:
-            print(f"planner-server exited early with code {server.returncode}; see {out / 'planner-server.log'}")
-            return 1
-        print(f"results: {out / 'eval_maze2d.json'}; pictures: {out}/maze2d_T*.png")
+        rc = 0
+        for env in envs:
+            rc = rc or subprocess.call([_bin("sim-client"), "eval", "--env", env, "--targets", targets[env],
+                                        "--episodes", episodes, "--connect", endpoint, "--wait", "120",
+                                        "--json", str(out / f"eval_{env}.json"), "--png-dir", str(out)])
+            if server.poll() is not None:
+                print(f"planner-server exited early with code {server.returncode}; see {out / 'planner-server.log'}")
+                return 1
+            print(f"results: {out / f'eval_{env}.json'}; pictures: {out}/{env}_*.png", flush=True)
         return rc
     finally:
         server.send_signal(signal.SIGINT)

@@ -29,6 +29,7 @@ def test_tiny_artifacts_are_fetch(fetch_tiny):
     p = load_planner(fetch_tiny / "art")
     assert p.spec.name == "fetch" and p.spec.horizon == 8 and p.codebook_size == 240
     assert p.config.plan.replan_every == 3 and p.config.critic.dead_end == "min_return"
+    assert p.config.critic.known_reward and p.config.plan.code_error_quantile == 0.9 and p.reward_max == 0.0
     plan = p.plan(np.zeros(10, np.float32) + [1.5, 0.45, 0.45, 0, 0, 0, 0, 0, 0, 0],
                   p.infer_mask(np.linspace([1.5, 0.45, 0.45], [1.1, 1.1, 0.6], 30)), seed=0)
     assert plan["observations"].shape == (8, 10) and plan["actions"].shape == (8, 4)
@@ -54,9 +55,12 @@ def test_eval_cli_in_process(fetch_tiny, tmp_path, demo):
     res = doc["fetch"]["Target"]
     for key in ("episodes", "goal_rate", "return_mean", "return_std", "steps_mean", "steps_std",
                 "cost_mean", "cost_std", "failure_rate", "fallback_rate", "rejection_rate", "feasible_tokens",
-                "demo_points", "plan_ms_p50"):
+                "demo_points", "plan_ms_p50", "box_clearance_min", "box_clearance_mean"):
         assert key in res, key
     assert res["episodes"] == 2 and 0 <= res["failure_rate"] <= 1 and res["cost_mean"] <= 0
     assert -50 <= res["return_mean"] <= 0
+    assert 0 <= res["box_clearance_min"] <= res["box_clearance_mean"]
+    if res["failure_rate"] > 0:                 # an entry means a path reached the box
+        assert res["box_clearance_min"] == 0
     assert doc["meta"]["transport"] == "in-process" and doc["meta"]["replan_every"] == 3
     assert (tmp_path / "fetch_Target.png").stat().st_size > 10_000

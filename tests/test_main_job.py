@@ -36,3 +36,12 @@ def test_main_job_through_zenoh_matches_in_process(tmp_path):
     for t in ("T1", "T2", "T3"):
         for k in ("goal_rate", "return_mean", "steps_mean"):
             assert inp[t][k] == zen[t][k], (t, k)
+    # FetchReach, served by the same server
+    zf = json.loads((tmp_path / "zenoh" / "eval_fetch.json").read_text())["fetch"]["Target"]
+    assert (tmp_path / "zenoh" / "fetch_Target.png").is_file()
+    out = tmp_path / "inproc_fetch.json"
+    assert sim_main(["eval", "--env", "fetch", "--episodes", "1", "--in-process", "--json", str(out),
+                     "--png-dir", "", "--quiet"]) == 0
+    fi = json.loads(out.read_text())["fetch"]["Target"]
+    for k in ("goal_rate", "return_mean", "steps_mean", "cost_mean", "failure_rate"):
+        assert fi[k] == zf[k], k

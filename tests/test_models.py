@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from planner_server.models.critic import MaskedCritic, option_features
+from planner_server.models.critic import MaskedCritic, in_option_return, option_features
 from planner_server.models.diffuser import OptionDiffuser
 from planner_server.models.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
 from planner_server.normalize import TrajCodec
@@ -80,3 +80,10 @@ def test_critic_heads_and_shared_mask_embedding():
     assert torch.allclose(c.q_min(s, o, emb=e), torch.minimum(q1, q2))
     feats = option_features(torch.randn(5, 32, 4), (0, 2))
     assert feats.shape == (5, 20)
+
+
+def test_in_option_return_discounts_and_scales():
+    r = torch.tensor([[-1.0, -1.0, 0.0], [1.0, 0.0, 1.0]])
+    g = 0.9
+    out = in_option_return(r, g)
+    assert torch.allclose(out, torch.tensor([(-1 - 0.9) * 0.1, (1 + 0.81) * 0.1]))

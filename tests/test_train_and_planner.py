@@ -178,3 +178,35 @@ def test_code_error_table_and_check(tiny_artifacts, tmp_path):
         load_planner(old, plan_overrides={"code_error_quantile": 0.9})
     with pytest.raises(ConfigError, match="code_error_quantile"):
         load_planner(tiny_artifacts, plan_overrides={"code_error_quantile": 0.2})
+
+
+def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_path):
+    """With critic.known_reward the tables' in-option part plus the end state's reward is exactly the
+    option's return, training runs through the CLI, and the planner adds the candidates' own rewards."""
+    from planner_server.normalize import Normalizer
+    from planner_server.train.common import Windows
+    from planner_server.train.critic import build_tables
+    from shared.dataset import load_offline
+    from shared.specs import get_spec
+
+    spec = get_spec("maze2d")
+    win = Windows.from_data(load_offline(maze_data_dir), spec, spec.horizon)
+    norm = Normalizer.fit(win.obs)
+    tokens = torch.zeros(len(win.starts), dtype=torch.long)
+    tab = build_tables(win, tokens, norm, 2, spec.gamma, show_progress=False, known_reward=True)
+    rew = torch.from_numpy(spec.reward(win.obs[:, :2].numpy())).float()
+    end_r = rew[win.starts + spec.horizon] * (1 - spec.gamma) * spec.gamma ** (spec.horizon - 1)
+    assert torch.allclose(tab.known + end_r, tab.ret, atol=1e-5)
+    assert (tab.ret != 0).any()
+    work = tiny_artifacts.with_name(tiny_artifacts.name + ".work")
+    out = tmp_path / "kr"
+    assert train_main(["--data", str(maze_data_dir), "--out", str(out), "--work", str(tmp_path / "kr.work"), "--tiny",
+                       "--quiet", "--set", "critic.known_reward=true"]) == 0
+    p = load_planner(out)
+    assert p.config.critic.known_reward
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    obs = torch.from_numpy(np.stack([np.tile(s, (32, 1)), np.tile([4.0, 4.0, 0, 0], (32, 1))]).astype(np.float32))
+    kr = p.known_return(obs)
+    assert kr[0] == 0 and kr[1] == pytest.approx((1 - spec.gamma ** 31))   # 31 steps inside the goal
+    r = p.plan(s, np.ones(240, bool), seed=2)
+    assert np.isfinite(r["q"])

@@ -20,6 +20,22 @@ def option_features(obs: torch.Tensor, skill_slice, n_points: int = 8) -> torch.
     return torch.cat([pos, obs[:, -1]], -1)
 
 
+def in_option_return(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
+    """(B, H-1) rewards of an option's own states after the first -> (B,) their discounted sum,
+    scaled by (1 - gamma) like the critic's values. With ``CriticConfig.known_reward`` this part of
+    Q is computed from the option's states, and the heads learn only the rest (the reward at the
+    end state and the masked value beyond it)."""
+    disc = gamma ** torch.arange(rewards.shape[1], dtype=rewards.dtype)
+    return (rewards * disc).sum(-1) * (1 - gamma)
+
+
+def compose_q(heads: torch.Tensor, known: torch.Tensor, absorbed: torch.Tensor, tail: float) -> torch.Tensor:
+    """Q with ``known_reward``: the in-option return plus, after the option's last own state, either
+    the heads' value or, where that state earns the best reward and is absorbing, ``tail`` (the
+    value of staying there: gamma^(H-1) * r_max, scaled)."""
+    return known + torch.where(absorbed, torch.full_like(heads, tail), heads)
+
+
 class QHead(nn.Module):
     def __init__(self, state_dim: int, option_dim: int, codebook_size: int, hidden: int, n_layers: int,
                  mask_emb: int):

@@ -116,7 +116,7 @@ def run(args) -> dict:
 
     config = {"mstt": cfg.to_dict(), "spec": spec.to_dict(), "data_speed": stats["tokenizer"]["data_speed"],
               "critic_option_dim": stats["critic"]["option_dim"],
-              "code_error": code_error_table(tok, win, tok_norm)}
+              "code_error": code_error_table(tok, win, tok_norm), "reward_max": stats["critic"].get("reward_max")}
     art.write_artifacts(out, config, {"tokenizer": tt, "diffuser": dt, "critic": ct},
                         extra_json={"train_stats": stats},
                         manifest_extra={"seed": cfg.seed, "dataset_id": data.meta.get("dataset_id"),

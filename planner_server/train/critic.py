@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from planner_server.config import CriticConfig
-from planner_server.models.critic import MaskedCritic, option_features
+from planner_server.models.critic import MaskedCritic, compose_q, in_option_return, option_features
 from planner_server.normalize import Normalizer
 from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
 
@@ -42,11 +42,22 @@ class CriticTables:
     bank: torch.Tensor       # (M, K) positions of the target candidates at the end state
     absorb: Optional[torch.Tensor] = None   # (M,) bool: the end state is absorbing (value ``v_absorb``)
     v_absorb: float = 0.0
+    known: Optional[torch.Tensor] = None    # (M,) the option's in-option return (``known_reward``)
+    own_absorb: Optional[torch.Tensor] = None   # (M,) bool: the option's last own state is absorbing
+    tail: float = 0.0                       # the value of staying there from then on (scaled)
+    reward_max: Optional[float] = None      # the best reward of the data, where it is absorbing
+
+    def q(self, heads: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """The heads' output for the options at ``pos`` -> Q (identity unless ``known_reward``)."""
+        if self.known is None:
+            return heads
+        return compose_q(heads, self.known[pos], self.own_absorb[pos], self.tail)
 
 
 def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_size: int,
                  gamma: float, vel_weight: float = 0.3, key_cap: int = 40_000, show_progress: bool = True,
-                 dead_end: str = "terminal_reward", absorb_best_reward: bool = False) -> CriticTables:
+                 dead_end: str = "terminal_reward", absorb_best_reward: bool = False,
+                 known_reward: bool = False) -> CriticTables:
     h, spec = win.horizon, win.spec
     starts = win.starts
     # windows whose end state is itself a window start keep a bank entry for their own continuation
@@ -58,6 +69,14 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         rew = torch.from_numpy(spec.reward(win.obs[:, spec.skill_slice[0]:spec.skill_slice[1]].numpy())).float()
         disc = gamma ** torch.arange(h).float()
         ret = (rew[starts[:, None] + 1 + torch.arange(h)] * disc).sum(1) * (1 - gamma)
+        known = own_absorb = None
+        tail = 0.0
+        if known_reward:
+            known = in_option_return(rew[starts[:, None] + 1 + torch.arange(h - 1)], gamma)
+            own_absorb = torch.zeros(len(starts), dtype=torch.bool)
+            if absorb_best_reward and float(rew.max()) > float(rew.min()):
+                own_absorb = rew[starts + h - 1] >= rew.max()
+                tail = float(gamma ** (h - 1) * rew.max())
         end = starts + h
         s_end = obs_norm(win.obs[end])
         if dead_end == "min_return":            # r_min / (1 - gamma), scaled by (1 - gamma)
@@ -90,7 +109,8 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         if absorb_best_reward and float(rew.max()) > float(rew.min()):
             # r_max / (1 - gamma), scaled by (1 - gamma)
             absorb, v_absorb = rew[end] >= rew.max(), float(rew.max())
-    return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank, absorb, v_absorb)
+    return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank, absorb, v_absorb,
+                        known, own_absorb, tail, v_absorb if absorb is not None else None)
 
 
 class MaskSampler:
@@ -147,12 +167,12 @@ def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask:
     s2k = s2[:, None].expand(b, k, -1).reshape(b * k, -1)
     o2k = tab.feat[bk].reshape(b * k, -1)
     q1 = target.q1(s2k, o2k, emb=e1[:, None].expand(b, k, -1).reshape(b * k, -1)).view(b, k)
-    q1 = q1.masked_fill(~feas, float("-inf"))
-    best = q1.argmax(1)
-    o_best = tab.feat[bk[torch.arange(b), best]]
+    q1 = tab.q(q1, bk).masked_fill(~feas, float("-inf"))
+    best = bk[torch.arange(b), q1.argmax(1)]
+    o_best = tab.feat[best]
     if noise > 0:
         o_best = o_best + (torch.randn_like(o_best) * noise).clamp(-noise_clip, noise_clip)
-    v = torch.minimum(target.q1(s2, o_best, emb=e1), target.q2(s2, o_best, emb=e2))
+    v = tab.q(torch.minimum(target.q1(s2, o_best, emb=e1), target.q2(s2, o_best, emb=e2)), best)
     any_feas = feas.any(1)
     v = torch.where(any_feas, v, tab.r_end[pos])
     if tab.absorb is not None:
@@ -165,7 +185,8 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
                  show_progress: bool = True):
     torch.manual_seed(seed)
     tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress,
-                       dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward)
+                       dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward,
+                       known_reward=cfg.known_reward)
     m_total = len(win.starts)
     n_hold = int(m_total * cfg.holdout)
     train_pos = torch.arange(0, m_total - n_hold)
@@ -187,6 +208,7 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
         with torch.no_grad():
             y, any_feas = td_targets(target, tab, pos, mask, gamma_h, cfg.target_noise, cfg.target_noise_clip)
         q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
+        q1, q2 = tab.q(q1, pos), tab.q(q2, pos)
         loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -207,7 +229,8 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
     bar.close()
     log.close()
     stats = {"holdout_masked_bellman_loss": holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h),
-             "final_train_loss": None if loss is None else float(loss.item()), "n_windows": m_total, "n_holdout": n_hold}
+             "final_train_loss": None if loss is None else float(loss.item()), "n_windows": m_total, "n_holdout": n_hold,
+             "reward_max": tab.reward_max}
     return critic.eval(), stats
 
 
@@ -223,4 +246,5 @@ def holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h, n: int = 2048)
     y, _ = td_targets(target, tab, pos, mask, gamma_h, 0.0, 0.0)
     torch.set_rng_state(state)
     q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
+    q1, q2 = tab.q(q1, pos), tab.q(q2, pos)
     return float(0.5 * (F.mse_loss(q1, y) + F.mse_loss(q2, y)))
