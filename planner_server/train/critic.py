@@ -69,12 +69,13 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         rew = torch.from_numpy(spec.reward(win.obs[:, spec.skill_slice[0]:spec.skill_slice[1]].numpy())).float()
         disc = gamma ** torch.arange(h).float()
         ret = (rew[starts[:, None] + 1 + torch.arange(h)] * disc).sum(1) * (1 - gamma)
+        absorbing = absorb_best_reward and float(rew.max()) > float(rew.min())
         known = own_absorb = None
         tail = 0.0
         if known_reward:
             known = in_option_return(rew[starts[:, None] + 1 + torch.arange(h - 1)], gamma)
             own_absorb = torch.zeros(len(starts), dtype=torch.bool)
-            if absorb_best_reward and float(rew.max()) > float(rew.min()):
+            if absorbing:       # the option's last own state earns the best reward: stay there
                 own_absorb = rew[starts + h - 1] >= rew.max()
                 tail = float(gamma ** (h - 1) * rew.max())
         end = starts + h
@@ -106,8 +107,7 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         has = cont >= 0
         bank[has, 0] = cont[has]
         absorb, v_absorb = None, 0.0
-        if absorb_best_reward and float(rew.max()) > float(rew.min()):
-            # r_max / (1 - gamma), scaled by (1 - gamma)
+        if absorbing:           # r_max / (1 - gamma), scaled by (1 - gamma)
             absorb, v_absorb = rew[end] >= rew.max(), float(rew.max())
     return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank, absorb, v_absorb,
                         known, own_absorb, tail, v_absorb if absorb is not None else None)
