@@ -19,6 +19,7 @@ import torch
 from planner_server import artifacts as art
 from planner_server.config import MSTTConfig
 from planner_server.models.critic import compose_q, in_option_return, option_features
+from planner_server.models.tokenizer import code_distance
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -130,7 +131,7 @@ class Planner:
         a, b = self.spec.skill_slice
         skill = self.tok_norm(obs[..., a:b])
         tokens = self.tokenizer.tokens(skill)
-        code_err = ((skill - self._code_traj[tokens]) ** 2).mean((-1, -2))
+        code_err = code_distance(skill, tokens, self._code_traj) if self.max_code_error > 0 else None
         return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens, code_err
 
     def known_return(self, obs: torch.Tensor) -> torch.Tensor:
@@ -178,7 +179,7 @@ class Planner:
             cond = s_n[rows].repeat_interleave(n, 0)
             obs_n, obs, act, tok, code_err = self._candidates(states[rows].repeat_interleave(n, 0), noise)
             feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
-            if self.max_code_error > 0:       # the token must also describe the candidate well
+            if code_err is not None:          # the token must also describe the candidate well
                 feas &= code_err <= self.max_code_error
             feat = option_features(obs_n, self.spec.skill_slice)
             e = (emb[0][rows].repeat_interleave(n, 0), emb[1][rows].repeat_interleave(n, 0))

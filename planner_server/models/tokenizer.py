@@ -105,6 +105,12 @@ class EMAVectorQuantizer(nn.Module):
         return self.codebook.clone()
 
 
+def code_distance(windows: torch.Tensor, tokens: torch.Tensor, code_traj: torch.Tensor) -> torch.Tensor:
+    """(B, H, d) normalized windows, their (B,) tokens and the (L, H, d) decoded code trajectories
+    -> (B,) mean squared distance of each window to the trajectory of the code that names it."""
+    return ((windows - code_traj[tokens]) ** 2).mean((-1, -2))
+
+
 class SkillTokenizer(nn.Module):
     """VQ-VAE over (B, H, d) normalized observation windows."""
 

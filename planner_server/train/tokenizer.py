@@ -7,7 +7,7 @@ from typing import Optional
 import torch
 
 from planner_server.config import TokenizerConfig
-from planner_server.models.tokenizer import SkillTokenizer
+from planner_server.models.tokenizer import SkillTokenizer, code_distance
 from planner_server.normalize import Normalizer
 from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
 
@@ -102,7 +102,7 @@ def code_error_table(model: SkillTokenizer, win: Windows, norm: Normalizer, chun
     errs = []
     for i in range(0, len(win.starts), chunk):
         w = norm(win.skill_windows(win.starts[i:i + chunk]))
-        errs.append(((w - codes[model.tokens(w)]) ** 2).mean((-1, -2)))
+        errs.append(code_distance(w, model.tokens(w), codes))
     e = torch.cat(errs).double()
     q = torch.tensor(CODE_ERROR_QUANTILES, dtype=torch.float64)
     return {"quantiles": CODE_ERROR_QUANTILES, "values": [float(v) for v in torch.quantile(e, q)]}
