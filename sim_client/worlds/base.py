@@ -1,0 +1,70 @@
+"""What a world is: one ``World`` entry, defined in ``sim_client/worlds/<name>/`` and named in the
+registry (``sim_client/worlds/__init__.py``). Generic code (runner, data, demos, evaluate, cli,
+main_job) asks the registry for the entry and never names a world.
+
+The data interface between a world and every method (shapes):
+
+- a collected stream: ``observations`` (N+1, state_dim), ``actions`` (N, action_dim) in [-1, 1],
+  ``rewards`` (N,), contiguous (row k+1 follows row k), plus any extra arrays the world keeps;
+- a demo: (T, skill_dim) positions (observation-only), T >= 2;
+- a plan (from any planner): ``observations`` (H, state_dim), ``actions`` (H, action_dim), ``token``,
+  ``q``, ``n_feasible``, ``fallback``, ``diagnostics``;
+- an episode record (``sim_client.runner.run_episode``): states, actions, rewards, options, tokens, ...
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
+
+from shared.specs import WorldSpec
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column of a world's results table: ``key`` of the summary (``<key>_mean``/``_std`` or a rate)."""
+    title: str
+    key: str
+    kind: str = "mean_std"          # "mean_std" (key_mean ± key_std) or "percent" (key as a share)
+
+
+@dataclass(frozen=True)
+class World:
+    spec: WorldSpec
+    env_ids: Mapping[str, str]                     # "Source" and every target -> registered Gymnasium id
+    register: Callable[[], None]                   # registers env_ids with Gymnasium (idempotent)
+    collect: Callable[..., Tuple[dict, dict]]      # collect(steps, seed, progress) -> (stream, meta)
+    obs_builder: Callable[[dict, slice], dict]     # Minari dict observation for rows ``sl`` of a stream
+    demo: Callable[..., Any]                       # demo(target, seed=0) -> (T, skill_dim) built-in demo
+    dataset_id: str                                # Minari dataset id written by ``sim-client collect``
+    description: str = ""
+    tracker: Optional[Callable] = None             # f(state, plan, h) -> action, for execution "track"
+    metrics: Optional[Callable[[Sequence[dict]], dict]] = None   # extra summary entries from episodes
+    columns: Tuple[Column, ...] = (Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent"))
+    paper: Mapping[str, Mapping[str, Mapping[str, str]]] = field(default_factory=dict)  # method -> target -> column title -> figure
+    floors: Mapping[str, int] = field(default_factory=dict)      # target -> physical floor of Steps
+    plot_target: Optional[Callable] = None         # plot_target(target, demo, episodes, out_png)
+    show_data: Optional[Callable] = None           # show_data(observations, out_png) -> dict for the CLI
+    train_presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # method -> {"section.field": value}
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def targets(self) -> Tuple[str, ...]:
+        return tuple(self.spec.targets)
+
+    def env_id(self, variant: str) -> str:
+        try:
+            return self.env_ids[variant]
+        except KeyError:
+            raise ValueError(f"unknown {self.name} variant {variant!r}; choose from {', '.join(self.env_ids)}") from None
+
+    def check_target(self, target: str) -> str:
+        if target not in self.spec.targets:
+            raise ValueError(f"unknown target {target!r} for {self.name}; choose from {', '.join(self.spec.targets)}")
+        return target
+
+
+def extras(d: Optional[Dict] = None) -> Dict:
+    return dict(d or {})
