@@ -8,6 +8,16 @@ from pathlib import Path
 
 
 def _collect(args) -> int:
+    if args.expert:
+        from sim_client.data import collect_expert_to_minari
+
+        if not args.variant:
+            raise ValueError("--expert needs --variant TARGET (the target world the expert drives in)")
+        meta = collect_expert_to_minari(args.env, args.variant, Path(args.out), args.episodes, args.seed,
+                                        progress=not args.quiet)
+        print(f"wrote {meta['n_steps']} expert steps ({meta['n_episodes']} episodes) in {args.env}/{args.variant} "
+              f"to {args.out} in {meta['total_seconds']:.1f} s")
+        return 0
     from sim_client.data import collect_to_minari
 
     meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet)
@@ -55,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", required=True, help="dataset folder to create (replaced if it exists)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.add_argument("--expert", action="store_true",
+                   help="instead: action-labelled episodes of the world's scripted expert in --variant (BC_ta, DARA)")
+    c.add_argument("--variant", help="with --expert: the target world, e.g. T1")
+    c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes (default 20)")
     c.set_defaults(func=_collect)
 
     s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")

@@ -119,15 +119,29 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
     ``obs_builder(stream, sl)`` returns the Gymnasium dict observation for rows ``sl`` of the stream.
     Also writes ``out/mstt_dataset.json`` with the metadata and a content hash.
     """
+    n = len(stream["actions"])
+    pieces = [(stream, start, min(start + chunk, n)) for start in range(0, n, chunk)]
+    content = {k: stream[k] for k in ("observations", "actions")}
+    return _write_pieces(Path(out), dataset_id, env_id, pieces, obs_builder, meta, description, content)
+
+
+def write_minari_episodes(out: Path, dataset_id: str, env_id: str, episodes, obs_builder, meta: dict,
+                          description: str) -> Path:
+    """Store separate episodes (each a stream: ``observations`` (T+1, S), ``actions`` (T, A),
+    ``rewards`` (T,)) as a Minari dataset; the loader keeps the episode boundaries as dead steps."""
+    pieces = [(ep, 0, len(ep["actions"])) for ep in episodes]
+    content = {k: np.concatenate([ep[k] for ep in episodes]) for k in ("observations", "actions")}
+    return _write_pieces(Path(out), dataset_id, env_id, pieces, obs_builder, meta, description, content)
+
+
+def _write_pieces(out: Path, dataset_id: str, env_id: str, pieces, obs_builder, meta: dict, description: str,
+                  content: Dict[str, np.ndarray]) -> Path:
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    out = Path(out)
-    n = len(stream["actions"])
     buffers = []
-    for k, start in enumerate(range(0, n, chunk)):
-        stop = min(start + chunk, n)
+    for k, (stream, start, stop) in enumerate(pieces):
         buffers.append(EpisodeBuffer(
             id=k,
             observations=obs_builder(stream, slice(start, stop + 1)),
@@ -137,6 +151,7 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
             truncations=np.r_[np.zeros(stop - start - 1, dtype=bool), True],
             infos={},
         ))
+    n = sum(stop - start for _, start, stop in pieces)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-dataset-", dir=out.parent))
     old = os.environ.get("MINARI_DATASETS_PATH")
@@ -149,7 +164,7 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
         )
         env.close()
         meta = dict(meta, dataset_id=dataset_id, n_steps=int(n), n_episodes=len(buffers),
-                    content_sha256=_hash_arrays({k: stream[k] for k in ("observations", "actions")}))
+                    content_sha256=_hash_arrays(content))
         (tmp / DATASET_META).write_text(json.dumps(meta, indent=2))
     finally:
         if old is None:
@@ -192,3 +207,31 @@ def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool
     meta = json.loads((Path(out) / DATASET_META).read_text())
     meta["total_seconds"] = round(time.perf_counter() - t0, 3)
     return meta
+
+
+def collect_expert_to_minari(env: str, variant: str, out: Path, episodes: int, seed: int,
+                             progress: bool = True) -> dict:
+    """``sim-client collect --expert``: action-labelled episodes of a world's scripted expert in a
+    target world (for the baselines that use target actions). Returns the metadata written."""
+    from sim_client.runner import env_id
+    from sim_client.worlds import get_expert
+
+    t0 = time.perf_counter()
+    eps = get_expert(env)(variant, episodes, seed=seed, progress=progress)
+    meta = {"world": env, "variant": variant, "seed": seed, "controller": "scripted-expert",
+            "episodes": episodes, "steps_per_episode": int(len(eps[0]["actions"])) if eps else 0,
+            "collect_seconds": round(time.perf_counter() - t0, 3)}
+    builder = _obs_builder(env)
+    write_minari_episodes(out, f"mstt/{env}-{variant.lower()}-expert-v0", env_id(env, variant), eps, builder, meta,
+                          f"Scripted expert in the {env} {variant} world (action-labelled target data).")
+    meta = json.loads((Path(out) / DATASET_META).read_text())
+    meta["total_seconds"] = round(time.perf_counter() - t0, 3)
+    return meta
+
+
+def _obs_builder(env: str):
+    if env == "maze2d":
+        return maze_obs_builder
+    from sim_client.worlds import fetch as fetch_world
+
+    return fetch_world.obs_builder

@@ -30,7 +30,8 @@ class InProcess:
                  plan_overrides: Optional[dict] = None):
         import torch
 
-        from planner_server.planner import embedded_artifacts, load_planner
+        from planner_server.methods import load_artifacts
+        from planner_server.planner import embedded_artifacts
 
         torch.set_num_threads(1)        # measured fastest for one planner on 2 cores
 
@@ -39,7 +40,7 @@ class InProcess:
             if not found:
                 raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
             artifacts = str(found[0])
-        self.planner = load_planner(artifacts, plan_overrides=plan_overrides)
+        self.planner = load_artifacts(artifacts, plan_overrides=plan_overrides)
         if self.planner.spec.name != env:
             raise ValueError(f"{artifacts} holds {self.planner.spec.name} artifacts, not {env}")
         self.n_candidates = n_candidates
@@ -183,28 +184,35 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "track", png_dir: Optional[Path] = None, progress: bool = True,
-             publish: bool = False, replan_every: Optional[int] = None) -> Dict[str, dict]:
+             publish: bool = False, replan_every: Optional[int] = None,
+             tracking: Optional[dict] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
     from sim_client.runner import run_episode
 
     results, records = {}, {}
+    needs_mask = bool(planner.info().get("needs_mask", True))
     for target in targets:
-        demo = load_demo(demo_file, env) if demo_file else builtin_demo(env, target, seed=seed)
-        handle, n_feasible_tokens = planner.mask(demo)
+        if demo_file:
+            demo = load_demo(demo_file, env)
+        elif target in get_spec(env).targets or needs_mask:
+            demo = builtin_demo(env, target, seed=seed)
+        else:      # the source world (a sanity row): a planner that uses no mask needs no demo
+            demo = None
+        handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
         plan_fn = planner.plan_fn(handle)
         eps = []
         for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
             pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
             eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
-                                   replan_every=replan_every))
+                                   replan_every=replan_every, tracking=tracking))
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
-        res["demo_points"] = int(len(demo))
+        res["demo_points"] = int(len(demo)) if demo is not None else 0
         results[target] = res
         records[target] = eps
-        if png_dir is not None:
+        if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
     return results
 
@@ -229,6 +237,10 @@ def add_parser(sub) -> None:
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--plan-set", action="append", metavar="FIELD=VALUE", default=[],
                    help="with --in-process: override a test-time plan setting, e.g. --plan-set max_rounds=2")
+    e.add_argument("--method", help="in-process: one method's artifacts under --baselines (see sim_client/compare.py)")
+    e.add_argument("--methods", help="'all' or a comma-separated list: the paper's table, every method measured here")
+    e.add_argument("--baselines", default="artifacts/baselines", help="root of the baselines' artifact folders")
+    e.add_argument("--data", default="data/ENV", help="dataset folder named in the printed training commands")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
@@ -236,11 +248,21 @@ def add_parser(sub) -> None:
 
 
 def _eval_cmd(args) -> int:
+    if args.method or args.methods:
+        from sim_client.compare import run
+
+        return run(args)
     spec = get_spec(args.env)
     targets = args.targets.split(",") if args.targets else list(spec.targets)
+    from sim_client.runner import env_id
+
     for t in targets:
         if t not in spec.targets:
-            raise ValueError(f"unknown target {t!r} for {args.env}; choose from {', '.join(spec.targets)}")
+            env_id(args.env, t)    # the source world is allowed too (a sanity row for mask-free planners)
+            import gymnasium as gym
+
+            if env_id(args.env, t) not in gym.registry:
+                raise ValueError(f"unknown target {t!r} for {args.env}; choose from {', '.join(spec.targets)}")
     from sim_client.remote import default_run_id
 
     run = args.run or default_run_id()
@@ -262,7 +284,7 @@ def _eval_cmd(args) -> int:
         results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
-                           replan_every=replan_every)
+                           replan_every=replan_every, tracking=info.get("tracking"))
         wall = time.perf_counter() - t0
     finally:
         planner.close()

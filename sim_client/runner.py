@@ -12,8 +12,6 @@ from typing import Callable, Optional
 import gymnasium as gym
 import numpy as np
 
-from shared.specs import WorldSpec, get_spec
-
 import sim_client  # noqa: F401  (registers the world ids)
 
 
@@ -28,13 +26,13 @@ def env_id(env: str, target: str) -> str:
 def make_tracker(env: str) -> Callable:
     """A low-level law that follows an option's states: ``f(state, plan, h) -> action``."""
     if env == "maze2d":
-        def track(state, plan, h, kp: float = 10.0, kd: float = 1.0):
+        def track(state, plan, h, kp: float = 10.0, kd: float = 1.0, feedforward: bool = True):
             obs, act = plan["observations"], plan["actions"]
             nxt = obs[min(h + 1, len(obs) - 1)]
             if h + 1 >= len(obs):   # past the last planned state: extrapolate one step
                 nxt = obs[-1].copy()
                 nxt[:2] = obs[-1][:2] + obs[-1][2:] * 0.01
-            a = act[h] + kp * (nxt[:2] - state[:2]) + kd * (nxt[2:] - state[2:]) * 0.1
+            a = (act[h] if feedforward else 0.0) + kp * (nxt[:2] - state[:2]) + kd * (nxt[2:] - state[2:]) * 0.1
             return np.clip(a, -1.0, 1.0)
         return track
     from sim_client.worlds import fetch as fetch_world
@@ -46,16 +44,18 @@ def make_tracker(env: str) -> Callable:
 
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "track",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
-                replan_every: Optional[int] = None) -> dict:
-    """Run one episode; each option is executed for ``replan_every`` steps (default: all H)."""
-    spec: WorldSpec = get_spec(env)
+                replan_every: Optional[int] = None, tracking: Optional[dict] = None) -> dict:
+    """Run one episode; each plan is executed for ``replan_every`` steps (default: all of it).
+
+    A plan's length is the planner's own horizon (``len(plan["actions"])``: H for MSTT, 1 for a
+    reactive policy, the diffusion horizon for Diffuser). ``tracking``: keyword arguments of the
+    world's tracker (a planner's ``info()["tracking"]``, e.g. its own gains)."""
     own = world is None
     world = world or gym.make(env_id(env, target))
     track = make_tracker(env) if execution == "track" else None
     obs, info = world.reset(seed=seed)
     states, actions, rewards = [obs["observation"].copy()], [], []
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
-    steps_per_option = min(spec.horizon, replan_every or spec.horizon)
     cost, failed, first = 0.0, False, None
     t, k = 0, 0
     done = False
@@ -72,9 +72,10 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         n_feas.append(int(plan.get("n_feasible", 0)))
         n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
         acts = np.asarray(plan["actions"], dtype=np.float64)
+        steps_per_option = min(len(acts), replan_every or len(acts))
         for h in range(steps_per_option):
             s = obs["observation"]
-            a = track(s, plan, h) if track else np.clip(acts[h], -1, 1)
+            a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
             obs, r, term, trunc, info = world.step(a)
             t += 1
             states.append(obs["observation"].copy())

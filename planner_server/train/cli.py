@@ -132,6 +132,10 @@ def run(args) -> dict:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mstt-train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    from planner_server.methods import method_names
+
+    p.add_argument("--method", default="mstt", choices=method_names(),
+                   help="which method to train (default mstt); the baselines' flags are listed with --method NAME --help")
     p.add_argument("--env", default="maze2d", choices=["maze2d", "fetch"])
     p.add_argument("--data", required=True, help="dataset folder from 'sim-client collect'")
     p.add_argument("--out", required=True, help="artifact folder to write")
@@ -152,10 +156,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def run_method(method, args) -> dict:
+    """Train a method other than MSTT through its ``Method.train(args, spec, data)``."""
+    torch.set_num_threads(max(1, args.threads))
+    spec = get_spec(args.env)
+    data = load_offline(args.data)
+    if data.observations.shape[1] != spec.state_dim:
+        raise ValueError(f"dataset states have {data.observations.shape[1]} dims, the {spec.name} spec says "
+                         f"{spec.state_dim}: wrong --env for this dataset?")
+    t0 = time.perf_counter()
+    summary = method.train(args, spec, data)
+    return {**summary, "total_s": round(time.perf_counter() - t0, 1)}
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    from planner_server.methods import get_method
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--method", default="mstt")
+    known, _ = pre.parse_known_args(argv)
+    p = build_parser()
+    method = None
+    if known.method != "mstt":
+        try:
+            method = get_method(known.method)
+        except KeyError as e:
+            p.error(str(e))
+        if method.add_arguments:
+            method.add_arguments(p)
+    args = p.parse_args(argv)
     try:
-        summary = run(args)
+        summary = run(args) if method is None else run_method(method, args)
     except (ValueError, FileNotFoundError, art.ArtifactError) as e:
         print(f"mstt-train: error: {e}", file=sys.stderr)
         return 2

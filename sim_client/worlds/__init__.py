@@ -18,3 +18,18 @@ def register_all() -> None:
         from sim_client.worlds import fetch  # noqa: F401  (registers the FetchReach worlds when present)
     except ImportError:
         pass
+
+
+# Scripted experts in the target worlds (action-labelled target data for BC_ta and DARA):
+# env -> "module:function(variant, episodes, seed, progress) -> [episode streams]". To become the
+# optional ``World.expert`` field when the worlds move into their folders (house issue #10).
+EXPERTS = {"maze2d": "sim_client.worlds.maze2d_expert:expert_episodes"}
+
+
+def get_expert(env: str):
+    import importlib
+
+    if env not in EXPERTS:
+        raise ValueError(f"no scripted expert for {env!r}; experts exist for {', '.join(EXPERTS)}")
+    mod, _, attr = EXPERTS[env].partition(":")
+    return getattr(importlib.import_module(mod), attr)

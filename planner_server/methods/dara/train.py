@@ -1,0 +1,210 @@
+"""DARA: offline dynamics-aware reward augmentation, with IQL as the offline RL learner.
+
+1. Two domain classifiers on source (label 0) and target (label 1) transitions, balanced batches:
+   ``q(target | s, a, s')`` and ``q(target | s, a)``. With logits ``l``,
+   ``log q(tgt|.) - log q(src|.) = l``, so ``delta_r = l_sas - l_sa``, clipped to [-10, 10] (as in
+   DARC/DARA, the classifiers see inputs with Gaussian noise, ``classifier_noise`` in normalized units).
+2. Source rewards become ``r + eta * delta_r`` (eta = 0.1); target rewards stay. The reward is the
+   world's task reward from the spec (``spec.reward`` of the next state's skill part).
+3. IQL (Kostrikov et al. 2022) on batches drawn half from the source and half from the target data:
+   expectile 0.7 for V, twin Q with a Polyak target, advantage-weighted policy extraction with
+   temperature 3 (weights clipped at 100); the policy is deterministic (a fixed-variance Gaussian,
+   i.e. weighted MSE), and the planner acts with it.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from planner_server import artifacts as art
+from planner_server.methods import kit
+from planner_server.normalize import Normalizer
+from shared.specs import WorldSpec
+
+
+@dataclass
+class DARAConfig:
+    hidden: int = 256
+    depth: int = 2
+    classifier_steps: int = 3000
+    classifier_noise: float = 0.1
+    eta: float = 0.1
+    clip: float = 10.0
+    steps: int = 30000
+    batch: int = 256
+    lr: float = 3e-4
+    gamma: float = 0.99
+    expectile: float = 0.7
+    temperature: float = 3.0
+    tau: float = 0.005
+    max_weight: float = 100.0
+
+    @classmethod
+    def tiny(cls) -> "DARAConfig":
+        return cls(hidden=32, classifier_steps=20, steps=30, batch=32)
+
+
+class Transitions:
+    def __init__(self, data, spec: WorldSpec):
+        v = np.flatnonzero(data.valid)
+        a, b = spec.skill_slice
+        self.s = torch.from_numpy(data.observations[v]).float()
+        self.a = torch.from_numpy(data.actions[v]).float()
+        self.s2 = torch.from_numpy(data.observations[v + 1]).float()
+        self.r = torch.from_numpy(np.asarray(spec.reward(data.observations[v + 1, a:b]), dtype=np.float32))
+
+    def __len__(self):
+        return len(self.s)
+
+
+def _classifiers(src: Transitions, tgt: Transitions, s_norm: Normalizer, cfg: DARAConfig, spec: WorldSpec,
+                 g: torch.Generator, show: bool):
+    S, A = spec.state_dim, spec.action_dim
+    c_sas = kit.mlp(2 * S + A, cfg.hidden, cfg.depth, 1)
+    c_sa = kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
+    opt = torch.optim.Adam(list(c_sas.parameters()) + list(c_sa.parameters()), lr=cfg.lr)
+    bce = torch.nn.BCEWithLogitsLoss()
+    half = cfg.batch // 2
+    bar = kit.progress(cfg.classifier_steps, "dara classifiers", show)
+    acc = []
+    for _ in range(cfg.classifier_steps):
+        i = torch.randint(len(src), (half,), generator=g)
+        j = torch.randint(len(tgt), (half,), generator=g)
+        s = s_norm(torch.cat([src.s[i], tgt.s[j]]))
+        a = torch.cat([src.a[i], tgt.a[j]])
+        s2 = s_norm(torch.cat([src.s2[i], tgt.s2[j]]))
+        y = torch.cat([torch.zeros(half), torch.ones(half)])
+        n = lambda x: x + cfg.classifier_noise * torch.randn(x.shape, generator=g)  # noqa: E731
+        l_sas = c_sas(torch.cat([n(s), a, n(s2)], -1)).squeeze(-1)
+        l_sa = c_sa(torch.cat([n(s), a], -1)).squeeze(-1)
+        loss = bce(l_sas, y) + bce(l_sa, y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        acc.append(float(((l_sas > 0).float() == y).float().mean()))
+        bar.update(1)
+    bar.close()
+    return c_sas.eval(), c_sa.eval(), float(np.mean(acc[-100:])) if acc else None
+
+
+@torch.no_grad()
+def delta_r(c_sas, c_sa, tr: Transitions, s_norm: Normalizer, clip: float) -> torch.Tensor:
+    out = []
+    for k in range(0, len(tr), 8192):
+        s, a, s2 = s_norm(tr.s[k:k + 8192]), tr.a[k:k + 8192], s_norm(tr.s2[k:k + 8192])
+        d = c_sas(torch.cat([s, a, s2], -1)).squeeze(-1) - c_sa(torch.cat([s, a], -1)).squeeze(-1)
+        out.append(d.clamp(-clip, clip))
+    return torch.cat(out)
+
+
+def _config(args) -> DARAConfig:
+    cfg = DARAConfig.tiny() if getattr(args, "tiny", False) else DARAConfig()
+    return kit.apply_overrides(cfg, getattr(args, "set", None))
+
+
+def train_dara(args, spec: WorldSpec, data) -> dict:
+    torch.manual_seed(args.seed)
+    cfg = _config(args)
+    target = kit.load_target_data(getattr(args, "target_data", None), spec)
+    t0 = time.perf_counter()
+    g = torch.Generator().manual_seed(args.seed)
+    src, tgt = Transitions(data, spec), Transitions(target, spec)
+    s_norm = Normalizer.fit(torch.cat([src.s, tgt.s]))
+    show = not args.quiet
+    c_sas, c_sa, acc = _classifiers(src, tgt, s_norm, cfg, spec, g, show)
+    dr = delta_r(c_sas, c_sa, src, s_norm, cfg.clip)
+    r_src = src.r + cfg.eta * dr
+    S, A = spec.state_dim, spec.action_dim
+    q1, q2 = kit.mlp(S + A, cfg.hidden, cfg.depth, 1), kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
+    q1t, q2t = kit.mlp(S + A, cfg.hidden, cfg.depth, 1), kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
+    q1t.load_state_dict(q1.state_dict())
+    q2t.load_state_dict(q2.state_dict())
+    v = kit.mlp(S, cfg.hidden, cfg.depth, 1)
+    pi = kit.mlp(S, cfg.hidden, cfg.depth, A)
+    opt_q = torch.optim.Adam(list(q1.parameters()) + list(q2.parameters()), lr=cfg.lr)
+    opt_v = torch.optim.Adam(v.parameters(), lr=cfg.lr)
+    opt_pi = torch.optim.Adam(pi.parameters(), lr=cfg.lr)
+    half = cfg.batch // 2
+    bar = kit.progress(cfg.steps, "dara iql", show)
+    log = {"q": [], "v": [], "pi": []}
+    for it in range(cfg.steps):
+        i = torch.randint(len(src), (half,), generator=g)
+        j = torch.randint(len(tgt), (half,), generator=g)
+        s = s_norm(torch.cat([src.s[i], tgt.s[j]]))
+        a = torch.cat([src.a[i], tgt.a[j]])
+        s2 = s_norm(torch.cat([src.s2[i], tgt.s2[j]]))
+        r = torch.cat([r_src[i], tgt.r[j]])
+        sa = torch.cat([s, a], -1)
+        with torch.no_grad():
+            qt = torch.min(q1t(sa), q2t(sa)).squeeze(-1)
+        # V: expectile regression toward the target Q
+        diff = qt - v(s).squeeze(-1)
+        w = torch.where(diff > 0, cfg.expectile, 1 - cfg.expectile)
+        loss_v = (w * diff ** 2).mean()
+        opt_v.zero_grad()
+        loss_v.backward()
+        opt_v.step()
+        # Q: one-step backup through V (no terminations: the worlds never end an episode early)
+        with torch.no_grad():
+            y = r + cfg.gamma * v(s2).squeeze(-1)
+        loss_q = ((q1(sa).squeeze(-1) - y) ** 2).mean() + ((q2(sa).squeeze(-1) - y) ** 2).mean()
+        opt_q.zero_grad()
+        loss_q.backward()
+        opt_q.step()
+        # policy: advantage-weighted regression
+        with torch.no_grad():
+            adv = qt - v(s).squeeze(-1)
+            wt = torch.exp(cfg.temperature * adv).clamp(max=cfg.max_weight)
+        loss_pi = (wt * ((torch.tanh(pi(s)) - a) ** 2).sum(-1)).mean()
+        opt_pi.zero_grad()
+        loss_pi.backward()
+        opt_pi.step()
+        with torch.no_grad():
+            for net, tn in ((q1, q1t), (q2, q2t)):
+                for p, pt in zip(net.parameters(), tn.parameters()):
+                    pt.mul_(1 - cfg.tau).add_(cfg.tau * p)
+        if it % 200 == 0:
+            log["q"].append(loss_q.item())
+            log["v"].append(loss_v.item())
+            log["pi"].append(loss_pi.item())
+            bar.set_postfix(q=f"{log['q'][-1]:.3f}", v=f"{v(s).mean().item():.2f}")
+        bar.update(1)
+    bar.close()
+    with torch.no_grad():
+        v_start = float(v(s_norm(src.s[:1])).squeeze())
+    stats = {"seconds": round(time.perf_counter() - t0, 1), "classifier_accuracy_sas": acc,
+             "delta_r_mean": float(dr.mean()), "delta_r_std": float(dr.std()),
+             "delta_r_clipped_share": float((dr.abs() >= cfg.clip).float().mean()),
+             "final_q_loss": log["q"][-1] if log["q"] else None, "v_first_state": v_start,
+             "source_transitions": len(src), "target_transitions": len(tgt),
+             "target_dataset": target.meta.get("dataset_id"), "target_variant": target.meta.get("variant")}
+    tensors = {"policy": {**kit.prefixed("model", pi.state_dict()), **s_norm.state_dict("norm.state")},
+               "critic": {**kit.prefixed("q1", q1.state_dict()), **kit.prefixed("q2", q2.state_dict()),
+                          **kit.prefixed("v", v.state_dict())},
+               "classifiers": {**kit.prefixed("sas", c_sas.state_dict()), **kit.prefixed("sa", c_sa.state_dict())}}
+    kit.write_method_artifacts(args.out, "dara", spec, {"dara": asdict(cfg)}, tensors, stats, data.meta, args.seed,
+                               {"target_dataset_id": target.meta.get("dataset_id"),
+                                "target_dataset_sha256": target.meta.get("content_sha256"),
+                                "target": target.meta.get("variant")})
+    return {"out": str(args.out), "method": "dara", **stats}
+
+
+def load(path) -> kit.ReactivePlanner:
+    cfg_all, t, manifest = kit.read_method_artifacts(path, "dara", ["policy", "critic", "classifiers"])
+    spec = WorldSpec.from_dict(cfg_all["spec"])
+    cfg = kit.dataclass_from(DARAConfig, cfg_all["dara"])
+    pi = kit.mlp(spec.state_dim, cfg.hidden, cfg.depth, spec.action_dim)
+    try:
+        pi.load_state_dict(kit.sub(t["policy"], "model"))
+    except RuntimeError as e:
+        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
+    pi.eval()
+    s_norm = Normalizer.from_state(t["policy"], "norm.state")
+    return kit.ReactivePlanner(spec, "dara", lambda s: torch.tanh(pi(s_norm(s))),
+                               manifest_hash=art.manifest_hash(Path(path)), manifest=manifest, path=Path(path),
+                               info_extra={"target": manifest.get("target")})

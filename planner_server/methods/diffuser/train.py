@@ -1,0 +1,291 @@
+"""Diffuser (Janner et al. 2022) and Diffuser_t: training, fine-tuning on an observation-only demo,
+loading, and the open-loop planner.
+
+Departures from the original, for 2 CPU cores (all in ``DiffuserConfig``): 64 diffusion steps for
+training and sampling (the original Maze2D configs: 256); the U-Net sees the plan at a ``stride``
+of 4 environment steps (a 256-step horizon is 64 knots) and the planner interpolates the knots
+linearly back to every step for the tracking controller; a smaller U-Net (dim 32, mults 1-2-4).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import List, Optional, Tuple
+
+import numpy as np
+import torch
+
+from planner_server import artifacts as art
+from planner_server.methods import kit
+from planner_server.methods.diffuser.model import GaussianDiffusion, TemporalUnet
+from shared.specs import WorldSpec
+
+
+@dataclass
+class DiffuserConfig:
+    horizon: int = 256          # environment steps from the start state to the inpainted goal state
+    stride: int = 4             # environment steps between two knots the U-Net sees
+    dim: int = 32
+    dim_mults: Tuple[int, ...] = (1, 2, 4)
+    n_diffusion: int = 64
+    steps: int = 4000
+    batch: int = 32
+    lr: float = 2e-4
+    sample_steps: int = 0       # 0 = all n_diffusion steps at planning time
+    # the tracking controller, in the world tracker's parameters: for Maze2D kp=1, kd=10 and no
+    # feedforward give Diffuser's a = (plan[t+1][:2] - pos) + (plan[t+1][2:] - vel)
+    track_kp: float = 1.0
+    track_kd: float = 10.0
+    track_feedforward: bool = False
+    # diffuser_t: fine-tuning on the demo (observation channels only)
+    finetune_steps: int = 600
+    finetune_lr: float = 1e-4
+
+    @classmethod
+    def tiny(cls) -> "DiffuserConfig":
+        return cls(horizon=16, stride=2, dim=8, dim_mults=(1, 2), n_diffusion=4, steps=4, batch=4, finetune_steps=3)
+
+    @property
+    def knots(self) -> int:
+        return self.horizon // self.stride
+
+
+def _config(args) -> DiffuserConfig:
+    cfg = DiffuserConfig.tiny() if getattr(args, "tiny", False) else DiffuserConfig()
+    cfg = kit.apply_overrides(cfg, getattr(args, "set", None))
+    cfg.dim_mults = tuple(int(m) for m in cfg.dim_mults)
+    if cfg.horizon % cfg.stride:
+        raise ValueError(f"horizon {cfg.horizon} must be a multiple of stride {cfg.stride}")
+    return cfg
+
+
+class Limits:
+    """Per-dimension min-max to [-1, 1] (the original's LimitsNormalizer)."""
+
+    def __init__(self, lo: torch.Tensor, hi: torch.Tensor):
+        self.lo, self.hi = lo.float(), torch.maximum(hi.float(), lo.float() + 1e-6)
+
+    def __call__(self, x):
+        return (x - self.lo) / (self.hi - self.lo) * 2 - 1
+
+    def inverse(self, x):
+        return (x + 1) / 2 * (self.hi - self.lo) + self.lo
+
+    def state_dict(self, p):
+        return {f"{p}.lo": self.lo.contiguous(), f"{p}.hi": self.hi.contiguous()}
+
+    @classmethod
+    def from_state(cls, t, p):
+        return cls(t[f"{p}.lo"], t[f"{p}.hi"])
+
+
+def build(cfg: DiffuserConfig, spec: WorldSpec) -> GaussianDiffusion:
+    net = TemporalUnet(cfg.knots, spec.action_dim + spec.state_dim, cfg.dim, cfg.dim_mults)
+    return GaussianDiffusion(net, spec.action_dim, cfg.n_diffusion)
+
+
+def _cond(x: torch.Tensor, a: int):
+    return {0: x[:, 0, a:], x.shape[1] - 1: x[:, -1, a:]}
+
+
+def train_diffuser(args, spec: WorldSpec, data) -> dict:
+    torch.manual_seed(args.seed)
+    cfg = _config(args)
+    t0 = time.perf_counter()
+    obs = torch.from_numpy(data.observations).float()
+    act = torch.from_numpy(data.actions).float()
+    starts = torch.from_numpy(data.window_starts(cfg.horizon)).long()
+    if len(starts) < 1:
+        raise ValueError(f"no window of {cfg.horizon} valid steps in the dataset")
+    traj = torch.cat([torch.cat([act, act[-1:]]), obs], -1)          # (N+1, A+S): step t = [a_t, s_t]
+    lim = Limits(traj.min(0).values, traj.max(0).values)
+    model = build(cfg, spec)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    idx = torch.arange(0, cfg.horizon, cfg.stride)
+    idx = torch.cat([idx[:-1], torch.tensor([cfg.horizon - 1])]) if cfg.stride > 1 else idx  # last knot = step H-1
+    g = torch.Generator().manual_seed(args.seed)
+    bar = kit.progress(cfg.steps, "diffuser", not args.quiet)
+    losses = []
+    for i in range(cfg.steps):
+        t = starts[torch.randint(len(starts), (cfg.batch,), generator=g)]
+        x0 = lim(traj[t[:, None] + idx[None]])
+        loss = model.loss(x0, _cond(x0, spec.action_dim))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        if i % 100 == 0:
+            bar.set_postfix(loss=f"{np.mean(losses[-100:]):.4f}")
+        bar.update(1)
+    bar.close()
+    stats = {"final_loss": float(np.mean(losses[-100:])), "seconds": round(time.perf_counter() - t0, 1),
+             "windows": int(len(starts))}
+    tensors = {"diffuser": {**kit.prefixed("model", model.net.state_dict()), **lim.state_dict("norm.traj")}}
+    kit.write_method_artifacts(args.out, "diffuser", spec, {"diffuser": asdict(cfg)}, tensors, stats, data.meta,
+                               args.seed)
+    return {"out": str(args.out), "method": "diffuser", **stats}
+
+
+def _velocity_scale(data, spec: WorldSpec) -> float:
+    """Least-squares c in vel_{t+1} ~ c * (pos_{t+1} - pos_t), from the source data (no actions):
+    how a position-only demo gets the velocity channels of its observations."""
+    a, b = spec.skill_slice
+    v = np.flatnonzero(data.valid)
+    dp = data.observations[v + 1, a:b] - data.observations[v, a:b]
+    vel = data.observations[v + 1][:, [i for i in range(spec.state_dim) if not a <= i < b]]
+    if vel.shape[1] != dp.shape[1]:
+        raise ValueError("diffuser_t builds demo velocities from positions: the state must be positions + velocities")
+    return float((vel * dp).sum() / max(1e-12, (dp * dp).sum()))
+
+
+def demo_states(demo: np.ndarray, spec: WorldSpec, vel_scale: float) -> np.ndarray:
+    """(T, skill_dim) positions -> (T, state_dim) states: velocities from differences."""
+    a, b = spec.skill_slice
+    s = np.zeros((len(demo), spec.state_dim))
+    s[:, a:b] = demo
+    other = [i for i in range(spec.state_dim) if not a <= i < b]
+    d = np.diff(demo, axis=0, prepend=demo[:1])
+    s[:, other] = vel_scale * d
+    return s
+
+
+def train_diffuser_t(args, spec: WorldSpec, data) -> dict:
+    """Fine-tune a ``diffuser`` artifact (``--init``; trained here when not given) on one target
+    observation-only demo (``--demo FILE``): every suffix of the demo, padded with its last point
+    (zero velocity) to the horizon; the loss covers the observation channels only."""
+    torch.manual_seed(args.seed)
+    cfg = _config(args)
+    demo_path = getattr(args, "demo", None)
+    if not demo_path:
+        raise ValueError("diffuser_t needs the target's observation-only demo: --demo FILE "
+                         "(written by 'sim-client demo --env ENV --target T --out FILE')")
+    demo = kit.read_demo(demo_path, spec)
+    t0 = time.perf_counter()
+    init = getattr(args, "init", None)
+    if not init:
+        init = str(args.out) + ".diffuser-init"
+        train_diffuser(argparse.Namespace(**{**vars(args), "out": init}), spec, data)
+    cfg_i, t, _ = kit.read_method_artifacts(init, "diffuser", ["diffuser"])
+    cfg = kit.apply_overrides(kit.dataclass_from(DiffuserConfig, cfg_i["diffuser"]), getattr(args, "set", None))
+    cfg.dim_mults = tuple(cfg.dim_mults)
+    model = build(cfg, spec)
+    model.net.load_state_dict(kit.sub(t["diffuser"], "model"))
+    lim = Limits.from_state(t["diffuser"], "norm.traj")
+    vs = _velocity_scale(data, spec)
+    states = demo_states(demo, spec, vs)
+    pad = np.repeat(states[-1:], cfg.horizon, 0)
+    pad[:, [i for i in range(spec.state_dim) if not spec.skill_slice[0] <= i < spec.skill_slice[1]]] = 0.0
+    full = torch.from_numpy(np.concatenate([states, pad])).float()
+    a_dim = spec.action_dim
+    traj = torch.cat([torch.zeros(len(full), a_dim), full], -1)      # no actions in the demo: masked out
+    idx = torch.arange(0, cfg.horizon, cfg.stride)
+    idx = torch.cat([idx[:-1], torch.tensor([cfg.horizon - 1])]) if cfg.stride > 1 else idx
+    weight = torch.cat([torch.zeros(a_dim), torch.ones(spec.state_dim)])
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.finetune_lr)
+    g = torch.Generator().manual_seed(args.seed + 1)
+    bar = kit.progress(cfg.finetune_steps, "diffuser_t", not args.quiet)
+    losses = []
+    for i in range(cfg.finetune_steps):
+        st = torch.randint(len(states), (cfg.batch,), generator=g)
+        x0 = lim(traj[st[:, None] + idx[None]])
+        x0[..., :a_dim] = 0.0
+        loss = model.loss(x0, _cond(x0, a_dim), weight=weight)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        bar.update(1)
+    bar.close()
+    stats = {"final_loss": float(np.mean(losses[-100:])) if losses else None,
+             "seconds": round(time.perf_counter() - t0, 1), "demo_points": int(len(demo)), "velocity_scale": vs}
+    tensors = {"diffuser": {**kit.prefixed("model", model.net.state_dict()), **lim.state_dict("norm.traj")}}
+    kit.write_method_artifacts(args.out, "diffuser_t", spec, {"diffuser": asdict(cfg)}, tensors, stats, data.meta,
+                               args.seed, {"init": str(init), "demo": str(Path(demo_path).resolve()),
+                                           "demo_sha256": art.sha256_file(Path(demo_path)),
+                                           "target": getattr(args, "target", None)})
+    return {"out": str(args.out), "method": "diffuser_t", **stats}
+
+
+class DiffuserPlanner:
+    """Open-loop Diffuser planning behind the planner contract.
+
+    ``plan`` samples one trajectory of ``horizon`` steps from the state to the task goal (start and
+    goal inpainted; the goal state is the goal position at zero velocity), interpolated from the
+    knots to every step: ``observations`` (horizon, S) and ``actions`` (horizon, A). The runner follows
+    it with the world's tracker at Diffuser's gains (``info()["tracking"]``) for the whole horizon, then
+    asks again from where it is (the original holds the last planned state instead). No mask.
+    """
+
+    codebook_size = 1
+
+    def __init__(self, spec: WorldSpec, cfg: DiffuserConfig, model: GaussianDiffusion, lim: Limits, method: str,
+                 manifest_hash: str, manifest: dict, path: Optional[Path] = None):
+        self.world_spec, self.cfg, self.model, self.lim = spec, cfg, model.eval(), lim
+        self.spec = spec.__class__(**{**spec.__dict__, "horizon": cfg.horizon})
+        self.method, self.manifest_hash, self.manifest, self.path = method, manifest_hash, manifest, path
+        a, b = spec.skill_slice
+        goal = torch.zeros(spec.state_dim)
+        goal[a:b] = torch.tensor(spec.goal, dtype=torch.float32)
+        self.goal_n = lim(torch.cat([torch.zeros(spec.action_dim), goal]))[spec.action_dim:]
+        idx = np.arange(0, cfg.horizon, cfg.stride)
+        self.knot_t = np.concatenate([idx[:-1], [cfg.horizon - 1]]) if cfg.stride > 1 else idx
+        self._rng = torch.Generator().manual_seed(0)
+
+    def info(self) -> dict:
+        return kit.base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="track",
+                             replan_every=self.cfg.horizon, n_candidates=1,
+                             diffusion_steps=self.cfg.sample_steps or self.cfg.n_diffusion, stride=self.cfg.stride,
+                             tracking={"kp": self.cfg.track_kp, "kd": self.cfg.track_kd,
+                                       "feedforward": self.cfg.track_feedforward},
+                             target=self.manifest.get("target"))
+
+    def infer_mask(self, demo) -> np.ndarray:
+        demo = np.asarray(demo, dtype=np.float64)
+        if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
+            raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
+        return np.ones(1, dtype=bool)
+
+    @torch.no_grad()
+    def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
+        t0 = time.perf_counter()
+        s = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim)
+        a_dim = self.spec.action_dim
+        seeds = list(seeds) if seeds is not None else [None] * len(s)
+        out = []
+        for i in range(len(s)):
+            g = torch.Generator().manual_seed(int(seeds[i])) if seeds[i] is not None else self._rng
+            start_n = self.lim(torch.cat([torch.zeros(a_dim), s[i]]))[a_dim:]
+            cond = {0: start_n[None], self.cfg.knots - 1: self.goal_n[None]}
+            x = self.model.sample((1, self.cfg.knots, a_dim + self.spec.state_dim), cond, generator=g,
+                                  n_steps=self.cfg.sample_steps or None)
+            x = self.lim.inverse(x[0]).numpy()
+            steps = np.arange(self.cfg.horizon)
+            full = np.stack([np.interp(steps, self.knot_t, x[:, c]) for c in range(x.shape[1])], 1)
+            obs = full[:, a_dim:].astype(np.float32)
+            obs[0] = s[i].numpy()
+            out.append({"observations": obs, "actions": np.clip(full[:, :a_dim], -1, 1).astype(np.float32),
+                        "token": 0, "q": 0.0, "n_feasible": 1, "fallback": None,
+                        "diagnostics": {"rounds": 1, "n_sampled": 0, "batch_size": len(s)}})
+        dt = (time.perf_counter() - t0) * 1000
+        for o in out:
+            o["diagnostics"]["plan_ms"] = dt
+        return out
+
+    def plan(self, state, mask=None, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
+        return self.plan_batch(np.asarray(state)[None], None, [seed], n_candidates)[0]
+
+
+def load(path, method: str, plan_overrides: Optional[dict] = None) -> DiffuserPlanner:
+    cfg_all, t, manifest = kit.read_method_artifacts(path, method, ["diffuser"])
+    spec = WorldSpec.from_dict(cfg_all["spec"])
+    cfg = kit.dataclass_from(DiffuserConfig, {**cfg_all["diffuser"], **(plan_overrides or {})})
+    cfg.dim_mults = tuple(cfg.dim_mults)
+    model = build(cfg, spec)
+    try:
+        model.net.load_state_dict(kit.sub(t["diffuser"], "model"))
+    except RuntimeError as e:
+        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
+    return DiffuserPlanner(spec, cfg, model, Limits.from_state(t["diffuser"], "norm.traj"), method,
+                           art.manifest_hash(Path(path)), manifest, Path(path))

@@ -1,0 +1,182 @@
+"""What the baseline methods share: artifact I/O for one-policy folders, a reactive planner that
+answers the planner contract with one action per call, MLPs, and small training helpers.
+
+Nothing here names a world or a method; each method folder (``bc/``, ``diffuser/``, ``dara/``)
+builds on it. Shapes: states (B, state_dim), goals (B, skill_dim), actions (B, action_dim) in [-1, 1].
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from planner_server import artifacts as art
+from shared.specs import WorldSpec
+
+
+def mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
+    layers: List[nn.Module] = []
+    d = inp
+    for _ in range(depth):
+        layers += [nn.Linear(d, hidden), nn.ReLU()]
+        d = hidden
+    layers.append(nn.Linear(d, out))
+    return nn.Sequential(*layers)
+
+
+def prefixed(prefix: str, sd: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+    return {f"{prefix}.{k}": v for k, v in sd.items()}
+
+
+def sub(t: Dict[str, torch.Tensor], prefix: str) -> Dict[str, torch.Tensor]:
+    return {k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")}
+
+
+def dataclass_from(cls, d: dict):
+    """Build a config dataclass from a dict, refusing unknown fields with a clear message."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    bad = sorted(set(d) - names)
+    if bad:
+        raise ValueError(f"unknown {cls.__name__} field(s): {', '.join(bad)}; known: {', '.join(sorted(names))}")
+    return cls(**d)
+
+
+def apply_overrides(cfg, items: Optional[Sequence[str]]):
+    """``--set field=value`` (JSON value) on a flat config dataclass; unknown fields are an error."""
+    names = {f.name: f for f in dataclasses.fields(cfg)}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        key = key.split(".", 1)[-1]          # "bc.steps" and "steps" both name the field
+        if not sep or key not in names:
+            raise ValueError(f"--set {item!r}: unknown field; known: {', '.join(sorted(names))}")
+        cur = getattr(cfg, key)
+        try:
+            v = json.loads(val)
+        except json.JSONDecodeError:
+            v = val
+        setattr(cfg, key, type(cur)(v) if isinstance(cur, (int, float)) and not isinstance(cur, bool) else v)
+    return cfg
+
+
+def write_method_artifacts(out, method: str, spec: WorldSpec, config: dict, tensors: Dict[str, Dict[str, torch.Tensor]],
+                           stats: dict, data_meta: dict, seed: int, extra_manifest: Optional[dict] = None) -> Path:
+    cfg = {"method": method, "spec": spec.to_dict(), **config}
+    mf = {"seed": seed, "env": spec.name, "method": method, "dataset_id": data_meta.get("dataset_id"),
+          "dataset_sha256": data_meta.get("content_sha256"), **(extra_manifest or {})}
+    return art.write_artifacts(Path(out), cfg, tensors, extra_json={"train_stats": stats}, manifest_extra=mf)
+
+
+def read_method_artifacts(path, method: str, components: Sequence[str]):
+    """Verify a folder and check it holds ``method``; returns (config, {component: tensors}, manifest)."""
+    path = Path(path)
+    manifest = art.verify(path, required=tuple(components))
+    cfg = art.load_config(path)
+    if cfg.get("method") != method:
+        raise art.ArtifactError(f"{path}: config.json says method {cfg.get('method')!r}, not {method!r}")
+    return cfg, {c: art.load_tensors(path, c) for c in components}, manifest
+
+
+def base_info(spec: WorldSpec, method: str, manifest_hash: str, manifest: dict, **extra) -> dict:
+    out = {"env": spec.name, "method": method, "needs_mask": False, "horizon": spec.horizon,
+           "state_dim": spec.state_dim, "action_dim": spec.action_dim, "skill_slice": list(spec.skill_slice),
+           "codebook_size": 1, "manifest_hash": manifest_hash, "dataset_id": manifest.get("dataset_id"),
+           "code_version": manifest.get("code_version")}
+    out.update(extra)
+    return out
+
+
+class ReactivePlanner:
+    """A state-feedback policy behind the planner contract: each call returns one action.
+
+    ``spec`` is the world's spec with ``horizon = 1`` (a plan is one step), so the service's shape
+    checks and the runner (which executes ``len(plan["actions"])`` steps) need nothing special.
+    ``policy(states (B, S)) -> actions (B, A)`` in [-1, 1]. There is no mask: ``infer_mask`` returns
+    an all-true mask of size 1 and ``info()["needs_mask"]`` is False.
+    """
+
+    codebook_size = 1
+
+    def __init__(self, spec: WorldSpec, method: str, policy: Callable[[torch.Tensor], torch.Tensor],
+                 manifest_hash: str = "", manifest: Optional[dict] = None, path: Optional[Path] = None,
+                 info_extra: Optional[dict] = None):
+        self.world_spec = spec
+        self.spec = dataclasses.replace(spec, horizon=1)
+        self.method, self.policy = method, policy
+        self.manifest_hash, self.manifest, self.path = manifest_hash, manifest or {}, path
+        self.info_extra = info_extra or {}
+
+    def info(self) -> dict:
+        return base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="open_loop",
+                         replan_every=1, **self.info_extra)
+
+    def infer_mask(self, demo) -> np.ndarray:
+        demo = np.asarray(demo, dtype=np.float64)
+        if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
+            raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
+        return np.ones(1, dtype=bool)
+
+    @torch.no_grad()
+    def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
+        t0 = time.perf_counter()
+        s = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim)
+        a = self.policy(s).clamp(-1.0, 1.0).numpy().astype(np.float32)
+        dt = (time.perf_counter() - t0) * 1000
+        sn = s.numpy()
+        return [{"observations": sn[i:i + 1].copy(), "actions": a[i:i + 1].copy(), "token": 0, "q": 0.0,
+                 "n_feasible": 1, "fallback": None,
+                 "diagnostics": {"rounds": 1, "n_sampled": 0, "batch_size": len(sn), "plan_ms": dt}}
+                for i in range(len(sn))]
+
+    def plan(self, state, mask=None, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
+        return self.plan_batch(np.asarray(state)[None], None, [seed], n_candidates)[0]
+
+
+def load_target_data(path, spec: WorldSpec):
+    """Action-labelled target data (``sim-client collect --expert``), checked against the spec."""
+    from shared.dataset import load_offline
+
+    if not path:
+        raise ValueError("this method needs action-labelled target data: pass --target-data DIR "
+                         "(made by 'sim-client collect --expert --env ENV --variant TARGET --out DIR')")
+    data = load_offline(path)
+    if data.observations.shape[1] != spec.state_dim:
+        raise ValueError(f"{path}: states have {data.observations.shape[1]} dims, {spec.name} has {spec.state_dim}")
+    return data
+
+
+def valid_steps(data) -> np.ndarray:
+    return np.flatnonzero(data.valid)
+
+
+def progress(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not enabled, mininterval=1.0, dynamic_ncols=True)
+
+
+def read_demo(path, spec: WorldSpec) -> np.ndarray:
+    """An observation-only demo file (``sim-client demo``: text rows, .json or .npy) -> (T, skill_dim).
+    The planner side reads it itself so it never imports the simulator package."""
+    import re
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such demo file")
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        arr = np.load(path, allow_pickle=False)
+    elif suffix == ".json":
+        arr = json.loads(path.read_text())
+    else:
+        arr = [[float(v) for v in re.split(r"[,\s;]+", line.split("#", 1)[0].strip()) if v]
+               for line in path.read_text().splitlines() if line.split("#", 1)[0].strip()]
+    arr = np.asarray(arr, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != spec.skill_dim or not np.isfinite(arr).all() or len(arr) < 2:
+        raise ValueError(f"{path}: a demo is (T >= 2, {spec.skill_dim}) finite numbers, got {arr.shape}")
+    return arr

@@ -1,0 +1,167 @@
+"""The baselines (bc, bc_ta, diffuser, diffuser_t, dara): tiny training through mstt-train, the
+planner contract, one episode through the runner, one Zenoh round trip, artifact checks."""
+from __future__ import annotations
+
+import json
+import uuid
+
+import numpy as np
+import pytest
+
+from planner_server import artifacts as art
+from planner_server.methods import artifact_method, get_method, load_artifacts
+from planner_server.train.cli import main as train_main
+from shared.specs import get_spec
+
+SPEC = get_spec("maze2d")
+METHODS = ("bc", "bc_ta", "diffuser", "diffuser_t", "dara")
+
+
+@pytest.fixture(scope="module")
+def expert_dir(tmp_path_factory):
+    from sim_client.data import collect_expert_to_minari
+
+    out = tmp_path_factory.mktemp("expert") / "T2"
+    collect_expert_to_minari("maze2d", "T2", out, episodes=2, seed=0, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo_file(tmp_path_factory):
+    from sim_client.demos import builtin_demo, save_demo
+
+    return save_demo(tmp_path_factory.mktemp("demo") / "T2.csv", builtin_demo("maze2d", "T2"))
+
+
+@pytest.fixture(scope="module")
+def trained(maze_data_dir, expert_dir, demo_file, tmp_path_factory):
+    root = tmp_path_factory.mktemp("baselines")
+    base = ["--env", "maze2d", "--data", str(maze_data_dir), "--tiny", "--quiet"]
+    extra = {"bc": [], "diffuser": [],
+             "bc_ta": ["--target-data", str(expert_dir), "--init", str(root / "bc")],
+             "diffuser_t": ["--demo", str(demo_file), "--init", str(root / "diffuser"), "--target", "T2"],
+             "dara": ["--target-data", str(expert_dir)]}
+    for m in METHODS:
+        assert train_main(["--method", m, "--out", str(root / m)] + base + extra[m]) == 0, m
+    return root
+
+
+def test_expert_data_reaches_the_goal_on_the_open_route(expert_dir):
+    from shared.dataset import load_offline
+
+    d = load_offline(expert_dir)
+    assert d.meta["variant"] == "T2" and d.meta["episodes"] == 2 and d.n_steps >= 2 * SPEC.episode_len
+    assert (~d.valid).sum() == 1                       # the boundary between the two episodes
+    pos = d.observations[:, :2]
+    assert np.linalg.norm(pos[-1] - np.asarray(SPEC.goal)) < SPEC.goal_radius
+    assert np.any(np.linalg.norm(pos - [3.0, 2.5], axis=1) < 0.3)        # route B, the one T2 leaves open
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_artifacts_load_and_answer_the_planner_contract(trained, method):
+    path = trained / method
+    cfg = json.loads((path / "config.json").read_text())
+    assert cfg["method"] == method and artifact_method(path) == method
+    assert not list(path.glob("*.pt")) and not list(path.glob("*.pkl"))
+    p = load_artifacts(path)
+    info = p.info()
+    assert info["method"] == method and info["needs_mask"] is False and info["codebook_size"] == 1
+    assert info["manifest_hash"] == art.manifest_hash(path)
+    mask = p.infer_mask(np.zeros((5, 2)))
+    assert mask.shape == (1,) and mask.all()
+    with pytest.raises(ValueError):
+        p.infer_mask(np.zeros((5, 3)))
+    states = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.5, -0.2]], np.float32)
+    outs = p.plan_batch(states, np.ones((2, 1), bool), seeds=[1, 2])
+    H = info["horizon"]
+    for s, o in zip(states, outs):
+        assert o["observations"].shape == (H, 4) and o["actions"].shape == (H, 2)
+        assert np.isfinite(o["actions"]).all() and np.abs(o["actions"]).max() <= 1.0
+        assert np.allclose(o["observations"][0], s)
+    again = p.plan(states[0], mask, seed=1)
+    assert np.allclose(again["actions"], outs[0]["actions"], atol=1e-5)     # seeded: the same plan
+
+
+def test_tampered_weights_are_refused(trained, tmp_path):
+    import shutil
+
+    dst = tmp_path / "bc"
+    shutil.copytree(trained / "bc", dst)
+    f = dst / "policy.safetensors"
+    b = bytearray(f.read_bytes())
+    b[-1] ^= 1
+    f.write_bytes(bytes(b))
+    with pytest.raises(art.ArtifactError, match="corrupt"):
+        load_artifacts(dst)
+
+
+def test_method_mismatch_and_missing_target_data_are_clear_errors(trained, maze_data_dir, tmp_path, capsys):
+    with pytest.raises(art.ArtifactError, match="method"):
+        get_method("bc_ta").load(trained / "bc")
+    rc = train_main(["--method", "dara", "--env", "maze2d", "--data", str(maze_data_dir), "--out",
+                     str(tmp_path / "x"), "--tiny", "--quiet"])
+    assert rc == 2 and "--target-data" in capsys.readouterr().err
+    rc = train_main(["--method", "bc", "--env", "maze2d", "--data", str(maze_data_dir), "--out",
+                     str(tmp_path / "y"), "--tiny", "--quiet", "--set", "nonsense=1"])
+    assert rc == 2 and "unknown field" in capsys.readouterr().err
+
+
+def test_bc_ta_starts_from_bc_and_moves(trained):
+    from safetensors.torch import load_file
+
+    a = load_file(str(trained / "bc" / "policy.safetensors"))
+    b = load_file(str(trained / "bc_ta" / "policy.safetensors"))
+    assert a.keys() == b.keys()
+    assert any(not np.allclose(a[k].numpy(), b[k].numpy()) for k in a if k.startswith("model."))
+    assert json.loads((trained / "bc_ta" / "manifest.json").read_text())["target"] == "T2"
+
+
+@pytest.mark.parametrize("method", ["bc", "diffuser_t"])
+def test_one_episode_through_the_runner(trained, method):
+    from sim_client.evaluate import InProcess, evaluate
+
+    planner = InProcess(str(trained / method), "maze2d")
+    info = planner.info()
+    res = evaluate("maze2d", ["T2"], 1, planner, execution=info["execution"], replan_every=info["replan_every"],
+                   tracking=info.get("tracking"), progress=False)
+    assert res["T2"]["episodes"] == 1 and res["T2"]["steps_mean"] <= SPEC.episode_len
+    assert res["T2"]["decisions"] == -(-SPEC.episode_len // info["horizon"])   # one plan per horizon
+
+
+def test_zenoh_round_trip_matches_in_process(trained):
+    from planner_server.service import PlannerService
+    from shared.zenoh_config import free_port, make_config, open_router
+    from sim_client.remote import RemotePlanner
+    import zenoh
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(ep)
+    prefix = f"t{uuid.uuid4().hex[:8]}"
+    planners = [load_artifacts(trained / "diffuser"), load_artifacts(trained / "bc")]
+    try:
+        # one service per method, side by side under distinct key expressions
+        sessions = [zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5)) for _ in planners]
+        svcs = [PlannerService(s, [p], prefix=f"{prefix}/{p.method}").start() for s, p in zip(sessions, planners)]
+        try:
+            demo = np.linspace([1.0, 1.0], [3.0, 1.0], 40)
+            state = np.array([1.1, 0.9, 0.0, 0.0], np.float32)
+            for p in planners:
+                rp = RemotePlanner("maze2d", connect=[ep], prefix=f"{prefix}/{p.method}", timeout_s=5.0, wait_s=5.0)
+                try:
+                    info = rp.info()
+                    assert info["method"] == p.method and info["needs_mask"] is False
+                    mask_id, feasible = rp.infer_mask(demo)
+                    assert feasible == [0]
+                    out = rp.plan(state, mask_id=mask_id, seed=5)
+                    ref = p.plan(state, p.infer_mask(demo), seed=5)
+                    assert np.allclose(out["observations"], ref["observations"])
+                    assert np.allclose(out["actions"], ref["actions"])
+                finally:
+                    rp.close()
+        finally:
+            for svc in svcs:
+                svc.close()
+            for s in sessions:
+                s.close()
+    finally:
+        router.close()
