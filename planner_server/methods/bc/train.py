@@ -26,10 +26,11 @@ from shared.specs import WorldSpec
 class BCConfig:
     hidden: int = 256
     depth: int = 3
-    steps: int = 20000
+    steps: int = 10000
     batch: int = 256
     lr: float = 1e-3
     goal_horizon: int = 256       # hindsight goals up to this many steps ahead
+    relative_goal: bool = True    # also feed goal - position (the sanity row needs it, see docs/baselines.md)
     finetune_steps: int = 3000    # bc_ta: steps on the target data
     finetune_lr: float = 3e-4
 
@@ -39,12 +40,19 @@ class BCConfig:
 
 
 class GoalPolicy(torch.nn.Module):
+    """Input: the normalized state, the normalized goal and (with ``relative_goal``) the goal minus
+    the state's skill part, in the goal normalizer's units."""
+
     def __init__(self, spec: WorldSpec, cfg: BCConfig):
         super().__init__()
-        self.net = kit.mlp(spec.state_dim + spec.skill_dim, cfg.hidden, cfg.depth, spec.action_dim)
+        self.relative = cfg.relative_goal
+        self.skill = spec.skill_slice
+        extra = spec.skill_dim if cfg.relative_goal else 0
+        self.net = kit.mlp(spec.state_dim + spec.skill_dim + extra, cfg.hidden, cfg.depth, spec.action_dim)
 
-    def forward(self, s_n: torch.Tensor, g_n: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(torch.cat([s_n, g_n], -1)))
+    def forward(self, s_n: torch.Tensor, g_n: torch.Tensor, rel: torch.Tensor = None) -> torch.Tensor:
+        parts = [s_n, g_n] + ([rel] if self.relative else [])
+        return torch.tanh(self.net(torch.cat(parts, -1)))
 
 
 def run_ends(valid: np.ndarray) -> np.ndarray:
@@ -86,7 +94,8 @@ def _fit(policy, sampler, s_norm, g_norm, spec, steps, batch, lr, desc, show):
     losses = []
     for i in range(steps):
         t, tg = sampler.batch(batch)
-        pred = policy(s_norm(sampler.obs[t]), g_norm(sampler.obs[tg, a:b]))
+        s, gl = sampler.obs[t], sampler.obs[tg, a:b]
+        pred = policy(s_norm(s), g_norm(gl), (gl - s[:, a:b]) / g_norm.std)
         loss = ((pred - sampler.act[t]) ** 2).mean()
         opt.zero_grad()
         loss.backward()
@@ -175,10 +184,12 @@ def load(path, method: str):
         raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
     policy.eval()
     s_norm, g_norm = Normalizer.from_state(pt, "norm.state"), Normalizer.from_state(pt, "norm.goal")
-    goal = g_norm(torch.tensor(spec.goal, dtype=torch.float32))[None]
+    goal_raw = torch.tensor(spec.goal, dtype=torch.float32)[None]
+    goal = g_norm(goal_raw)
+    a, b = spec.skill_slice
 
     def act(states: torch.Tensor) -> torch.Tensor:
-        return policy(s_norm(states), goal.expand(len(states), -1))
+        return policy(s_norm(states), goal.expand(len(states), -1), (goal_raw - states[:, a:b]) / g_norm.std)
 
     return kit.ReactivePlanner(spec, method, act, manifest_hash=art.manifest_hash(Path(path)), manifest=manifest,
                                path=Path(path), info_extra={"target": manifest.get("target")})
