@@ -220,7 +220,8 @@ class _EnvServer:
         self.planner = planner
         self.spec = planner.spec
         self.env = self.spec.name
-        self.dims = Dims.from_spec(self.spec)
+        # a planner whose demo need not cover its horizon says so (``min_demo_len``; mask-free planners)
+        self.dims = Dims.from_spec(self.spec, min_demo=getattr(planner, "min_demo_len", None))
         self.L = int(planner.codebook_size)
         self.manifest_hash = str(planner.manifest_hash)
         self.plan_q: "queue.Queue" = queue.Queue()

@@ -217,10 +217,12 @@ class Dims:
     state_dim: int
     skill_dim: int
     horizon: int
+    min_demo: int = 0            # the fewest demo steps a request may carry (0: the horizon)
 
     @classmethod
-    def from_spec(cls, spec) -> "Dims":
-        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon))
+    def from_spec(cls, spec, min_demo: Optional[int] = None) -> "Dims":
+        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
+                   min_demo=int(min_demo or 0))
 
 
 @dataclass(frozen=True)
@@ -330,8 +332,10 @@ def _parse_demo(value: Any, dims: Dims, limits: RequestLimits) -> np.ndarray:
     T = demo.shape[0]
     if T > limits.max_demo_len:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"demo has {T} steps (limit {limits.max_demo_len})")
-    if T < dims.horizon:
-        raise ProtocolError(ErrorCode.DEMO_TOO_SHORT, f"demo has {T} steps, at least H={dims.horizon} are needed")
+    need = dims.min_demo or dims.horizon
+    if T < need:
+        raise ProtocolError(ErrorCode.DEMO_TOO_SHORT, f"demo has {T} steps, at least {need} are needed"
+                            + (f" (H={dims.horizon})" if need == dims.horizon else ""))
     return demo
 
 

@@ -143,7 +143,7 @@ def test_zenoh_round_trip_matches_in_process(trained):
         sessions = [zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5)) for _ in planners]
         svcs = [PlannerService(s, [p], prefix=f"{prefix}/{p.method}").start() for s, p in zip(sessions, planners)]
         try:
-            demo = np.linspace([1.0, 1.0], [3.0, 1.0], 40)
+            demo = np.linspace([1.0, 1.0], [3.0, 1.0], 10)          # shorter than the plans: mask-free planners accept it
             state = np.array([1.1, 0.9, 0.0, 0.0], np.float32)
             for p in planners:
                 rp = RemotePlanner("maze2d", connect=[ep], prefix=f"{prefix}/{p.method}", timeout_s=5.0, wait_s=5.0)

@@ -9,6 +9,7 @@ linearly back to every step for the tracking controller; a smaller U-Net (dim 32
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -101,7 +102,17 @@ def train_diffuser(args, spec: WorldSpec, data) -> dict:
         raise ValueError(f"no window of {cfg.horizon} valid steps in the dataset")
     traj = torch.cat([torch.cat([act, act[-1:]]), obs], -1)          # (N+1, A+S): step t = [a_t, s_t]
     lim = Limits(traj.min(0).values, traj.max(0).values)
+    init, steps_before = getattr(args, "init", None), 0
+    if init:            # continue training a diffuser artifact (its config; --set steps=N more steps)
+        cfg_i, t_i, _ = kit.read_method_artifacts(init, "diffuser", ["diffuser"])
+        steps = cfg.steps
+        cfg = kit.dataclass_from(DiffuserConfig, cfg_i["diffuser"])
+        cfg.dim_mults, cfg.steps = tuple(cfg.dim_mults), steps
+        lim = Limits.from_state(t_i["diffuser"], "norm.traj")
+        steps_before = int(json.loads((Path(init) / "train_stats.json").read_text()).get("steps_total", cfg_i["diffuser"]["steps"]))
     model = build(cfg, spec)
+    if init:
+        model.net.load_state_dict(kit.sub(t_i["diffuser"], "model"))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     idx = torch.arange(0, cfg.horizon, cfg.stride)
     idx = torch.cat([idx[:-1], torch.tensor([cfg.horizon - 1])]) if cfg.stride > 1 else idx  # last knot = step H-1
@@ -121,7 +132,7 @@ def train_diffuser(args, spec: WorldSpec, data) -> dict:
         bar.update(1)
     bar.close()
     stats = {"final_loss": float(np.mean(losses[-100:])), "seconds": round(time.perf_counter() - t0, 1),
-             "windows": int(len(starts))}
+             "windows": int(len(starts)), "steps_total": steps_before + cfg.steps, "init": init}
     tensors = {"diffuser": {**kit.prefixed("model", model.net.state_dict()), **lim.state_dict("norm.traj")}}
     kit.write_method_artifacts(args.out, "diffuser", spec, {"diffuser": asdict(cfg)}, tensors, stats, data.meta,
                                args.seed)
@@ -214,8 +225,9 @@ class DiffuserPlanner:
     ``plan`` samples one trajectory of ``horizon`` steps from the state to the task goal (start and
     goal inpainted; the goal state is the goal position at zero velocity), interpolated from the
     knots to every step: ``observations`` (horizon, S) and ``actions`` (horizon, A). The runner follows
-    it with the world's tracker at Diffuser's gains (``info()["tracking"]``) for the whole horizon, then
-    asks again from where it is (the original holds the last planned state instead). No mask.
+    it with the world's tracker at Diffuser's gains (``info()["tracking"]``); the plan is padded to the
+    episode length with its last state (zero velocity), so, as in the original, the agent holds the
+    last planned state once the diffused horizon is over. No mask.
     """
 
     codebook_size = 1
@@ -223,7 +235,10 @@ class DiffuserPlanner:
     def __init__(self, spec: WorldSpec, cfg: DiffuserConfig, model: GaussianDiffusion, lim: Limits, method: str,
                  manifest_hash: str, manifest: dict, path: Optional[Path] = None):
         self.world_spec, self.cfg, self.model, self.lim = spec, cfg, model.eval(), lim
-        self.spec = spec.__class__(**{**spec.__dict__, "horizon": cfg.horizon})
+        # a plan covers the whole episode: the diffused horizon, then its last (goal) state held
+        self.plan_len = max(cfg.horizon, spec.episode_len)
+        self.spec = spec.__class__(**{**spec.__dict__, "horizon": self.plan_len})
+        self.min_demo_len = 2          # the demo is not used; the service's demo check needs no horizon
         self.method, self.manifest_hash, self.manifest, self.path = method, manifest_hash, manifest, path
         a, b = spec.skill_slice
         goal = torch.zeros(spec.state_dim)
@@ -235,7 +250,7 @@ class DiffuserPlanner:
 
     def info(self) -> dict:
         return kit.base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="track",
-                             replan_every=self.cfg.horizon, n_candidates=1,
+                             replan_every=self.plan_len, n_candidates=1, diffusion_horizon=self.cfg.horizon,
                              diffusion_steps=self.cfg.sample_steps or self.cfg.n_diffusion, stride=self.cfg.stride,
                              tracking={"kp": self.cfg.track_kp, "kd": self.cfg.track_kd,
                                        "feedforward": self.cfg.track_feedforward},
@@ -263,6 +278,12 @@ class DiffuserPlanner:
             x = self.lim.inverse(x[0]).numpy()
             steps = np.arange(self.cfg.horizon)
             full = np.stack([np.interp(steps, self.knot_t, x[:, c]) for c in range(x.shape[1])], 1)
+            if self.plan_len > self.cfg.horizon:       # hold the last planned state (zero velocity, no action)
+                hold = full[-1:].copy()
+                hold[:, :a_dim] = 0.0
+                a, b = self.spec.skill_slice
+                hold[:, [a_dim + i for i in range(self.spec.state_dim) if not a <= i < b]] = 0.0
+                full = np.concatenate([full, np.repeat(hold, self.plan_len - self.cfg.horizon, 0)])
             obs = full[:, a_dim:].astype(np.float32)
             obs[0] = s[i].numpy()
             out.append({"observations": obs, "actions": np.clip(full[:, :a_dim], -1, 1).astype(np.float32),
