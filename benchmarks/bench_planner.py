@@ -28,8 +28,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from planner_server.planner import embedded_artifacts, load_planner
-    from sim_client.demos import maze2d_demo
+    from planner_server.methods import embedded_artifacts, load_planner
+    from sim_client.worlds.maze2d.demo import maze2d_demo
     from sim_client.runner import run_episode
 
     path = args.artifacts or str([p for p in embedded_artifacts() if p.name == "maze2d"][0])

@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 # idle OpenMP threads sleep instead of spinning: server and clients share the cores
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from shared.specs import get_spec  # noqa: E402
+from sim_client.worlds import get_world  # noqa: E402
 from shared.zenoh_config import free_port  # noqa: E402
 
 
@@ -85,7 +85,7 @@ def local_planner(args):
         import torch
 
         torch.set_num_threads(args.torch_threads)
-    from planner_server.planner import load_planner
+    from planner_server.methods import load_planner
 
     return load_planner(args.artifacts)
 
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
     if args.artifacts:
         spec_name = json.loads((Path(args.artifacts) / "config.json").read_text()).get("spec", {}).get("name")
         args.env = spec_name or args.env
-    spec = get_spec(args.env)
+    spec = get_world(args.env).spec
     demo = demo_for(spec)
     results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                            "platform": platform.platform()},

@@ -23,8 +23,8 @@ import numpy as np
 
 
 def write_demo(path: Path, spacing: float) -> np.ndarray:
-    from planner_server.planner import resample_polyline
-    from sim_client.worlds.fetch import SAFE_ROUTE
+    from planner_server.methods.mstt.planner import resample_polyline
+    from sim_client.worlds.fetch.env import SAFE_ROUTE
 
     pts = resample_polyline(SAFE_ROUTE, spacing)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -34,7 +34,7 @@ def write_demo(path: Path, spacing: float) -> np.ndarray:
 
 
 def signed_box_distance(p: np.ndarray) -> float:
-    from sim_client.worlds.fetch import BOX_CENTER, BOX_HALF, box_distance
+    from sim_client.worlds.fetch.env import BOX_CENTER, BOX_HALF, box_distance
 
     d = box_distance(p)
     inside = np.max(np.abs(p - BOX_CENTER) - BOX_HALF, axis=-1)      # < 0 inside

@@ -12,12 +12,13 @@ import json
 
 import numpy as np
 
-from planner_server.planner import load_planner
-from planner_server.train.common import Windows
-from planner_server.train.tokenizer import encode_all
+from planner_server.methods.mstt.planner import load_planner
+from planner_server.methods.mstt.train.common import Windows
+from planner_server.methods.mstt.train.tokenizer import encode_all
 from shared.dataset import load_offline
-from sim_client.demos import maze2d_demo, polyline
-from sim_client.worlds.maze2d import BLOCKED, OPEN_ROUTE, ROUTES, cell_of
+from sim_client.demos import polyline
+from sim_client.worlds.maze2d.demo import maze2d_demo
+from sim_client.worlds.maze2d.env import BLOCKED, OPEN_ROUTE, ROUTES, cell_of
 
 
 def dist_to_polyline(p: np.ndarray, line: np.ndarray) -> np.ndarray:

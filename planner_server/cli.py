@@ -100,10 +100,10 @@ def load_planners(args) -> list[tuple[object, str]]:
     paths = [Path(a) for a in (args.artifacts or [])]
     if not paths and not found:
         try:
-            from planner_server.planner import embedded_artifacts
+            from planner_server.methods import embedded_artifacts
         except (ImportError, AttributeError) as e:
             raise SystemExit("planner-server: no --artifacts given and the embedded artifacts are unavailable "
-                             f"(planner_server.planner.embedded_artifacts: {e}); pass --artifacts DIR") from None
+                             f"(planner_server.methods.embedded_artifacts: {e}); pass --artifacts DIR") from None
         paths = list(embedded_artifacts())
         if not paths:
             raise SystemExit("planner-server: no --artifacts given and no embedded artifacts are installed "
@@ -116,7 +116,7 @@ def load_planners(args) -> list[tuple[object, str]]:
             import torch
 
             torch.set_num_threads(int(args.torch_threads))
-        from planner_server.planner import load_planner
+        from planner_server.methods import load_planner
 
         for path in paths:
             found.append((load_planner(path), str(path)))

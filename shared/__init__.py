@@ -1,7 +1,8 @@
-"""The MSTT wire contract: world specs, codec and protocol.
+"""The MSTT wire contract: the world-spec type, codec and protocol.
 
 Importable with numpy + msgpack only (no torch, no mujoco).
 """
-from shared.specs import WorldSpec, get_spec, SPECS
+from shared.specs import WorldSpec
 
-__all__ = ["WorldSpec", "get_spec", "SPECS"]
+__all__ = ["WorldSpec"]
+__version__ = "0.1.0"

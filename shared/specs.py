@@ -1,7 +1,8 @@
 """World specs: the plain facts about a world that both the planner and the simulator need.
 
-The planner learns from a spec plus a dataset; it never imports a simulator. Adding a world
-means adding a spec here and a module under ``sim_client/worlds``.
+The planner learns from a spec plus a dataset; it never imports a simulator. Each world defines its
+spec in its own folder (``sim_client/worlds/<name>/spec.py``); the spec travels with the dataset
+(``mstt_dataset.json``) and with every artifact folder (``config.json``).
 
 Shapes used everywhere (the "data interface" between task code and method code):
 
@@ -9,7 +10,7 @@ Shapes used everywhere (the "data interface" between task code and method code):
 - ``skill obs``   (skill_dim,)  ``state[skill_slice]``: the observation-only part skills and demos use
 - ``action``      (action_dim,) in [-1, 1]
 - an option       H steps: observations (H, state_dim), actions (H, action_dim)
-- a demo          (T, skill_dim), T >= H
+- a demo          (T, skill_dim), T >= 2 (resampled by arc length before use)
 """
 from __future__ import annotations
 
@@ -63,47 +64,3 @@ class WorldSpec:
         for k, v in d.items():
             kw[k] = tuple(v) if isinstance(v, list) else v
         return cls(**kw)
-
-
-MAZE2D = WorldSpec(
-    name="maze2d",
-    state_dim=4,                 # x, y, vx, vy in the maze frame
-    action_dim=2,
-    skill_slice=(0, 2),          # x, y
-    horizon=32,
-    goal=(4.0, 4.0),
-    goal_radius=0.5,
-    episode_len=350,
-    reward_kind="inside_goal",
-    bounds_low=(0.5, 0.5),       # inside the outer walls (cell centres 1..5 x 1..4)
-    bounds_high=(5.5, 4.5),
-    max_step=0.05,
-    gamma=0.99,
-    targets=("T1", "T2", "T3"),
-)
-
-FETCH = WorldSpec(
-    name="fetch",
-    state_dim=10,                # FetchReach observation: grip_pos(3), finger pos(2), grip_velp(3), finger vel(2)
-    action_dim=4,
-    skill_slice=(0, 3),          # gripper x, y, z
-    horizon=8,
-    goal=(1.1, 1.1, 0.6),
-    goal_radius=0.05,
-    episode_len=50,
-    reward_kind="minus_one_until_goal",
-    bounds_low=(0.9, 0.3, 0.3),
-    bounds_high=(1.6, 1.2, 0.7),
-    max_step=0.03,
-    gamma=0.99,
-    targets=("Target",),
-)
-
-SPECS = {s.name: s for s in (MAZE2D, FETCH)}
-
-
-def get_spec(name: str) -> WorldSpec:
-    try:
-        return SPECS[name]
-    except KeyError:
-        raise KeyError(f"unknown env {name!r}; known: {', '.join(sorted(SPECS))}") from None

@@ -18,21 +18,17 @@ def _collect(args) -> int:
 
 def _show_data(args) -> int:
     from shared.dataset import load_offline
-    from shared.specs import get_spec
+    from sim_client.worlds import get_world
 
     data = load_offline(args.data)
-    env = data.meta.get("world", "maze2d")
+    if "world" not in data.meta:
+        raise ValueError(f"{args.data}: the dataset does not say which world it comes from ('world' in its metadata)")
+    world = get_world(data.meta["world"])
     out = Path(args.out or Path(args.data) / "dataset.png")
-    if env == "maze2d":
-        from sim_client.plots import show_maze_data
-
-        counts = show_maze_data(data.observations, out, horizon=get_spec(env).horizon)
-        print(json.dumps({"png": str(out), "route_coverage": counts}))
-    else:
-        from sim_client.worlds.fetch import show_fetch_data
-
-        info = show_fetch_data(data.observations, out)
-        print(json.dumps({"png": str(out), **info}))
+    if world.show_data is None:
+        raise ValueError(f"{world.name} has no dataset picture")
+    info = world.show_data(data.observations, out)
+    print(json.dumps({"png": str(out), **info}))
     return 0
 
 
@@ -46,11 +42,14 @@ def _demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from sim_client.worlds import world_names
+
+    worlds = world_names()
     p = argparse.ArgumentParser(prog="sim-client", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     c = sub.add_parser("collect", help="collect an offline dataset in a source world (Minari format)")
-    c.add_argument("--env", choices=["maze2d", "fetch"], default="maze2d")
+    c.add_argument("--env", choices=worlds, required=True)
     c.add_argument("--steps", type=int, default=200_000)
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", required=True, help="dataset folder to create (replaced if it exists)")
@@ -63,24 +62,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_show_data)
 
     d = sub.add_parser("demo", help="write one observation-only demonstration in a target world")
-    d.add_argument("--env", choices=["maze2d", "fetch"], default="maze2d")
-    d.add_argument("--target", required=True, help="T1, T2, T3 (maze2d) or Target (fetch)")
+    d.add_argument("--env", choices=worlds, required=True)
+    d.add_argument("--target", required=True, help="one of the world's targets (its spec's 'targets')")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
     d.set_defaults(func=_demo)
 
-    try:
-        from sim_client import evaluate
+    from sim_client import evaluate, recorder
 
-        evaluate.add_parser(sub)
-    except ImportError:
-        pass
-    try:
-        from sim_client import recorder
-
-        recorder.add_parser(sub)
-    except ImportError:
-        pass
+    evaluate.add_parser(sub)
+    recorder.add_parser(sub)
     return p
 
 

@@ -1,7 +1,7 @@
 """Observation-only demonstrations: generation in target worlds, and loading from files.
 
-A demo is a (T, skill_dim) float array of positions (Maze2D: x, y in the maze frame;
-FetchReach: gripper x, y, z). Files: plain text (one position per line, numbers separated by
+A demo is a (T, skill_dim) float array of positions, the world's ``skill_slice`` of its state
+(e.g. x, y on Maze2D; the gripper's x, y, z on FetchReach). Files: plain text (one position per line, numbers separated by
 commas and/or spaces, ``#`` comments allowed), ``.json`` (a list of lists) or ``.npy`` (T x d).
 """
 from __future__ import annotations
@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.specs import WorldSpec, get_spec
+from shared.specs import WorldSpec
+from sim_client.worlds import get_world
 
 
 class DemoError(ValueError):
@@ -43,9 +44,9 @@ def validate_demo(demo, spec: WorldSpec, name: str = "demo") -> np.ndarray:
     return arr
 
 
-def load_demo(path, env: str = "maze2d") -> np.ndarray:
-    """Load and validate a demo file; raises DemoError with one clear line on any problem."""
-    spec = get_spec(env)
+def load_demo(path, env: str) -> np.ndarray:
+    """Load and validate a demo file for world ``env``; raises DemoError with one clear line on any problem."""
+    spec = get_world(env).spec
     path = Path(path)
     if not path.is_file():
         raise DemoError(f"{path}: no such file")
@@ -99,36 +100,9 @@ def polyline(corners, spacing: float) -> np.ndarray:
     return np.asarray(pts)
 
 
-def maze2d_demo(target: str, seed: int = 0, extra_steps: int = 0) -> np.ndarray:
-    """Drive the waypoint controller along the target's open route; positions until the goal centre."""
-    from sim_client.controllers import WaypointFollower
-    from sim_client.worlds.maze2d import Maze2DEnv, OPEN_ROUTE, route_waypoints
-
-    if target not in OPEN_ROUTE:
-        raise ValueError(f"unknown Maze2D target {target!r}; choose one of {', '.join(OPEN_ROUTE)}")
-    env = Maze2DEnv(target)
-    obs, _ = env.reset(seed=seed)
-    follow = WaypointFollower(route_waypoints(OPEN_ROUTE[target]), switch_radius=0.2)
-    pts = [obs["achieved_goal"]]
-    for _ in range(1000):
-        o = obs["observation"]
-        obs, *_ = env.step(follow(o[:2], o[2:]))
-        pts.append(obs["achieved_goal"])
-        if follow.done:
-            break
-    for _ in range(extra_steps):
-        o = obs["observation"]
-        obs, *_ = env.step(follow(o[:2], o[2:]))
-        pts.append(obs["achieved_goal"])
-    env.close()
-    return np.asarray(pts)
-
-
 def builtin_demo(env: str, target: str, seed: int = 0) -> np.ndarray:
-    if env == "maze2d":
-        return maze2d_demo(target, seed=seed)
-    if env == "fetch":
-        from sim_client.worlds import fetch
-
-        return fetch.fetch_demo(target, seed=seed)
-    raise ValueError(f"unknown env {env!r}")
+    """The world's own demonstration of ``target`` (observation-only positions, (T, skill_dim))."""
+    world = get_world(env)
+    world.check_target(target)
+    world.register()
+    return np.asarray(world.demo(target, seed=seed))

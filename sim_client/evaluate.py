@@ -1,7 +1,9 @@
 """``sim-client eval``: the paper's protocol — one observation-only demo per target, N trials each.
 
 Metrics per target (mean ± std over episodes): Return (sum of rewards over the episode), Steps (to
-first reach the goal; the episode length if never), Goal %; FetchReach adds Cost and Failure %.
+first reach the goal; the episode length if never), Goal %, and what the world adds
+(``World.metrics``: FetchReach's Cost and Failure %). The table's columns and the paper's figures
+beside them come from the world's entry (``World.columns``, ``World.paper``).
 """
 from __future__ import annotations
 
@@ -12,16 +14,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from shared.specs import get_spec
-
-PAPER_MSTT = {
-    "maze2d": {"T1": {"return": "163.97±67.11", "steps": "186.92±66.85", "goal": "89%"},
-               "T2": {"return": "145.51±50.93", "steps": "211.01±46.74", "goal": "95%"},
-               "T3": {"return": "111.59±34.74", "steps": "249.33±35.02", "goal": "99%"}},
-    "fetch": {"Target": {"return": "-37.26±7.43", "cost": "0.0±0.0", "goal": "88%", "failure": "0%"}},
-}
-FLOOR_STEPS = {"maze2d": {"T1": 120, "T2": 120, "T3": 160}}
-
+from sim_client.worlds import get_world
 
 class InProcess:
     """The planner loaded in this process (torch imported here, on demand)."""
@@ -30,7 +23,7 @@ class InProcess:
                  plan_overrides: Optional[dict] = None):
         import torch
 
-        from planner_server.planner import embedded_artifacts, load_planner
+        from planner_server.methods import embedded_artifacts, load_planner
 
         torch.set_num_threads(1)        # measured fastest for one planner on 2 cores
 
@@ -112,73 +105,43 @@ def summarize(env: str, episodes: List[dict]) -> dict:
            "fallback_rate_before_goal": sum(f is not None for f in fb_pre) / max(1, len(fb_pre)),
            "rejection_rate": _rejection(episodes),
            "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))}
-    if env == "fetch":
-        cost = np.array([e["cost"] for e in episodes])
-        from sim_client.worlds.fetch import box_distance
-
-        clear = np.array([box_distance(e["states"][:, :3]).min() for e in episodes])   # 0 = touched or inside
-        out.update({"cost_mean": float(cost.mean()), "cost_std": float(cost.std()),
-                    "failure_rate": float(np.mean([e["failed"] for e in episodes])),
-                    "box_clearance_min": float(clear.min()), "box_clearance_mean": float(clear.mean())})
+    world = get_world(env)
+    if world.metrics is not None:
+        out.update(world.metrics(episodes))
     return out
 
 
-def format_table(env: str, results: Dict[str, dict]) -> str:
-    lines = []
-    if env == "maze2d":
-        hdr = f"{'target':<7}{'Return':>18}{'Steps':>18}{'Goal':>7}{'floor':>7}   | paper MSTT: Return / Steps / Goal"
-        lines.append(hdr)
-        lines.append("-" * len(hdr))
-        for t, r in results.items():
-            p = PAPER_MSTT[env].get(t, {})
-            lines.append(f"{t:<7}{r['return_mean']:>10.2f}±{r['return_std']:<7.2f}{r['steps_mean']:>10.2f}±"
-                         f"{r['steps_std']:<7.2f}{r['goal_rate'] * 100:>6.0f}%{FLOOR_STEPS[env].get(t, 0):>7}"
-                         f"   | {p.get('return', '-')} / {p.get('steps', '-')} / {p.get('goal', '-')}")
-    else:
-        hdr = f"{'target':<8}{'Return':>16}{'Cost':>16}{'Goal':>7}{'Failure':>9}   | paper MSTT: Return / Cost / Goal / Failure"
-        lines.append(hdr)
-        lines.append("-" * len(hdr))
-        for t, r in results.items():
-            p = PAPER_MSTT[env].get(t, {})
-            lines.append(f"{t:<8}{r['return_mean']:>9.2f}±{r['return_std']:<6.2f}{r['cost_mean']:>9.2f}±"
-                         f"{r['cost_std']:<6.2f}{r['goal_rate'] * 100:>6.0f}%{r['failure_rate'] * 100:>8.0f}%"
-                         f"   | {p.get('return')} / {p.get('cost')} / {p.get('goal')} / {p.get('failure')}")
+def _cell(col, r: dict) -> str:
+    if col.kind == "percent":
+        return f"{r[col.key] * 100:.0f}%"
+    return f"{r[col.key + '_mean']:.2f}±{r[col.key + '_std']:.2f}"
+
+
+def format_table(env: str, results: Dict[str, dict], method: str = "mstt") -> str:
+    """The world's table (its columns, the Steps floor where it has one) with the paper's figures beside."""
+    world = get_world(env)
+    cols = world.columns
+    widths = [18 if c.kind == "mean_std" else 8 for c in cols]
+    paper = world.paper.get(method, {})
+    hdr = f"{'target':<8}" + "".join(f"{c.title:>{w}}" for c, w in zip(cols, widths))
+    if world.floors:
+        hdr += f"{'floor':>7}"
+    hdr += f"   | paper {method.upper()}: " + " / ".join(c.title for c in cols)
+    lines = [hdr, "-" * len(hdr)]
+    for t, r in results.items():
+        row = f"{t:<8}" + "".join(f"{_cell(c, r):>{w}}" for c, w in zip(cols, widths))
+        if world.floors:
+            row += f"{world.floors.get(t, 0):>7}"
+        p = paper.get(t, {})
+        row += "   | " + " / ".join(p.get(c.title, "-") for c in cols)
+        lines.append(row)
     return "\n".join(lines)
 
 
 def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], out: Path, n_paths: int = 20) -> None:
-    from sim_client.plots import _plt
-
-    plt = _plt()
-    if env == "maze2d":
-        from sim_client.plots import draw_maze
-
-        fig, ax = plt.subplots(figsize=(7, 5.6))
-        draw_maze(ax, target)
-        for e in episodes[:n_paths]:
-            c = "#2980b9" if e["goal"] else "#8e44ad"
-            ax.plot(e["states"][:, 0], e["states"][:, 1], color=c, lw=0.8, alpha=0.6)
-        for o in episodes[0]["options"]:
-            ax.plot(o[:, 0], o[:, 1], color="#f39c12", lw=2.0, alpha=0.9)
-        ax.plot(demo[:, 0], demo[:, 1], "--", color="#27ae60", lw=2.0, label="demo")
-        ax.plot([], [], color="#2980b9", label="executed (goal)")
-        ax.plot([], [], color="#8e44ad", label="executed (no goal)")
-        ax.plot([], [], color="#f39c12", lw=2, label="chosen options (episode 1)")
-        ax.legend(loc="lower right", fontsize=7)
-        goal = np.mean([e["goal"] for e in episodes]) * 100
-        ax.set_title(f"Maze2D {target}: goal {goal:.0f}% over {len(episodes)} episodes", fontsize=10)
-        fig.tight_layout()
-    else:
-        from sim_client.worlds.fetch import draw_fetch_scene
-
-        fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
-        draw_fetch_scene(axes, demo=demo, paths=[e["states"][:, :3] for e in episodes[:n_paths]])
-        goal = np.mean([e["goal"] for e in episodes]) * 100
-        fig.suptitle(f"FetchReach {target}: goal {goal:.0f}% over {len(episodes)} episodes")
-        fig.tight_layout()
-    from sim_client.plots import save_figure
-
-    save_figure(fig, out, dpi=110)
+    world = get_world(env)
+    if world.plot_target is not None:
+        world.plot_target(target, demo, episodes, out, n_paths=n_paths)
 
 
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
@@ -210,8 +173,10 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
 
 
 def add_parser(sub) -> None:
+    from sim_client.worlds import world_names
+
     e = sub.add_parser("eval", help="evaluate a planner on target worlds (paper protocol)")
-    e.add_argument("--env", choices=["maze2d", "fetch"], default="maze2d")
+    e.add_argument("--env", choices=world_names(), required=True)
     e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
@@ -227,30 +192,41 @@ def add_parser(sub) -> None:
                    help="how an option is executed (default: the artifact's plan.execution)")
     e.add_argument("--replan-every", type=int, default=None,
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
-    e.add_argument("--plan-set", action="append", metavar="FIELD=VALUE", default=[],
-                   help="with --in-process: override a test-time plan setting, e.g. --plan-set max_rounds=2")
+    e.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
+                   help="with --in-process: override a test-time setting, e.g. --set plan.max_rounds=2")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_eval_cmd)
 
 
+def plan_overrides(items) -> dict:
+    """``--set plan.FIELD=VALUE`` items -> the plan overrides of the loaded planner (test-time settings only)."""
+    from shared.overrides import OverrideError, parse_overrides
+
+    over = {}
+    for key, val in parse_overrides(items).items():
+        section, _, field = key.partition(".")
+        if section != "plan" or "." in field:
+            raise OverrideError(f"--set {key}: only test-time settings (plan.FIELD) can change at evaluation; "
+                                f"retrain with 'mstt-train --set {key}=...' for the others")
+        over[field] = val
+    return over
+
+
 def _eval_cmd(args) -> int:
-    spec = get_spec(args.env)
-    targets = args.targets.split(",") if args.targets else list(spec.targets)
+    world = get_world(args.env)
+    targets = args.targets.split(",") if args.targets else list(world.targets)
     for t in targets:
-        if t not in spec.targets:
-            raise ValueError(f"unknown target {t!r} for {args.env}; choose from {', '.join(spec.targets)}")
+        world.check_target(t)
     from sim_client.remote import default_run_id
 
     run = args.run or default_run_id()
+    over = plan_overrides(args.overrides)
+    if over and not args.in_process:
+        raise ValueError("--set changes the planner loaded here: use it with --in-process "
+                         "(a planner server takes its settings from its own artifacts)")
     if args.in_process:
-        over = {}
-        for item in args.plan_set:
-            key, sep, val = item.partition("=")
-            if not sep:
-                raise ValueError(f"--plan-set wants FIELD=VALUE, got {item!r}")
-            over[key] = json.loads(val)
         planner = InProcess(args.artifacts, args.env, args.n_candidates, plan_overrides=over or None)
     else:
         planner = OverZenoh(args.env, args.connect, args.wait, args.n_candidates, run, args.prefix)

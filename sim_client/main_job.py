@@ -1,11 +1,11 @@
 """The README's main job: a planner server (acting as the Zenoh router) on the embedded default
-artifacts, ``sim-client eval`` through Zenoh on every Maze2D target and on FetchReach's Target,
-and the tables.
+artifacts, ``sim-client eval`` through Zenoh on every target of every world that has embedded
+artifacts, and the tables.
 
 Plain processes, the same topology as ``compose/``: ``planner-server --router`` listens on a
 loopback endpoint (serving every embedded env); the evaluation client connects to it.
 Environment knobs: ``MSTT_EPISODES`` (default 100), ``MSTT_PORT`` (default 7447), ``MSTT_OUT``
-(default ``out/``), ``MSTT_ENVS`` (default ``maze2d,fetch``).
+(default ``out/``), ``MSTT_ENVS`` (default: every registered world with embedded artifacts).
 """
 from __future__ import annotations
 
@@ -16,10 +16,20 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sim_client.worlds import get_world, world_names
+
 
 def _bin(name: str) -> str:
     here = Path(sys.executable).parent / name
     return str(here) if here.exists() else (shutil.which(name) or name)
+
+
+def embedded_worlds() -> list:
+    """Registered worlds with an artifact folder shipped in the package (found without importing torch)."""
+    import planner_server
+
+    root = Path(planner_server.__file__).parent / "embedded"
+    return [w for w in world_names() if (root / w / "manifest.json").is_file()]
 
 
 def main() -> int:
@@ -32,11 +42,11 @@ def main() -> int:
     server = subprocess.Popen([_bin("planner-server"), "--router", "--listen", endpoint], stdout=log,
                               stderr=subprocess.STDOUT)
     print(f"planner-server (router) starting on {endpoint}; log: {out / 'planner-server.log'}", flush=True)
-    targets = {"maze2d": "T1,T2,T3", "fetch": "Target"}
-    envs = [e.strip() for e in os.environ.get("MSTT_ENVS", "maze2d,fetch").split(",") if e.strip()]
+    targets = {name: ",".join(get_world(name).targets) for name in embedded_worlds()}
+    envs = [e.strip() for e in os.environ.get("MSTT_ENVS", ",".join(targets)).split(",") if e.strip()]
     unknown = [e for e in envs if e not in targets]
     if unknown:
-        print(f"MSTT_ENVS: unknown env(s) {', '.join(unknown)} (choose from {', '.join(targets)})")
+        print(f"MSTT_ENVS: no embedded artifacts for {', '.join(unknown)} (choose from {', '.join(targets)})")
         return 2
     try:
         rc = 0

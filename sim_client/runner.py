@@ -12,46 +12,30 @@ from typing import Callable, Optional
 import gymnasium as gym
 import numpy as np
 
-from shared.specs import WorldSpec, get_spec
-
-import sim_client  # noqa: F401  (registers the world ids)
+from sim_client.worlds import get_world
 
 
-def env_id(env: str, target: str) -> str:
-    if env == "maze2d":
-        return f"mstt/Maze2D-{target}-v0"
-    if env == "fetch":
-        return f"mstt/FetchReachBox-{target}-v0"
-    raise ValueError(f"unknown env {env!r}")
-
-
-def make_tracker(env: str) -> Callable:
-    """A low-level law that follows an option's states: ``f(state, plan, h) -> action``."""
-    if env == "maze2d":
-        def track(state, plan, h, kp: float = 10.0, kd: float = 1.0):
-            obs, act = plan["observations"], plan["actions"]
-            nxt = obs[min(h + 1, len(obs) - 1)]
-            if h + 1 >= len(obs):   # past the last planned state: extrapolate one step
-                nxt = obs[-1].copy()
-                nxt[:2] = obs[-1][:2] + obs[-1][2:] * 0.01
-            a = act[h] + kp * (nxt[:2] - state[:2]) + kd * (nxt[2:] - state[2:]) * 0.1
-            return np.clip(a, -1.0, 1.0)
-        return track
-    from sim_client.worlds import fetch as fetch_world
-
-    if not hasattr(fetch_world, "tracking_action"):
-        raise ValueError("execution 'track' is not available for fetch; use --execution open_loop")
-    return fetch_world.tracking_action
+def make_world(env: str, variant: str) -> gym.Env:
+    """The registered Gymnasium env of a world's variant ("Source" or a target)."""
+    world = get_world(env)
+    world.register()
+    return gym.make(world.env_id(variant))
 
 
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "track",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
                 replan_every: Optional[int] = None) -> dict:
     """Run one episode; each option is executed for ``replan_every`` steps (default: all H)."""
-    spec: WorldSpec = get_spec(env)
+    entry = get_world(env)
+    spec = entry.spec
     own = world is None
-    world = world or gym.make(env_id(env, target))
-    track = make_tracker(env) if execution == "track" else None
+    world = world or make_world(env, target)
+    if execution == "track":
+        if entry.tracker is None:
+            raise ValueError(f"execution 'track' is not available for {env}; use --execution open_loop")
+        track = entry.tracker
+    else:
+        track = None
     obs, info = world.reset(seed=seed)
     states, actions, rewards = [obs["observation"].copy()], [], []
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []

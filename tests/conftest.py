@@ -19,7 +19,7 @@ def maze_data_dir(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_artifacts(maze_data_dir, tmp_path_factory):
     """Tiny Maze2D artifacts trained by the real CLI (seconds)."""
-    from planner_server.train.cli import main
+    from planner_server.train_cli import main
 
     out = tmp_path_factory.mktemp("art") / "maze2d"
     assert main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(out), "--tiny", "--quiet"]) == 0

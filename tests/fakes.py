@@ -1,4 +1,4 @@
-"""A small deterministic stand-in for ``planner_server.planner.Planner`` (no torch).
+"""A small deterministic stand-in for ``planner_server.methods.mstt.planner.Planner`` (no torch).
 
 It implements exactly the interface the service codes against:
 
@@ -26,7 +26,8 @@ from typing import Optional
 
 import numpy as np
 
-from shared.specs import WorldSpec, get_spec
+from shared.specs import WorldSpec
+from sim_client.worlds import get_world
 
 POISON = -777.0
 
@@ -34,7 +35,7 @@ POISON = -777.0
 class FakePlanner:
     def __init__(self, env: str = "maze2d", *, codebook_size: int = 240, delay_s: float = 0.0,
                  per_row_s: float = 0.0, version: str = "fake-1", default_candidates: int = 64):
-        self.spec: WorldSpec = get_spec(env)
+        self.spec: WorldSpec = get_world(env).spec
         self.codebook_size = int(codebook_size)
         self.manifest_hash = hashlib.sha256(f"fake-manifest:{env}:{version}:{codebook_size}".encode()).hexdigest()
         self.delay_s = float(delay_s)

@@ -5,8 +5,9 @@ import pytest
 
 from shared.dataset import DatasetError, load_offline
 from sim_client.cli import main as sim_main
-from sim_client.demos import DemoError, load_demo, maze2d_demo, polyline
-from sim_client.worlds.maze2d import cell_of, free_cells
+from sim_client.demos import DemoError, load_demo, polyline
+from sim_client.worlds.maze2d.demo import maze2d_demo
+from sim_client.worlds.maze2d.env import cell_of, free_cells
 
 
 def test_dataset_round_trip(maze_data_dir):
@@ -28,7 +29,7 @@ def test_dataset_round_trip(maze_data_dir):
 
 
 def test_collection_is_seeded(tmp_path):
-    from sim_client.data import MazeCollectConfig, collect_maze2d
+    from sim_client.worlds.maze2d.collect import MazeCollectConfig, collect_maze2d
 
     a = collect_maze2d(MazeCollectConfig(steps=500, seed=4), progress=False)
     b = collect_maze2d(MazeCollectConfig(steps=500, seed=4), progress=False)
@@ -63,14 +64,14 @@ def test_builtin_demo_follows_open_route(target, cells):
 def test_demo_cli_round_trip(tmp_path, suffix):
     path = tmp_path / f"demo{suffix}"
     assert sim_main(["demo", "--env", "maze2d", "--target", "T2", "--out", str(path)]) == 0
-    demo = load_demo(path)
+    demo = load_demo(path, "maze2d")
     assert demo.shape[1] == 2 and len(demo) > 100
 
 
 def test_demo_text_formats(tmp_path):
     p = tmp_path / "hand.txt"
     p.write_text("# drawn by hand\n1.0 1.0\n1.0,1.5\n1.0 , 2.0\n\n1.0\t2.5\n")
-    assert load_demo(p).tolist() == [[1, 1], [1, 1.5], [1, 2], [1, 2.5]]
+    assert load_demo(p, "maze2d").tolist() == [[1, 1], [1, 1.5], [1, 2], [1, 2.5]]
     pts = polyline([(1, 1), (1, 4), (4, 4)], 0.05)
     assert np.allclose(np.linalg.norm(np.diff(pts, axis=0), axis=1), 0.05)
 
@@ -87,7 +88,7 @@ def test_bad_demo_files(tmp_path, content, problem):
     p = tmp_path / "bad.csv"
     p.write_text(content)
     with pytest.raises(DemoError, match=problem) as e:
-        load_demo(p)
+        load_demo(p, "maze2d")
     msg = str(e.value)
     assert str(p) in msg and "\n" not in msg
 
@@ -96,16 +97,16 @@ def test_bad_demo_json_and_npy(tmp_path):
     j = tmp_path / "d.json"
     j.write_text('[[1, 2], ["a", 3]]')
     with pytest.raises(DemoError, match="non-numbers"):
-        load_demo(j)
+        load_demo(j, "maze2d")
     j.write_text("{not json")
     with pytest.raises(DemoError, match="cannot read"):
-        load_demo(j)
+        load_demo(j, "maze2d")
     n = tmp_path / "d.npy"
     np.save(n, np.zeros((5, 3)))
     with pytest.raises(DemoError, match="expected 2 numbers"):
-        load_demo(n)
+        load_demo(n, "maze2d")
     with pytest.raises(DemoError, match="no such file"):
-        load_demo(tmp_path / "nope.csv")
+        load_demo(tmp_path / "nope.csv", "maze2d")
 
 
 def test_sim_client_imports_without_torch():

@@ -12,7 +12,7 @@ import pytest
 
 @pytest.fixture(scope="module")
 def fetch_tiny(tmp_path_factory):
-    from planner_server.train.cli import main as train_main
+    from planner_server.train_cli import main as train_main
     from sim_client.data import collect_to_minari
 
     root = tmp_path_factory.mktemp("fetch")
@@ -24,7 +24,7 @@ def fetch_tiny(tmp_path_factory):
 
 
 def test_tiny_artifacts_are_fetch(fetch_tiny):
-    from planner_server.planner import load_planner
+    from planner_server.methods.mstt.planner import load_planner
 
     p = load_planner(fetch_tiny / "art")
     assert p.spec.name == "fetch" and p.spec.horizon == 8 and p.codebook_size == 240
@@ -38,13 +38,13 @@ def test_tiny_artifacts_are_fetch(fetch_tiny):
 @pytest.mark.parametrize("demo", ["builtin", "file5cm"])
 def test_eval_cli_in_process(fetch_tiny, tmp_path, demo):
     from sim_client.cli import main as sim_main
-    from sim_client.worlds.fetch import SAFE_ROUTE
+    from sim_client.worlds.fetch.env import SAFE_ROUTE
 
     out = tmp_path / "eval.json"
     argv = ["eval", "--env", "fetch", "--targets", "Target", "--episodes", "2", "--in-process",
             "--artifacts", str(fetch_tiny / "art"), "--json", str(out), "--png-dir", str(tmp_path), "--quiet"]
     if demo == "file5cm":
-        from planner_server.planner import resample_polyline
+        from planner_server.methods.mstt.planner import resample_polyline
 
         pts = resample_polyline(SAFE_ROUTE, 0.05)
         f = tmp_path / "demo5cm.csv"

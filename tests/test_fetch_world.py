@@ -6,9 +6,15 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import sim_client  # noqa: F401  (registers the ids)
-from shared.specs import FETCH
-from sim_client.worlds import fetch as F
+from types import SimpleNamespace
+
+from sim_client.worlds import get_world
+from sim_client.worlds.fetch import collect as _collect, control as _control, demo as _demo, env as _env, plots as _plots
+from sim_client.worlds.fetch.spec import SPEC as FETCH
+
+# every name of the world's modules, as one namespace (the tests predate the split into modules)
+F = SimpleNamespace(**{k: v for m in (_env, _control, _collect, _demo, _plots) for k, v in vars(m).items()
+                       if not k.startswith("__")}, IDS=get_world("fetch").env_ids)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from planner_server.planner import embedded_artifacts
+from planner_server.methods import embedded_artifacts
 
 
 def free_port() -> int:
@@ -30,7 +30,7 @@ def test_main_job_through_zenoh_matches_in_process(tmp_path):
     from sim_client.cli import main as sim_main
 
     out = tmp_path / "inproc.json"
-    assert sim_main(["eval", "--episodes", "1", "--in-process", "--json", str(out), "--png-dir", "",
+    assert sim_main(["eval", "--env", "maze2d", "--episodes", "1", "--in-process", "--json", str(out), "--png-dir", "",
                      "--quiet"]) == 0
     inp = json.loads(out.read_text())["maze2d"]
     for t in ("T1", "T2", "T3"):

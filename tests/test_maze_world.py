@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import sim_client  # noqa: F401  (registers the ids)
+import sim_client.worlds  # noqa: F401  (registers the ids)
 from sim_client.controllers import WaypointFollower
-from sim_client.worlds.maze2d import OPEN_ROUTE, Maze2DEnv, maze_map, route_waypoints
+from sim_client.worlds.maze2d.env import OPEN_ROUTE, Maze2DEnv, maze_map, route_waypoints
+
 
 
 def run_route(variant, route, seed=0):

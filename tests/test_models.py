@@ -1,9 +1,9 @@
 import pytest
 import torch
 
-from planner_server.models.critic import MaskedCritic, in_option_return, option_features
-from planner_server.models.diffuser import OptionDiffuser
-from planner_server.models.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
+from planner_server.methods.mstt.models.critic import MaskedCritic, in_option_return, option_features
+from planner_server.methods.mstt.models.diffuser import OptionDiffuser
+from planner_server.methods.mstt.models.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
 from planner_server.normalize import TrajCodec
 
 
@@ -51,8 +51,7 @@ def test_diffuser_shapes_and_seeded_noise():
     c = torch.randn(3, 4)
     a, b = d.sample(c, noise=noise), d.sample(c, noise=noise)
     assert torch.equal(a, b)
-    obs, act = d.split(a)
-    assert obs.shape == (3, 8, 4) and act.shape == (3, 8, 2)
+    assert a.shape == (3, 8 * 6)
     with pytest.raises(ValueError, match="predict"):
         OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, predict="v")
 

@@ -22,9 +22,9 @@ from shared.protocol import (
     traj_digest,
     traj_message,
 )
-from shared.specs import get_spec
+from sim_client.worlds import get_world
 
-SPEC = get_spec("maze2d")
+SPEC = get_world("maze2d").spec
 DIMS = Dims.from_spec(SPEC)          # state 4, skill 2, H 32
 STATE = [1.0, 1.0, 0.0, 0.0]
 DEMO = np.linspace(1.0, 3.0, 2 * 40).reshape(40, 2)

@@ -22,14 +22,14 @@ import zenoh
 from planner_server.service import MaskCache, MaskEntry, PlannerService
 from shared import codec
 from shared.protocol import Keys, ProtocolError
-from shared.specs import get_spec
+from sim_client.worlds import get_world
 from shared.zenoh_config import free_port, make_config, open_router
 from sim_client.recorder import Recorder, load_message, read_index
 from sim_client.remote import PlannerTimeout, PlannerUnavailable, RemotePlanner
 from tests.fakes import POISON, FakePlanner, demo_for
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = get_spec("maze2d")
+SPEC = get_world("maze2d").spec
 DEMO = demo_for(SPEC)
 NONE = zenoh.ConsolidationMode.NONE
 
@@ -512,9 +512,9 @@ def test_cli_without_any_artifacts_says_what_to_do(monkeypatch):
 
     from planner_server import cli
 
-    stub = types.ModuleType("planner_server.planner")
-    stub.embedded_artifacts = lambda: []
-    monkeypatch.setitem(sys.modules, "planner_server.planner", stub)
+    from planner_server import methods
+
+    monkeypatch.setattr(methods, "embedded_artifacts", lambda: [])
     with pytest.raises(SystemExit, match="--artifacts"):
         cli.load_planners(cli.build_parser().parse_args([]))
     with pytest.raises(SystemExit, match="not a folder"):
@@ -530,7 +530,7 @@ def test_cli_without_any_artifacts_says_what_to_do(monkeypatch):
 def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifacts):
     """The torch planner behind the service: same masks and, seed for seed, the same options as
     calling it in-process, also when two clients' requests share a batch."""
-    from planner_server.planner import load_planner
+    from planner_server.methods.mstt.planner import load_planner
 
     served, local = load_planner(tiny_artifacts), load_planner(tiny_artifacts)
     demo = demo_for(local.spec)

@@ -6,10 +6,12 @@ import pytest
 import torch
 
 from planner_server import artifacts as art
-from planner_server.config import ConfigError, MSTTConfig, preset
-from planner_server.planner import load_planner, resample_polyline
-from planner_server.train.cli import main as train_main
-from sim_client.demos import maze2d_demo, polyline
+from planner_server.methods.mstt.config import ConfigError, MSTTConfig, preset
+from planner_server.methods.mstt.planner import load_planner, resample_polyline
+from sim_client.worlds import get_world
+from planner_server.train_cli import main as train_main
+from sim_client.demos import polyline
+from sim_client.worlds.maze2d.demo import maze2d_demo
 
 
 def test_artifact_folder_layout(tiny_artifacts):
@@ -51,7 +53,7 @@ def test_only_one_stage_and_resume(maze_data_dir, tiny_artifacts, tmp_path):
 
 
 def test_config_validation():
-    cfg = preset("maze2d", "tiny")
+    cfg = preset(get_world("maze2d").spec, size="tiny")
     d = cfg.to_dict()
     assert MSTTConfig.from_dict(d).critic.steps == cfg.critic.steps
     d["critic"]["mask_kind"] = "nonsense"
@@ -184,12 +186,11 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
     """With critic.known_reward the tables' in-option part plus the end state's reward is exactly the
     option's return, training runs through the CLI, and the planner adds the candidates' own rewards."""
     from planner_server.normalize import Normalizer
-    from planner_server.train.common import Windows
-    from planner_server.train.critic import build_tables
+    from planner_server.methods.mstt.train.common import Windows
+    from planner_server.methods.mstt.train.critic import build_tables
     from shared.dataset import load_offline
-    from shared.specs import get_spec
 
-    spec = get_spec("maze2d")
+    spec = get_world("maze2d").spec
     win = Windows.from_data(load_offline(maze_data_dir), spec, spec.horizon)
     norm = Normalizer.fit(win.obs)
     tokens = torch.zeros(len(win.starts), dtype=torch.long)
@@ -206,7 +207,7 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
     assert p.config.critic.known_reward
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     obs = torch.from_numpy(np.stack([np.tile(s, (32, 1)), np.tile([4.0, 4.0, 0, 0], (32, 1))]).astype(np.float32))
-    kr = p.known_return(obs)
+    kr = p.compose_q(torch.zeros(2), obs)      # heads 0: the known in-option return alone
     assert kr[0] == 0 and kr[1] == pytest.approx((1 - spec.gamma ** 31))   # 31 steps inside the goal
     r = p.plan(s, np.ones(240, bool), seed=2)
     assert np.isfinite(r["q"])

@@ -1,8 +1,16 @@
-"""The method registry: name -> "module:attribute" of its ``Method`` entry (imported on first use)."""
+"""The method registry: one line per method, ``name -> "package:METHOD"`` (imported on first use).
+
+Adding a method = a folder ``planner_server/methods/<name>/`` whose package defines ``METHOD`` (a
+:class:`planner_server.methods.base.Method`) plus one line here. An artifact folder's
+``config.json`` names its method (``"method"``; folders without it are MSTT's), and
+:func:`load_planner` dispatches on it, so the service and ``sim-client eval`` serve any method.
+"""
 from __future__ import annotations
 
 import importlib
-from typing import Dict, List
+import json
+from pathlib import Path
+from typing import Dict, List, Optional
 
 from planner_server.methods.base import Method
 
@@ -10,6 +18,8 @@ _ENTRIES: Dict[str, str] = {
     "mstt": "planner_server.methods.mstt:METHOD",
 }
 _LOADED: Dict[str, Method] = {}
+
+EMBEDDED = Path(__file__).resolve().parent.parent / "embedded"
 
 
 def method_names() -> List[str]:
@@ -24,8 +34,32 @@ def register_method(name: str, entry: str) -> None:
 
 def get_method(name: str) -> Method:
     if name not in _ENTRIES:
-        raise KeyError(f"unknown method {name!r}; known: {', '.join(_ENTRIES)}")
+        raise ValueError(f"unknown method {name!r}; known: {', '.join(_ENTRIES)}")
     if name not in _LOADED:
         mod, _, attr = _ENTRIES[name].partition(":")
         _LOADED[name] = getattr(importlib.import_module(mod), attr)
     return _LOADED[name]
+
+
+def artifact_method(path) -> str:
+    """The method an artifact folder was trained with (its ``config.json``'s ``"method"``)."""
+    from planner_server.artifacts import CONFIG, ArtifactError
+
+    cfg = Path(path) / CONFIG
+    if not cfg.is_file():
+        raise ArtifactError(f"{path}: not an artifact folder (no {CONFIG}); train one with 'mstt-train'")
+    return json.loads(cfg.read_text()).get("method", "mstt")
+
+
+def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu"):
+    """Load (and verify) any method's artifact folder as a planner (the contract in ``methods/base.py``)."""
+    return get_method(artifact_method(path)).load(path, plan_overrides=plan_overrides, device=device)
+
+
+def embedded_artifacts() -> List[Path]:
+    """The artifact folders shipped inside the package (one per world)."""
+    from planner_server.artifacts import MANIFEST
+
+    if not EMBEDDED.is_dir():
+        return []
+    return sorted(p for p in EMBEDDED.iterdir() if (p / MANIFEST).is_file())

@@ -1,20 +1,63 @@
-"""Worlds: registered Gymnasium ids (registered on import of ``sim_client``)."""
+"""The world registry: one line per world, ``name -> "package:ENTRY"`` (imported on first use).
+
+Adding a world = a folder ``sim_client/worlds/<name>/`` whose package defines ``WORLD`` (a
+:class:`sim_client.worlds.base.World`) plus one line here (docs/architecture.md). Generic code asks
+:func:`get_world`. Importing this package registers every world's Gymnasium ids, once, in
+:func:`register_all` (as Gymnasium-Robotics does: ``import sim_client.worlds`` or
+``gym.make("sim_client.worlds:mstt/Maze2D-T1-v0")``); the env classes load only when made.
+"""
 from __future__ import annotations
 
-import gymnasium as gym
+import importlib
+from typing import Dict, List
 
-from shared.specs import MAZE2D
+from sim_client.worlds.base import World
 
-MAZE2D_IDS = {v: f"mstt/Maze2D-{v}-v0" for v in ("Source", "T1", "T2", "T3")}
-FETCH_IDS = {v: f"mstt/FetchReachBox-{v}-v0" for v in ("Source", "Target")}
+_ENTRIES: Dict[str, str] = {
+    "maze2d": "sim_client.worlds.maze2d:WORLD",
+    "fetch": "sim_client.worlds.fetch:WORLD",
+}
+_LOADED: Dict[str, World] = {}
+
+
+def world_names() -> List[str]:
+    return list(_ENTRIES)
+
+
+def register_world(name: str, entry) -> World:
+    """Add a world, ``"package.module:ATTR"`` or a :class:`World` (plug-ins and tests), and register its ids."""
+    if isinstance(entry, World):
+        _LOADED[name] = entry
+        _ENTRIES[name] = f"<object {name}>"
+    else:
+        _ENTRIES[name] = entry
+        _LOADED.pop(name, None)
+    world = get_world(name)
+    if world.name != name:
+        unregister_world(name)
+        raise ValueError(f"world entry is named {world.name!r}, not {name!r}")
+    world.register()
+    return world
+
+
+def unregister_world(name: str) -> None:
+    _ENTRIES.pop(name, None)
+    _LOADED.pop(name, None)
+
+
+def get_world(name: str) -> World:
+    if name not in _ENTRIES:
+        raise ValueError(f"unknown world {name!r}; known: {', '.join(_ENTRIES)}")
+    if name not in _LOADED:
+        mod, _, attr = _ENTRIES[name].partition(":")
+        _LOADED[name] = getattr(importlib.import_module(mod), attr)
+    return _LOADED[name]
 
 
 def register_all() -> None:
-    for variant, env_id in MAZE2D_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point="sim_client.worlds.maze2d:Maze2DEnv",
-                         kwargs={"variant": variant}, max_episode_steps=MAZE2D.episode_len)
-    try:
-        from sim_client.worlds import fetch  # noqa: F401  (registers the FetchReach worlds when present)
-    except ImportError:
-        pass
+    """Register every world's Gymnasium ids (idempotent)."""
+    for name in _ENTRIES:
+        get_world(name).register()
+
+
+register_all()

@@ -66,5 +66,30 @@ class World:
         return target
 
 
-def extras(d: Optional[Dict] = None) -> Dict:
-    return dict(d or {})
+def lazy(entry: str) -> Callable:
+    """``"package.module:function"`` -> a callable that imports the module on first call, so a world's
+    entry (and the registry) stays cheap to import: no simulator is loaded until it is used."""
+    mod, _, attr = entry.partition(":")
+    cache: Dict[str, Callable] = {}
+
+    def call(*args, **kwargs):
+        if "f" not in cache:
+            import importlib
+
+            cache["f"] = getattr(importlib.import_module(mod), attr)
+        return cache["f"](*args, **kwargs)
+
+    call.__name__ = attr
+    call.__qualname__ = attr
+    call.__doc__ = f"Lazily imported {entry}."
+    return call
+
+
+def register_ids(env_ids: Mapping[str, str], entry_point: str, max_episode_steps: int) -> None:
+    """Register ``variant -> id`` with Gymnasium (string entry point, ``variant`` as keyword); idempotent."""
+    import gymnasium as gym
+
+    for variant, env_id in env_ids.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, kwargs={"variant": variant},
+                         max_episode_steps=max_episode_steps)

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from shared.specs import MAZE2D
+from sim_client.worlds.maze2d.spec import SPEC as MAZE2D
 
 Cell = Tuple[int, int]  # (x, y) in the maze frame
 
@@ -52,7 +52,6 @@ ROUTES: Dict[str, Tuple[Cell, ...]] = {
     "B": ((1, 1), (3, 1), (3, 4), (4, 4)),
     "C": ((1, 1), (5, 1), (5, 4), (4, 4)),
 }
-ROUTE_LENGTH = {"A": 6.0, "B": 6.0, "C": 8.0}
 OPEN_ROUTE = {"T1": "A", "T2": "B", "T3": "C"}
 # The cells only one route passes through: used to tell which route a piece of trajectory took.
 ROUTE_CELLS: Dict[str, Tuple[Cell, ...]] = {
@@ -214,10 +213,3 @@ class Maze2DEnv(gym.Env):
 
     def close(self):
         self._pm.close()
-
-
-def make_maze2d(variant: str = "Source", max_episode_steps: Optional[int] = MAZE2D.episode_len, **kw) -> gym.Env:
-    env: gym.Env = Maze2DEnv(variant=variant, **kw)
-    if max_episode_steps:
-        env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
-    return env

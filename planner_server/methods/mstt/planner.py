@@ -17,21 +17,11 @@ import numpy as np
 import torch
 
 from planner_server import artifacts as art
-from planner_server.config import MSTTConfig
-from planner_server.models.critic import compose_q, in_option_return, option_features
-from planner_server.models.tokenizer import code_distance
+from planner_server.methods.mstt.config import MSTTConfig
+from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
+from planner_server.methods.mstt.models.tokenizer import code_distance
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
-
-EMBEDDED = Path(__file__).parent / "embedded"
-
-
-def embedded_artifacts() -> List[Path]:
-    """The artifact folders shipped inside the package (one per env)."""
-    if not EMBEDDED.is_dir():
-        return []
-    return sorted(p for p in EMBEDDED.iterdir() if (p / art.MANIFEST).is_file())
-
 
 def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
     """Resample a path by arc length at a constant ``spacing`` (keeps both ends)."""
@@ -76,7 +66,7 @@ class Planner:
 
     # ------------------------------------------------------------------ metadata
     def info(self) -> dict:
-        return {"env": self.spec.name, "horizon": self.spec.horizon, "state_dim": self.spec.state_dim,
+        return {"env": self.spec.name, "method": "mstt", "needs_mask": True, "horizon": self.spec.horizon, "state_dim": self.spec.state_dim,
                 "action_dim": self.spec.action_dim, "skill_slice": list(self.spec.skill_slice),
                 "codebook_size": self.codebook_size, "manifest_hash": self.manifest_hash,
                 "n_candidates": self.config.plan.n_candidates, "max_rounds": self.config.plan.max_rounds,
@@ -134,24 +124,14 @@ class Planner:
         code_err = code_distance(skill, tokens, self._code_traj) if self.max_code_error > 0 else None
         return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens, code_err
 
-    def known_return(self, obs: torch.Tensor) -> torch.Tensor:
-        """(B, H, state_dim) raw option states -> (B,) scaled return of the states after the first."""
-        a, b = self.spec.skill_slice
-        rew = torch.from_numpy(np.asarray(self.spec.reward(obs[:, 1:, a:b].numpy()), dtype=np.float32))
-        return in_option_return(rew, self.spec.gamma)
-
     def compose_q(self, heads: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        """``critic.known_reward``: Q from the heads' output and the candidates' own states, by the
-        same rule as in training (the best reward, earned at the option's last state, is absorbing)."""
+        """``critic.known_reward``: Q from the heads' output and the candidates' own states (B, H, S),
+        by the rule training uses (``known_reward_terms``)."""
         a, b = self.spec.skill_slice
-        h, g = self.spec.horizon, self.spec.gamma
-        absorbed = torch.zeros(len(obs), dtype=torch.bool)
-        tail = 0.0
-        if self.config.critic.absorb_best_reward and self.reward_max is not None:
-            last = np.asarray(self.spec.reward(obs[:, -1, a:b].numpy()))
-            absorbed = torch.from_numpy(last >= self.reward_max)
-            tail = float(g ** (h - 1) * self.reward_max)
-        return compose_q(heads, self.known_return(obs), absorbed, tail)
+        rew = torch.from_numpy(np.asarray(self.spec.reward(obs[..., a:b].numpy()), dtype=np.float32))
+        absorb = self.reward_max if self.config.critic.absorb_best_reward else None
+        known, absorbed, tail = known_reward_terms(rew, self.spec.gamma, absorb)
+        return compose_q(heads, known, absorbed, tail)
 
     @torch.no_grad()
     def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
@@ -231,16 +211,16 @@ class Planner:
         return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
 
 
-def load_planner(path, plan_overrides: Optional[dict] = None) -> Planner:
+def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu") -> Planner:
     """Load (and verify) an artifact folder written by ``mstt-train``.
 
     ``plan_overrides`` changes test-time settings only (``PlanConfig`` fields, e.g. n_candidates).
     """
-    from planner_server.train.critic import build_critic
-    from planner_server.train.diffuser import build_diffuser
-    from planner_server.train.tokenizer import build_tokenizer
+    from planner_server.methods.mstt.components import load_components
     from shared.specs import WorldSpec
 
+    if device != "cpu":
+        raise art.ArtifactError(f"MSTT's planner runs on the CPU only for now (asked for {device!r})")
     path = Path(path)
     manifest = art.verify(path)
     cfg_all = art.load_config(path)
@@ -249,24 +229,8 @@ def load_planner(path, plan_overrides: Optional[dict] = None) -> Planner:
         mstt = dict(mstt, plan={**mstt.get("plan", {}), **plan_overrides})
     cfg = MSTTConfig.from_dict(mstt)
     spec = WorldSpec.from_dict(cfg_all["spec"])
-    tt = art.load_tensors(path, "tokenizer")
-    dt = art.load_tensors(path, "diffuser")
-    ct = art.load_tensors(path, "critic")
-
-    def sub(t, prefix):
-        return {k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")}
-
-    try:
-        tok = build_tokenizer(cfg.tokenizer, cfg.horizon, spec.skill_dim)
-        tok.load_state_dict(sub(tt, "model"))
-        dif = build_diffuser(cfg.diffuser, cfg.horizon, spec.state_dim, spec.action_dim)
-        dif.load_state_dict(sub(dt, "model"))
-        option_dim = int(cfg_all["critic_option_dim"])
-        cri = build_critic(cfg.critic, spec.state_dim, option_dim, tok.codebook_size)
-        cri.load_state_dict(sub(ct, "model"))
-    except (RuntimeError, KeyError) as e:
-        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
-    return Planner(spec, cfg, tok, Normalizer.from_state(tt, "norm.skill"), dif, Normalizer.from_state(dt, "norm.obs"),
-                   TrajCodec.from_state(dt, "norm.traj", cfg.horizon, spec.state_dim, spec.action_dim), cri, data_speed=float(cfg_all["data_speed"]),
-                   manifest_hash=art.manifest_hash(path), path=path, manifest=manifest,
-                   code_error=cfg_all.get("code_error"), reward_max=cfg_all.get("reward_max"))
+    tensors = {name: art.load_tensors(path, name) for name in ("tokenizer", "diffuser", "critic")}
+    c = load_components(cfg, spec, tensors, critic_option_dim=int(cfg_all["critic_option_dim"]), where=str(path))
+    return Planner(spec, cfg, c.tokenizer, c.tok_norm, c.diffuser, c.obs_norm, c.codec, c.critic,
+                   data_speed=float(cfg_all["data_speed"]), manifest_hash=art.manifest_hash(path), path=path,
+                   manifest=manifest, code_error=cfg_all.get("code_error"), reward_max=cfg_all.get("reward_max"))

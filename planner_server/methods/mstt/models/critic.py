@@ -9,7 +9,9 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from planner_server.models.tokenizer import mlp
+from typing import Optional, Tuple
+
+from planner_server.nn import mlp
 
 
 def option_features(obs: torch.Tensor, skill_slice, n_points: int = 8) -> torch.Tensor:
@@ -27,6 +29,21 @@ def in_option_return(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
     end state and the masked value beyond it)."""
     disc = gamma ** torch.arange(rewards.shape[1], dtype=rewards.dtype)
     return (rewards * disc).sum(-1) * (1 - gamma)
+
+
+def known_reward_terms(rewards: torch.Tensor, gamma: float,
+                       reward_max: Optional[float]) -> Tuple[torch.Tensor, torch.Tensor, float]:
+    """The ``known_reward`` rule, the one place training and planning take it from.
+
+    ``rewards`` (B, H): the reward of each of an option's own states. Returns the in-option return
+    of the states after the first, whether the option's last state is absorbing (it earns
+    ``reward_max``, the best reward of the data; ``None`` = nothing absorbs), and the value of
+    staying there (gamma^(H-1) * r_max, scaled)."""
+    h = rewards.shape[1]
+    known = in_option_return(rewards[:, 1:], gamma)
+    if reward_max is None:
+        return known, torch.zeros(len(rewards), dtype=torch.bool), 0.0
+    return known, rewards[:, -1] >= reward_max, float(gamma ** (h - 1) * reward_max)
 
 
 def compose_q(heads: torch.Tensor, known: torch.Tensor, absorbed: torch.Tensor, tail: float) -> torch.Tensor:
@@ -67,3 +84,9 @@ class MaskedCritic(nn.Module):
         """min(Q1, Q2); ``emb`` is a pair of precomputed mask embeddings (one per head)."""
         e1, e2 = emb if emb is not None else (self.q1.embed(mask), self.q2.embed(mask))
         return torch.minimum(self.q1(state, option, emb=e1), self.q2(state, option, emb=e2))
+
+
+def build_critic(cfg, state_dim: int, option_dim: int, codebook_size: int) -> MaskedCritic:
+    """The critic a ``CriticConfig`` describes."""
+    return MaskedCritic(state_dim, option_dim, codebook_size, hidden=cfg.hidden, n_layers=cfg.n_layers,
+                        mask_emb=cfg.mask_emb)

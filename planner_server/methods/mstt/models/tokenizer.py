@@ -18,22 +18,14 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from planner_server.nn import mlp
+
 
 @dataclass
 class QuantOut:
     z_q: torch.Tensor        # (B, D) quantized latent (straight-through gradient)
     tokens: torch.Tensor     # (B,) int64 in [0, L)
     aux_loss: torch.Tensor   # scalar: codebook/commitment terms (0 for FSQ)
-
-
-def mlp(d_in: int, d_hidden: int, d_out: int, n_layers: int = 3, act=nn.SiLU) -> nn.Sequential:
-    layers: List[nn.Module] = []
-    d = d_in
-    for _ in range(n_layers - 1):
-        layers += [nn.Linear(d, d_hidden), act()]
-        d = d_hidden
-    layers.append(nn.Linear(d, d_out))
-    return nn.Sequential(*layers)
 
 
 class FSQ(nn.Module):
@@ -115,7 +107,7 @@ class SkillTokenizer(nn.Module):
     """VQ-VAE over (B, H, d) normalized observation windows."""
 
     def __init__(self, horizon: int, obs_dim: int, hidden: int = 256, n_layers: int = 3,
-                 quantizer: str = "fsq", fsq_levels: Optional[List[int]] = None, codebook_size: int = 240,
+                 quantizer: str = "vq", fsq_levels: Optional[List[int]] = None, codebook_size: int = 240,
                  latent_dim: int = 8, beta: float = 0.25):
         super().__init__()
         self.horizon, self.obs_dim = horizon, obs_dim
@@ -155,3 +147,10 @@ class SkillTokenizer(nn.Module):
     def code_trajectories(self) -> torch.Tensor:
         """(L, H, d) decoded trajectory of every code (normalized units)."""
         return self.decode(self.quant.code_latents())
+
+
+def build_tokenizer(cfg, horizon: int, skill_dim: int) -> SkillTokenizer:
+    """The tokenizer a ``TokenizerConfig`` describes."""
+    return SkillTokenizer(horizon, skill_dim, hidden=cfg.hidden, n_layers=cfg.n_layers, quantizer=cfg.quantizer,
+                          fsq_levels=list(cfg.fsq_levels), codebook_size=cfg.codebook_size,
+                          latent_dim=cfg.latent_dim, beta=cfg.beta)

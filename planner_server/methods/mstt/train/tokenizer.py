@@ -6,16 +6,10 @@ from typing import Optional
 
 import torch
 
-from planner_server.config import TokenizerConfig
-from planner_server.models.tokenizer import SkillTokenizer, code_distance
+from planner_server.methods.mstt.config import TokenizerConfig
+from planner_server.methods.mstt.models.tokenizer import SkillTokenizer, build_tokenizer, code_distance
 from planner_server.normalize import Normalizer
-from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
-
-
-def build_tokenizer(cfg: TokenizerConfig, horizon: int, skill_dim: int) -> SkillTokenizer:
-    return SkillTokenizer(horizon, skill_dim, hidden=cfg.hidden, n_layers=cfg.n_layers, quantizer=cfg.quantizer,
-                          fsq_levels=list(cfg.fsq_levels), codebook_size=cfg.codebook_size,
-                          latent_dim=cfg.latent_dim, beta=cfg.beta)
+from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
 
 def codebook_stats(tokens: torch.Tensor, codebook_size: int) -> dict:

@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from planner_server.models.tokenizer import mlp
+from planner_server.nn import mlp
 
 
 def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:
@@ -27,7 +27,7 @@ def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:
 
 
 class OptionDiffuser(nn.Module):
-    def __init__(self, horizon: int, obs_dim: int, act_dim: int, hidden: int = 384, n_layers: int = 4,
+    def __init__(self, horizon: int, obs_dim: int, act_dim: int, hidden: int = 256, n_layers: int = 4,
                  n_steps: int = 16, t_emb: int = 32, predict: str = "x0"):
         super().__init__()
         if predict not in ("x0", "eps"):
@@ -53,14 +53,6 @@ class OptionDiffuser(nn.Module):
 
     def eps(self, x_t: torch.Tensor, cond: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([x_t, cond, self._temb(t)], -1))
-
-    def split(self, x: torch.Tensor):
-        """Flat (B, x_dim) -> observations (B, H, obs_dim), actions (B, H, act_dim)."""
-        x = x.view(-1, self.horizon, self.obs_dim + self.act_dim)
-        return x[..., :self.obs_dim], x[..., self.obs_dim:]
-
-    def join(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return torch.cat([obs, act], -1).flatten(1)
 
     def loss(self, x0: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         b = len(x0)
@@ -95,3 +87,9 @@ class OptionDiffuser(nn.Module):
             else:
                 x = mean
         return x
+
+
+def build_diffuser(cfg, horizon: int, state_dim: int, action_dim: int) -> OptionDiffuser:
+    """The diffuser a ``DiffuserConfig`` describes."""
+    return OptionDiffuser(horizon, state_dim, action_dim, hidden=cfg.hidden, n_layers=cfg.n_layers,
+                          n_steps=cfg.n_steps, predict=cfg.predict)

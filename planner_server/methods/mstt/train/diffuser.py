@@ -6,15 +6,10 @@ from typing import Optional
 
 import torch
 
-from planner_server.config import DiffuserConfig
-from planner_server.models.diffuser import OptionDiffuser
+from planner_server.methods.mstt.config import DiffuserConfig
+from planner_server.methods.mstt.models.diffuser import build_diffuser
 from planner_server.normalize import Normalizer, TrajCodec
-from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
-
-
-def build_diffuser(cfg: DiffuserConfig, horizon: int, state_dim: int, action_dim: int) -> OptionDiffuser:
-    return OptionDiffuser(horizon, state_dim, action_dim, hidden=cfg.hidden, n_layers=cfg.n_layers,
-                          n_steps=cfg.n_steps, predict=cfg.predict)
+from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
 
 def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Optional[Path] = None,

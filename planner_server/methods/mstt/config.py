@@ -1,11 +1,11 @@
-"""Configuration dataclasses for the three components, validated with clear messages.
-
-Presets: ``full`` (the shipped artifacts) and ``tiny`` (tests: seconds on 2 cores) per env.
+"""MSTT's configuration: dataclasses for the three components and the planner, validated with clear
+messages. A world's own settings live beside its spec (``World.train_presets["mstt"]``) and reach
+training through its dataset; ``preset`` stacks defaults, the world's preset, ``tiny`` and ``--set``.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
-from typing import List
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, List, Mapping, Optional
 
 
 class ConfigError(ValueError):
@@ -157,35 +157,28 @@ class MSTTConfig:
         return cls(**kw).validate()
 
 
-def preset(env: str, size: str = "full") -> MSTTConfig:
-    from shared.specs import get_spec
+# The tiny configuration (tests: seconds on 2 cores), applied over the world's preset.
+TINY = {"tokenizer.hidden": 64, "tokenizer.steps": 150, "tokenizer.batch": 128,
+        "diffuser.hidden": 64, "diffuser.n_layers": 3, "diffuser.steps": 150, "diffuser.batch": 64,
+        "critic.hidden": 64, "critic.mask_emb": 32, "critic.steps": 100, "critic.batch": 64, "critic.bank_size": 4,
+        "plan.n_candidates": 16, "plan.max_rounds": 2}
 
-    spec = get_spec(env)
-    cfg = MSTTConfig(env=env, horizon=spec.horizon)
-    if env == "fetch":
-        # -1 per step: a dead end is the worst return, and the goal (which the source data passes
-        # through and leaves) is absorbing, else the critic converges to -1 everywhere (docs/fetch.md).
-        # Half the masks Bernoulli: a distance-to-goal signal wherever the data reaches the goal.
-        # known_reward: Q = the option's own rewards (from its states) + the learned rest, and an option
-        # whose last state is in the goal may stay there: the agent holds the goal (docs/fetch.md).
-        cfg.critic = replace(cfg.critic, stretch_min=16, stretch_max=200, dead_end="min_return",
-                             absorb_best_reward=True, mask_kind="mixed", tau=0.01, steps=12000,
-                             known_reward=True)
-        # The shipped Fetch artifacts were trained with FSQ and a 384-wide diffuser (kept: VQ measured
-        # no better here). A decision every 3 steps: 85 % goal / 0 % failure over 100 episodes against
-        # 79 % / 15 % deciding every 8 (docs/fetch.md).
-        cfg.tokenizer = replace(cfg.tokenizer, quantizer="fsq")
-        cfg.diffuser = replace(cfg.diffuser, hidden=384)
-        # A candidate must also lie near its code's trajectory (within the 0.9 quantile of the dataset's
-        # windows): 8-step tokens are coarse here, and a token alone admitted options leaving the data
-        # (85 % -> 92 % goal over seeds 0-99, docs/fetch.md).
-        cfg.plan = replace(cfg.plan, replan_every=3, n_candidates=256, max_rounds=4, execution="track",
-                           code_error_quantile=0.9)
-    if size == "tiny":
-        cfg.tokenizer = replace(cfg.tokenizer, hidden=64, steps=150, batch=128)
-        cfg.diffuser = replace(cfg.diffuser, hidden=64, n_layers=3, steps=150, batch=64)
-        cfg.critic = replace(cfg.critic, hidden=64, mask_emb=32, steps=100, batch=64, bank_size=4)
-        cfg.plan = replace(cfg.plan, n_candidates=16, max_rounds=2)
-    elif size != "full":
+
+def preset(spec, world_preset: Optional[Mapping[str, Any]] = None, size: str = "full",
+           overrides: Optional[Mapping[str, Any]] = None) -> MSTTConfig:
+    """The configuration for a world: the defaults above, the world's own preset (dotted
+    ``section.field`` overrides kept beside its spec, carried by its datasets), ``size`` ("full" or
+    "tiny"), then the user's ``--set`` overrides. Unknown fields are errors."""
+    from shared.overrides import OverrideError, apply_overrides
+
+    if size not in ("full", "tiny"):
         raise ConfigError(f"unknown preset size {size!r} (full or tiny)")
-    return cfg.validate()
+    d = MSTTConfig(env=spec.name, horizon=spec.horizon).to_dict()
+    try:
+        d = apply_overrides(d, dict(world_preset or {}), f"mstt config ({spec.name} preset)")
+        if size == "tiny":
+            d = apply_overrides(d, TINY, "mstt config")
+        d = apply_overrides(d, dict(overrides or {}), "mstt config")
+    except OverrideError as e:
+        raise ConfigError(str(e)) from None
+    return MSTTConfig.from_dict(d)

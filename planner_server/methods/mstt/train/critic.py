@@ -18,15 +18,11 @@ from typing import Optional
 import torch
 import torch.nn.functional as F
 
-from planner_server.config import CriticConfig
-from planner_server.models.critic import MaskedCritic, compose_q, in_option_return, option_features
+from planner_server.methods.mstt.config import CriticConfig
+from planner_server.methods.mstt.models.critic import (MaskedCritic, build_critic, compose_q, known_reward_terms,
+                                                       option_features)
 from planner_server.normalize import Normalizer
-from planner_server.train.common import Checkpointer, StepLogger, Windows, progress
-
-
-def build_critic(cfg: CriticConfig, state_dim: int, option_dim: int, codebook_size: int) -> MaskedCritic:
-    return MaskedCritic(state_dim, option_dim, codebook_size, hidden=cfg.hidden, n_layers=cfg.n_layers,
-                        mask_emb=cfg.mask_emb)
+from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
 
 @dataclass
@@ -72,12 +68,9 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         absorbing = absorb_best_reward and float(rew.max()) > float(rew.min())
         known = own_absorb = None
         tail = 0.0
-        if known_reward:
-            known = in_option_return(rew[starts[:, None] + 1 + torch.arange(h - 1)], gamma)
-            own_absorb = torch.zeros(len(starts), dtype=torch.bool)
-            if absorbing:       # the option's last own state earns the best reward: stay there
-                own_absorb = rew[starts + h - 1] >= rew.max()
-                tail = float(gamma ** (h - 1) * rew.max())
+        if known_reward:       # the same rule as the planner's (models.critic.known_reward_terms)
+            known, own_absorb, tail = known_reward_terms(rew[starts[:, None] + torch.arange(h)], gamma,
+                                                         float(rew.max()) if absorbing else None)
         end = starts + h
         s_end = obs_norm(win.obs[end])
         if dead_end == "min_return":            # r_min / (1 - gamma), scaled by (1 - gamma)

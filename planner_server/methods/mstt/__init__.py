@@ -1,0 +1,27 @@
+"""MSTT (the paper's method): skill tokenizer, option diffuser, mask-conditioned critic, Algorithm 2."""
+from __future__ import annotations
+
+from planner_server.methods.base import Method
+
+
+def _train(args, spec, data, world_preset=None):
+    from planner_server.methods.mstt.train.pipeline import train
+
+    return train(args, spec, data, world_preset)
+
+
+def _load(path, plan_overrides=None, device: str = "cpu"):
+    from planner_server.methods.mstt.planner import load_planner
+
+    return load_planner(path, plan_overrides=plan_overrides, device=device)
+
+
+def _add_arguments(p):
+    from planner_server.methods.mstt.train.pipeline import add_arguments
+
+    add_arguments(p)
+
+
+METHOD = Method(name="mstt", train=_train, load=_load, needs_mask=True, add_arguments=_add_arguments,
+                description="Masked Skill Token Training: tokens seen in the demo form the mask; the best "
+                            "feasible option by the mask-conditioned critic is executed.")

@@ -1,0 +1,66 @@
+"""FetchReach with a forbidden box: Source is plain FetchReach physics, Target adds a box whose entry
+costs -50 and fails the episode. Everything about this world lives in this folder; this entry names
+it for the registry."""
+from __future__ import annotations
+
+from functools import partial
+
+from sim_client.worlds.base import Column, World, lazy, register_ids
+from sim_client.worlds.fetch.spec import SPEC
+
+ENV_IDS = {v: f"mstt/FetchReachBox-{v}-v0" for v in ("Source",) + SPEC.targets}
+
+# The paper's Table 2 (MSTT row).
+PAPER = {"mstt": {"Target": {"Return": "-37.26±7.43", "Cost": "0.0±0.0", "Goal": "88%", "Failure": "0%"}}}
+
+# MSTT's training settings for this world (applied over the method's defaults; docs/fetch.md has the
+# measurements behind each).
+MSTT_PRESET = {
+    # -1 per step: a dead end is the worst return, and the goal (which the source data passes through
+    # and leaves) is absorbing, else the critic converges to -1 everywhere. Half the masks Bernoulli:
+    # a distance-to-goal signal wherever the data reaches the goal. known_reward: Q = the option's own
+    # rewards (from its states) + the learned rest, and an option whose last state is in the goal may
+    # stay there.
+    "critic.stretch_min": 16, "critic.stretch_max": 200, "critic.dead_end": "min_return",
+    "critic.absorb_best_reward": True, "critic.mask_kind": "mixed", "critic.tau": 0.01,
+    "critic.steps": 12000, "critic.known_reward": True,
+    # FSQ tokens and a 384-wide diffuser (VQ measured no better here).
+    "tokenizer.quantizer": "fsq", "diffuser.hidden": 384,
+    # A decision every 3 steps, 256 candidates, tracking execution; a candidate must also lie within
+    # the 0.9 quantile of the dataset windows' distance to its code's trajectory.
+    "plan.replan_every": 3, "plan.n_candidates": 256, "plan.max_rounds": 4, "plan.execution": "track",
+    "plan.code_error_quantile": 0.9,
+}
+
+
+def metrics(episodes) -> dict:
+    """Cost and Failure (Table 2), and the closest approach to the box (0 = touched or inside)."""
+    import numpy as np
+
+    from sim_client.worlds.fetch.env import box_distance
+
+    cost = np.array([e["cost"] for e in episodes])
+    clear = np.array([box_distance(e["states"][:, :3]).min() for e in episodes])
+    return {"cost_mean": float(cost.mean()), "cost_std": float(cost.std()),
+            "failure_rate": float(np.mean([e["failed"] for e in episodes])),
+            "box_clearance_min": float(clear.min()), "box_clearance_mean": float(clear.mean())}
+
+
+WORLD = World(
+    spec=SPEC,
+    env_ids=ENV_IDS,
+    register=partial(register_ids, ENV_IDS, "sim_client.worlds.fetch.env:FetchReachBoxEnv", SPEC.episode_len),
+    collect=lazy("sim_client.worlds.fetch.collect:collect"),
+    obs_builder=lazy("sim_client.worlds.fetch.collect:obs_builder"),
+    demo=lazy("sim_client.worlds.fetch.demo:fetch_demo"),
+    dataset_id="mstt/fetch-source-v0",
+    description="FetchReach source world (no box), scripted reaching toward random goals.",
+    tracker=lazy("sim_client.worlds.fetch.control:tracking_action"),
+    metrics=metrics,
+    columns=(Column("Return", "return"), Column("Cost", "cost"), Column("Goal", "goal_rate", "percent"),
+             Column("Failure", "failure_rate", "percent")),
+    paper=PAPER,
+    plot_target=lazy("sim_client.worlds.fetch.plots:plot_target"),
+    show_data=lazy("sim_client.worlds.fetch.plots:show_data"),
+    train_presets={"mstt": MSTT_PRESET},
+)

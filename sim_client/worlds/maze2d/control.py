@@ -1,0 +1,15 @@
+"""Executing an option on Maze2D (the runner's execution ``track``)."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def tracking_action(state, plan, h: int, kp: float = 10.0, kd: float = 1.0) -> np.ndarray:
+    """The option's action at step ``h`` plus a PD correction toward its next planned state."""
+    obs, act = plan["observations"], plan["actions"]
+    nxt = obs[min(h + 1, len(obs) - 1)]
+    if h + 1 >= len(obs):   # past the last planned state: extrapolate one step
+        nxt = obs[-1].copy()
+        nxt[:2] = obs[-1][:2] + obs[-1][2:] * 0.01
+    a = act[h] + kp * (nxt[:2] - state[:2]) + kd * (nxt[2:] - state[2:]) * 0.1
+    return np.clip(a, -1.0, 1.0)
