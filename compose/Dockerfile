@@ -18,7 +18,9 @@ COPY planner_server ./planner_server
 COPY sim_client ./sim_client
 # for a much smaller image pass a CPU-only torch wheel index: --build-arg TORCH_INDEX=<index url>
 ARG TORCH_INDEX=
-RUN if [ -n "$TORCH_INDEX" ]; then pip install --extra-index-url "$TORCH_INDEX" .; else pip install .; fi
+# the role extras to install: all (planner + sims), server, sim or client (protocol + planner client only)
+ARG EXTRAS=all
+RUN if [ -n "$TORCH_INDEX" ]; then pip install --extra-index-url "$TORCH_INDEX" ".[$EXTRAS]"; else pip install ".[$EXTRAS]"; fi
 
 COPY compose/config /etc/mstt
 RUN useradd --create-home --uid 1000 mstt && mkdir -p /data && chown mstt /data

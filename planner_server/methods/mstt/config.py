@@ -122,7 +122,7 @@ class PlanConfig:
 
 @dataclass
 class MSTTConfig:
-    env: str = "maze2d"
+    env: str = ""                        # the world (set from its spec by preset())
     seed: int = 0
     horizon: int = 32
     tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
