@@ -65,15 +65,6 @@ class Limits:
     max_container_len: int = 1 << 16          # per msgpack array / map
     max_str_len: int = 1 << 16
 
-    def scaled(self, factor: int) -> "Limits":
-        return Limits(
-            max_bytes=self.max_bytes * factor,
-            max_elements=self.max_elements * factor,
-            max_ndim=self.max_ndim,
-            max_container_len=self.max_container_len * factor,
-            max_str_len=self.max_str_len,
-        )
-
 
 DEFAULT_LIMITS = Limits()
 

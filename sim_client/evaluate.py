@@ -145,7 +145,7 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 
 
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
-             execution: str = "track", png_dir: Optional[Path] = None, progress: bool = True,
+             execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 

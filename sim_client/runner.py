@@ -22,7 +22,7 @@ def make_world(env: str, variant: str) -> gym.Env:
     return gym.make(world.env_id(variant))
 
 
-def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "track",
+def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "open_loop",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
                 replan_every: Optional[int] = None) -> dict:
     """Run one episode; each option is executed for ``replan_every`` steps (default: all H)."""

@@ -27,7 +27,6 @@ class FetchCollectConfig:
     goal_z_min: float = 0.42
     reach_radius: float = 0.02    # a goal counts as reached within this distance
     stuck_steps: int = 100        # draw a new goal after this many steps without reaching one
-    dwell_steps: int = 0          # keep a reached goal this many more steps before the next one
     chunk: int = 5000             # steps per stored Minari episode
 
 
@@ -66,7 +65,6 @@ def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
     goal_low, goal_high = goal_box(cfg)
     new_goal = lambda: rng.uniform(goal_low, goal_high)  # noqa: E731
     goal, since, n_goals, n_reached = new_goal(), 0, 1, 0
-    dwell = -1                    # steps left at a reached goal (-1: not reached yet)
     state = observations[0]
     t0 = time.perf_counter()
     bar = tqdm(total=n, desc="collect fetch", unit="step", disable=not progress, mininterval=0.5)
@@ -79,13 +77,9 @@ def collect(steps: int = 200_000, seed: int = 0, progress: bool = True,
         goals[t] = goal
         since += 1
         reached = np.linalg.norm(state[:3] - goal) < cfg.reach_radius
-        if reached and dwell < 0:
-            n_reached += 1
-            dwell = cfg.dwell_steps
-        if dwell == 0 or (dwell < 0 and since >= cfg.stuck_steps):
-            goal, since, n_goals, dwell = new_goal(), 0, n_goals + 1, -1
-        elif dwell > 0:
-            dwell -= 1
+        n_reached += int(reached)
+        if reached or since >= cfg.stuck_steps:
+            goal, since, n_goals = new_goal(), 0, n_goals + 1
         if t % 2000 == 1999:
             bar.update(2000)
     bar.update(n - bar.n)
