@@ -7,38 +7,31 @@ Adding a method = a folder ``planner_server/methods/<name>/`` whose package defi
 """
 from __future__ import annotations
 
-import importlib
 import json
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import List, Optional
 
 from planner_server.methods.base import Method
+from shared.registry import Registry
 
-_ENTRIES: Dict[str, str] = {
+_REGISTRY: Registry[Method] = Registry("method", {
     "mstt": "planner_server.methods.mstt:METHOD",
-}
-_LOADED: Dict[str, Method] = {}
+})
 
 EMBEDDED = Path(__file__).resolve().parent.parent / "embedded"
 
 
 def method_names() -> List[str]:
-    return list(_ENTRIES)
+    return _REGISTRY.names()
 
 
-def register_method(name: str, entry: str) -> None:
-    """Add a method (``"package.module:ATTR"``); used by plug-ins and tests."""
-    _ENTRIES[name] = entry
-    _LOADED.pop(name, None)
+def register_method(name: str, entry) -> None:
+    """Add a method (``"package.module:ATTR"`` or a :class:`Method`); used by plug-ins and tests."""
+    _REGISTRY.add(name, entry)
 
 
 def get_method(name: str) -> Method:
-    if name not in _ENTRIES:
-        raise ValueError(f"unknown method {name!r}; known: {', '.join(_ENTRIES)}")
-    if name not in _LOADED:
-        mod, _, attr = _ENTRIES[name].partition(":")
-        _LOADED[name] = getattr(importlib.import_module(mod), attr)
-    return _LOADED[name]
+    return _REGISTRY.get(name)
 
 
 def artifact_method(path) -> str:

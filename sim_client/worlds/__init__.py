@@ -8,55 +8,43 @@ Adding a world = a folder ``sim_client/worlds/<name>/`` whose package defines ``
 """
 from __future__ import annotations
 
-import importlib
-from typing import Dict, List
+from typing import List
 
+from shared.registry import Registry
 from sim_client.worlds.base import World
 
-_ENTRIES: Dict[str, str] = {
+_REGISTRY: Registry[World] = Registry("world", {
     "maze2d": "sim_client.worlds.maze2d:WORLD",
     "fetch": "sim_client.worlds.fetch:WORLD",
-}
-_LOADED: Dict[str, World] = {}
+})
 
 
 def world_names() -> List[str]:
-    return list(_ENTRIES)
+    return _REGISTRY.names()
+
+
+def get_world(name: str) -> World:
+    return _REGISTRY.get(name)
 
 
 def register_world(name: str, entry) -> World:
     """Add a world, ``"package.module:ATTR"`` or a :class:`World` (plug-ins and tests), and register its ids."""
-    if isinstance(entry, World):
-        _LOADED[name] = entry
-        _ENTRIES[name] = f"<object {name}>"
-    else:
-        _ENTRIES[name] = entry
-        _LOADED.pop(name, None)
+    _REGISTRY.add(name, entry)
     world = get_world(name)
     if world.name != name:
-        unregister_world(name)
+        _REGISTRY.remove(name)
         raise ValueError(f"world entry is named {world.name!r}, not {name!r}")
     world.register()
     return world
 
 
 def unregister_world(name: str) -> None:
-    _ENTRIES.pop(name, None)
-    _LOADED.pop(name, None)
-
-
-def get_world(name: str) -> World:
-    if name not in _ENTRIES:
-        raise ValueError(f"unknown world {name!r}; known: {', '.join(_ENTRIES)}")
-    if name not in _LOADED:
-        mod, _, attr = _ENTRIES[name].partition(":")
-        _LOADED[name] = getattr(importlib.import_module(mod), attr)
-    return _LOADED[name]
+    _REGISTRY.remove(name)
 
 
 def register_all() -> None:
     """Register every world's Gymnasium ids (idempotent)."""
-    for name in _ENTRIES:
+    for name in world_names():
         get_world(name).register()
 
 
