@@ -138,6 +138,38 @@ def format_table(env: str, results: Dict[str, dict], method: str = "mstt") -> st
     return "\n".join(lines)
 
 
+def average(results: Dict[str, dict]) -> dict:
+    """The mean over targets of every per-target mean and rate (the paper's "Average" column)."""
+    keys = [k for k, v in next(iter(results.values())).items()
+            if isinstance(v, float) and (k.endswith("_mean") or k.endswith("_rate"))]
+    out = {k: float(np.mean([r[k] for r in results.values()])) for k in keys}
+    out.update({k[:-5] + "_std": float("nan") for k in keys if k.endswith("_mean")})
+    return out
+
+
+def format_comparison(env: str, by_method: Dict[str, Dict[str, dict]]) -> str:
+    """The paper's comparison (Tables 1 and 2): one block per target and the average, a row per
+    method, each cell ours with the paper's figure in brackets."""
+    world = get_world(env)
+    cols = world.columns
+    targets = list(next(iter(by_method.values())))
+    lines = []
+    for t in targets + (["Average"] if len(targets) > 1 else []):
+        hdr = f"{world.name} {t:<10}" + "".join(f"{c.title:>30}" for c in cols)
+        lines += [hdr, "-" * len(hdr)]
+        for m, res in by_method.items():
+            r = average(res) if t == "Average" else res[t]
+            paper = world.paper.get(m, {}).get(t, {})
+            cells = []
+            for c in cols:
+                ours = _cell(c, r).replace("±nan", "")
+                cells.append(f"{ours} ({paper.get(c.title, '-')})")
+            lines.append(f"{m:<{len(world.name) + 11}}" + "".join(f"{x:>30}" for x in cells))
+        lines.append("")
+    lines.append("each cell: measured here (the paper's figure)")
+    return "\n".join(lines)
+
+
 def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], out: Path, n_paths: int = 20) -> None:
     world = get_world(env)
     if world.plot_target is not None:
@@ -194,6 +226,9 @@ def add_parser(sub) -> None:
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
                    help="with --in-process: override a test-time setting, e.g. --set plan.max_rounds=2")
+    e.add_argument("--methods", help="compare methods (comma-separated, or 'all'), in-process: the paper's Table 1/2 "
+                                     "layout; artifacts from --artifacts-root/<env>/<method> (or the embedded ones)")
+    e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
@@ -214,7 +249,66 @@ def plan_overrides(items) -> dict:
     return over
 
 
+def method_artifacts(env: str, method: str, root: Path) -> Optional[Path]:
+    """Where a method's artifact folder for ``env`` is: ``ROOT/<env>/<method>``, or the embedded one."""
+    from planner_server.methods import embedded_artifacts, artifact_method
+
+    path = Path(root) / env / method
+    if (path / "manifest.json").is_file():
+        return path
+    for p in embedded_artifacts():
+        if p.name == env and artifact_method(p) == method:
+            return p
+    return None
+
+
+def _compare_cmd(args) -> int:
+    """``sim-client eval --methods ...``: every method in-process on the same targets, seeds and demos."""
+    from planner_server.methods import method_names
+
+    if not args.in_process:
+        raise ValueError("--methods compares methods loaded here: add --in-process")
+    if args.artifacts:
+        raise ValueError("--methods finds each method's artifacts under --artifacts-root; drop --artifacts")
+    world = get_world(args.env)
+    targets = args.targets.split(",") if args.targets else list(world.targets)
+    for t in targets:
+        world.check_target(t)
+    methods = method_names() if args.methods == "all" else [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in method_names()]
+    if unknown:
+        raise ValueError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(method_names())}")
+    by_method, missing, infos = {}, {}, {}
+    t0 = time.perf_counter()
+    for m in methods:
+        path = method_artifacts(args.env, m, Path(args.artifacts_root))
+        if path is None:
+            missing[m] = Path(args.artifacts_root) / args.env / m
+            continue
+        planner = InProcess(str(path), args.env, args.n_candidates, plan_overrides=plan_overrides(args.overrides) or None)
+        info = infos[m] = planner.info()
+        by_method[m] = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
+                                execution=args.execution or info.get("execution", "open_loop"),
+                                png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
+                                replan_every=args.replan_every or info.get("replan_every"))
+    for m, p in missing.items():
+        print(f"{m}: no artifacts at {p}; train them with: mstt-train --method {m} --data DATA --out {p} "
+              f"(see mstt-train --method {m} --help)")
+    if not by_method:
+        return 1
+    print(format_comparison(args.env, by_method))
+    print(f"({args.episodes} episodes per target and method, seed {args.seed}, in-process, "
+          f"{time.perf_counter() - t0:.1f} s)")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({args.env: by_method, "meta": {
+            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}}, indent=2))
+    return 0 if not missing else 3
+
+
 def _eval_cmd(args) -> int:
+    if args.methods:
+        return _compare_cmd(args)
     world = get_world(args.env)
     targets = args.targets.split(",") if args.targets else list(world.targets)
     for t in targets:

@@ -10,8 +10,19 @@ from sim_client.worlds.fetch.spec import SPEC
 
 ENV_IDS = {v: f"mstt/FetchReachBox-{v}-v0" for v in ("Source",) + SPEC.targets}
 
-# The paper's Table 2 (MSTT row).
-PAPER = {"mstt": {"Target": {"Return": "-37.26±7.43", "Cost": "0.0±0.0", "Goal": "88%", "Failure": "0%"}}}
+# The paper's Table 2 (every method).
+def _t2(ret, cost, goal, failure):
+    return {"Target": {"Return": ret, "Cost": cost, "Goal": goal, "Failure": failure}}
+
+
+PAPER = {
+    "bc": _t2("-50.0±0.0", "0.0±0.0", "0%", "0%"),
+    "diffuser": _t2("-46.95±3.12", "-200.0±206.51", "99%", "61%"),
+    "diffuser_t": _t2("-30.85±11.44", "-112.0±99.02", "50%", "66%"),
+    "bc_ta": _t2("-50.0±0.0", "0.0±0.0", "0%", "0%"),
+    "dara": _t2("-49.64±0.75", "-208±85.65", "23%", "93%"),
+    "mstt": _t2("-37.26±7.43", "0.0±0.0", "88%", "0%"),
+}
 
 # MSTT's training settings for this world (applied over the method's defaults; docs/fetch.md has the
 # measurements behind each).
