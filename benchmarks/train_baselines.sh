@@ -14,7 +14,7 @@ ROOT=${3:-artifacts/baselines}
 EPISODES=${EXPERT_EPISODES:-20}
 N="nice -n 10"
 [ -f "$DATA/mstt_dataset.json" ] || $N sim-client collect --env "$ENV" --out "$DATA" --quiet
-TARGETS=$(python -c "from shared.specs import get_spec; print(' '.join(get_spec('$ENV').targets))")
+TARGETS=$(python -c "from sim_client.worlds import get_world; print(' '.join(get_world('$ENV').targets))")
 $N mstt-train --method bc --env "$ENV" --data "$DATA" --out "$ROOT/$ENV/bc" --quiet
 $N mstt-train --method diffuser --env "$ENV" --data "$DATA" --out "$ROOT/$ENV/diffuser" --quiet
 for T in $TARGETS; do

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from planner_server import artifacts as art
-from planner_server.methods import artifact_method, get_method, load_artifacts
-from planner_server.train.cli import main as train_main
-from shared.specs import get_spec
+from planner_server.methods import artifact_method, get_method, load_planner
+from planner_server.train_cli import main as train_main
+from sim_client.worlds import get_world
 
-SPEC = get_spec("maze2d")
+SPEC = get_world("maze2d").spec
 METHODS = ("bc", "bc_ta", "diffuser", "diffuser_t", "dara")
 
 
@@ -63,7 +63,7 @@ def test_artifacts_load_and_answer_the_planner_contract(trained, method):
     cfg = json.loads((path / "config.json").read_text())
     assert cfg["method"] == method and artifact_method(path) == method
     assert not list(path.glob("*.pt")) and not list(path.glob("*.pkl"))
-    p = load_artifacts(path)
+    p = load_planner(path)
     info = p.info()
     assert info["method"] == method and info["needs_mask"] is False and info["codebook_size"] == 1
     assert info["manifest_hash"] == art.manifest_hash(path)
@@ -92,7 +92,7 @@ def test_tampered_weights_are_refused(trained, tmp_path):
     b[-1] ^= 1
     f.write_bytes(bytes(b))
     with pytest.raises(art.ArtifactError, match="corrupt"):
-        load_artifacts(dst)
+        load_planner(dst)
 
 
 def test_method_mismatch_and_missing_target_data_are_clear_errors(trained, maze_data_dir, tmp_path, capsys):
@@ -102,8 +102,8 @@ def test_method_mismatch_and_missing_target_data_are_clear_errors(trained, maze_
                      str(tmp_path / "x"), "--tiny", "--quiet"])
     assert rc == 2 and "--target-data" in capsys.readouterr().err
     rc = train_main(["--method", "bc", "--env", "maze2d", "--data", str(maze_data_dir), "--out",
-                     str(tmp_path / "y"), "--tiny", "--quiet", "--set", "nonsense=1"])
-    assert rc == 2 and "unknown field" in capsys.readouterr().err
+                     str(tmp_path / "y"), "--tiny", "--quiet", "--set", "bc.nonsense=1"])
+    assert rc == 2 and "unknown bc config field" in capsys.readouterr().err
 
 
 def test_bc_ta_starts_from_bc_and_moves(trained):
@@ -137,7 +137,7 @@ def test_zenoh_round_trip_matches_in_process(trained):
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(ep)
     prefix = f"t{uuid.uuid4().hex[:8]}"
-    planners = [load_artifacts(trained / "diffuser"), load_artifacts(trained / "bc")]
+    planners = [load_planner(trained / "diffuser"), load_planner(trained / "bc")]
     try:
         # one service per method, side by side under distinct key expressions
         sessions = [zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5)) for _ in planners]

@@ -21,13 +21,10 @@ from shared.specs import WorldSpec
 
 
 def mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
-    layers: List[nn.Module] = []
-    d = inp
-    for _ in range(depth):
-        layers += [nn.Linear(d, hidden), nn.ReLU()]
-        d = hidden
-    layers.append(nn.Linear(d, out))
-    return nn.Sequential(*layers)
+    """``depth`` hidden ReLU layers of width ``hidden`` (planner_server.nn.mlp with the baselines' sizes)."""
+    from planner_server.nn import mlp as _mlp
+
+    return _mlp(inp, hidden, out, n_layers=depth + 1, act=nn.ReLU)
 
 
 def prefixed(prefix: str, sd: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
@@ -47,21 +44,25 @@ def dataclass_from(cls, d: dict):
     return cls(**d)
 
 
-def apply_overrides(cfg, items: Optional[Sequence[str]]):
-    """``--set field=value`` (JSON value) on a flat config dataclass; unknown fields are an error."""
-    names = {f.name: f for f in dataclasses.fields(cfg)}
-    for item in items or []:
-        key, sep, val = item.partition("=")
-        key = key.split(".", 1)[-1]          # "bc.steps" and "steps" both name the field
-        if not sep or key not in names:
-            raise ValueError(f"--set {item!r}: unknown field; known: {', '.join(sorted(names))}")
-        cur = getattr(cfg, key)
-        try:
-            v = json.loads(val)
-        except json.JSONDecodeError:
-            v = val
-        setattr(cfg, key, type(cur)(v) if isinstance(cur, (int, float)) and not isinstance(cur, bool) else v)
-    return cfg
+def configure(cls, section: str, args, world_preset: Optional[dict] = None):
+    """The method's config: ``cls()`` (``cls.tiny()`` with ``--tiny``), then the world's preset for the
+    method, then ``--set SECTION.FIELD=VALUE`` (``args.overrides``); unknown fields are an error."""
+    from shared.overrides import apply_overrides
+
+    cfg = cls.tiny() if getattr(args, "tiny", False) else cls()
+    over = dict(world_preset or {})
+    over.update(getattr(args, "overrides", None) or {})
+    d = apply_overrides({section: dataclasses.asdict(cfg)}, over, what=f"{section} config")[section]
+    return dataclass_from(cls, d)
+
+
+def with_overrides(cfg, section: str, args):
+    """An existing config (e.g. read from an ``--init`` folder) with ``--set`` applied."""
+    from shared.overrides import apply_overrides
+
+    d = apply_overrides({section: dataclasses.asdict(cfg)}, getattr(args, "overrides", None) or {},
+                        what=f"{section} config")[section]
+    return dataclass_from(type(cfg), d)
 
 
 def write_method_artifacts(out, method: str, spec: WorldSpec, config: dict, tensors: Dict[str, Dict[str, torch.Tensor]],

@@ -108,14 +108,9 @@ def _fit(policy, sampler, s_norm, g_norm, spec, steps, batch, lr, desc, show):
     return float(np.mean(losses[-200:])) if losses else float("nan")
 
 
-def _config(args) -> BCConfig:
-    cfg = BCConfig.tiny() if getattr(args, "tiny", False) else BCConfig()
-    return kit.apply_overrides(cfg, getattr(args, "set", None))
-
-
-def train_bc(args, spec: WorldSpec, data) -> dict:
+def train_bc(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
-    cfg = _config(args)
+    cfg = kit.configure(BCConfig, "bc", args, world_preset)
     t0 = time.perf_counter()
     obs = torch.from_numpy(data.observations).float()
     s_norm = Normalizer.fit(obs)
@@ -132,23 +127,23 @@ def train_bc(args, spec: WorldSpec, data) -> dict:
     return {"out": str(args.out), "method": "bc", **stats}
 
 
-def train_bc_ta(args, spec: WorldSpec, data) -> dict:
+def train_bc_ta(args, spec: WorldSpec, data, world_preset=None) -> dict:
     """Fine-tune a ``bc`` artifact (``--init DIR``; trained here from ``--data`` when not given) on
     the target data (``--target-data DIR``)."""
     torch.manual_seed(args.seed)
-    cfg = _config(args)
+    cfg = kit.configure(BCConfig, "bc", args, world_preset)
     target = kit.load_target_data(getattr(args, "target_data", None), spec)
     t0 = time.perf_counter()
     init = getattr(args, "init", None)
     if init:
         cfg_init, t, _ = kit.read_method_artifacts(init, "bc", ["policy"])
-        cfg = kit.apply_overrides(kit.dataclass_from(BCConfig, cfg_init["bc"]), getattr(args, "set", None))
+        cfg = kit.with_overrides(kit.dataclass_from(BCConfig, cfg_init["bc"]), "bc", args)
         pt = t["policy"]
     else:
         import argparse
 
         tmp = Path(str(args.out) + ".bc-init")
-        train_bc(argparse.Namespace(**{**vars(args), "out": tmp}), spec, data)
+        train_bc(argparse.Namespace(**{**vars(args), "out": tmp}), spec, data, world_preset)
         _, t, _ = kit.read_method_artifacts(tmp, "bc", ["policy"])
         pt = t["policy"]
         init = str(tmp)

@@ -102,14 +102,9 @@ def delta_r(c_sas, c_sa, tr: Transitions, s_norm: Normalizer, clip: float) -> to
     return torch.cat(out)
 
 
-def _config(args) -> DARAConfig:
-    cfg = DARAConfig.tiny() if getattr(args, "tiny", False) else DARAConfig()
-    return kit.apply_overrides(cfg, getattr(args, "set", None))
-
-
-def train_dara(args, spec: WorldSpec, data) -> dict:
+def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
-    cfg = _config(args)
+    cfg = kit.configure(DARAConfig, "dara", args, world_preset)
     target = kit.load_target_data(getattr(args, "target_data", None), spec)
     t0 = time.perf_counter()
     g = torch.Generator().manual_seed(args.seed)

@@ -53,9 +53,8 @@ class DiffuserConfig:
         return self.horizon // self.stride
 
 
-def _config(args) -> DiffuserConfig:
-    cfg = DiffuserConfig.tiny() if getattr(args, "tiny", False) else DiffuserConfig()
-    cfg = kit.apply_overrides(cfg, getattr(args, "set", None))
+def _config(args, world_preset=None) -> DiffuserConfig:
+    cfg = kit.configure(DiffuserConfig, "diffuser", args, world_preset)
     cfg.dim_mults = tuple(int(m) for m in cfg.dim_mults)
     if cfg.horizon % cfg.stride:
         raise ValueError(f"horizon {cfg.horizon} must be a multiple of stride {cfg.stride}")
@@ -91,9 +90,9 @@ def _cond(x: torch.Tensor, a: int):
     return {0: x[:, 0, a:], x.shape[1] - 1: x[:, -1, a:]}
 
 
-def train_diffuser(args, spec: WorldSpec, data) -> dict:
+def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
-    cfg = _config(args)
+    cfg = _config(args, world_preset)
     t0 = time.perf_counter()
     obs = torch.from_numpy(data.observations).float()
     act = torch.from_numpy(data.actions).float()
@@ -162,12 +161,12 @@ def demo_states(demo: np.ndarray, spec: WorldSpec, vel_scale: float) -> np.ndarr
     return s
 
 
-def train_diffuser_t(args, spec: WorldSpec, data) -> dict:
+def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     """Fine-tune a ``diffuser`` artifact (``--init``; trained here when not given) on one target
     observation-only demo (``--demo FILE``): every suffix of the demo, padded with its last point
     (zero velocity) to the horizon; the loss covers the observation channels only."""
     torch.manual_seed(args.seed)
-    cfg = _config(args)
+    cfg = _config(args, world_preset)
     demo_path = getattr(args, "demo", None)
     if not demo_path:
         raise ValueError("diffuser_t needs the target's observation-only demo: --demo FILE "
@@ -177,9 +176,9 @@ def train_diffuser_t(args, spec: WorldSpec, data) -> dict:
     init = getattr(args, "init", None)
     if not init:
         init = str(args.out) + ".diffuser-init"
-        train_diffuser(argparse.Namespace(**{**vars(args), "out": init}), spec, data)
+        train_diffuser(argparse.Namespace(**{**vars(args), "out": init}), spec, data, world_preset)
     cfg_i, t, _ = kit.read_method_artifacts(init, "diffuser", ["diffuser"])
-    cfg = kit.apply_overrides(kit.dataclass_from(DiffuserConfig, cfg_i["diffuser"]), getattr(args, "set", None))
+    cfg = kit.with_overrides(kit.dataclass_from(DiffuserConfig, cfg_i["diffuser"]), "diffuser", args)
     cfg.dim_mults = tuple(cfg.dim_mults)
     model = build(cfg, spec)
     model.net.load_state_dict(kit.sub(t["diffuser"], "model"))

@@ -12,7 +12,7 @@ from typing import Dict, List
 
 import numpy as np
 
-from shared.specs import MAZE2D
+from sim_client.worlds.maze2d.spec import SPEC as MAZE2D
 
 
 def expert_episodes(variant: str, episodes: int, seed: int = 0, action_noise: float = 0.1,
@@ -20,7 +20,7 @@ def expert_episodes(variant: str, episodes: int, seed: int = 0, action_noise: fl
     from tqdm import tqdm
 
     from sim_client.controllers import WaypointFollower, pd_action
-    from sim_client.worlds.maze2d import OPEN_ROUTE, Maze2DEnv, route_waypoints
+    from sim_client.worlds.maze2d.env import OPEN_ROUTE, Maze2DEnv, route_waypoints
 
     if variant not in OPEN_ROUTE:
         raise ValueError(f"no Maze2D expert for {variant!r}; choose one of {', '.join(OPEN_ROUTE)}")

@@ -1,0 +1,50 @@
+"""The three-path Maze2D (PointMaze underneath): Source has all three routes open, T1/T2/T3 each
+leave one open. Everything about this world lives in this folder; this entry names it for the registry."""
+from __future__ import annotations
+
+from functools import partial
+
+from sim_client.worlds.base import Column, World, lazy, register_ids
+from sim_client.worlds.maze2d.spec import SPEC
+
+ENV_IDS = {v: f"mstt/Maze2D-{v}-v0" for v in ("Source",) + SPEC.targets}
+
+# The paper's Table 1 (every method), for the tables printed beside ours.
+def _t1(rows):
+    return {t: dict(zip(("Return", "Steps", "Goal"), v)) for t, v in rows.items()}
+
+
+PAPER = {
+    "bc": _t1({"T1": ("0.0±0.0", "350.0±0.0", "0%"), "T2": ("0.19±1.89", "349.8±1.98", "1%"),
+               "T3": ("8.44±12.84", "310.85±57.89", "32%"), "Average": ("2.87", "336.88", "11%")}),
+    "diffuser": _t1({"T1": ("83.5±50.78", "280.65±42.17", "73%"), "T2": ("15.86±39.31", "336.7±32.96", "14%"),
+                     "T3": ("0.0±0.0", "350.0±0.0", "0%"), "Average": ("33.12", "322.45", "29%")}),
+    "diffuser_t": _t1({"T1": ("107.36±27.41", "162.84±27.02", "99%"), "T2": ("36.05±42.49", "298.54±66.76", "44%"),
+                       "T3": ("27.94±22.04", "259.44±63.34", "73%"), "Average": ("57.11", "240.27", "72%")}),
+    "bc_ta": _t1({"T1": ("57.76±18.24", "157.49±15.61", "99%"), "T2": ("19.32±7.11", "187.37±57.37", "93%"),
+                  "T3": ("22.94±21.73", "280.29±64.85", "54%"), "Average": ("33.34", "208.38", "82%")}),
+    "dara": _t1({"T1": ("39.13±31.93", "310.87±31.93", "65%"), "T2": ("63.67±22.20", "286.33±22.20", "93%"),
+                 "T3": ("61.83±37.60", "288.17±37.60", "78%"), "Average": ("54.87", "295.12", "78.66%")}),
+    "mstt": _t1({"T1": ("163.97±67.11", "186.92±66.85", "89%"), "T2": ("145.51±50.93", "211.01±46.74", "95%"),
+                 "T3": ("111.59±34.74", "249.33±35.02", "99%"), "Average": ("140.35", "215.75", "94.33%")}),
+}
+FLOORS = {"T1": 120, "T2": 120, "T3": 160}      # physical floor of Steps (route length / max speed)
+
+WORLD = World(
+    spec=SPEC,
+    env_ids=ENV_IDS,
+    register=partial(register_ids, ENV_IDS, "sim_client.worlds.maze2d.env:Maze2DEnv", SPEC.episode_len),
+    collect=lazy("sim_client.worlds.maze2d.collect:collect"),
+    obs_builder=lazy("sim_client.worlds.maze2d.collect:obs_builder"),
+    demo=lazy("sim_client.worlds.maze2d.demo:maze2d_demo"),
+    dataset_id="mstt/maze2d-source-v0",
+    description="Three-path Maze2D source world, D4RL-style noisy waypoint controller.",
+    tracker=lazy("sim_client.worlds.maze2d.control:tracking_action"),
+    columns=(Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent")),
+    paper=PAPER,
+    floors=FLOORS,
+    plot_target=lazy("sim_client.worlds.maze2d.plots:plot_target"),
+    show_data=lazy("sim_client.worlds.maze2d.plots:show_data"),
+    train_presets={"mstt": {}},
+    expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
+)
