@@ -31,11 +31,11 @@ from shared.specs import WorldSpec
 class DARAConfig:
     hidden: int = 256
     depth: int = 2
-    classifier_steps: int = 3000
+    classifier_steps: int = 2000
     classifier_noise: float = 0.1
     eta: float = 0.1
     clip: float = 10.0
-    steps: int = 30000
+    steps: int = 10000
     batch: int = 256
     lr: float = 3e-4
     gamma: float = 0.99
