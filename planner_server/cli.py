@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--scouting", action="store_true", help="turn multicast scouting on (off by default)")
     z.add_argument("--router", action="store_true", help="also act as a zenoh router listening on --listen")
     z.add_argument("--prefix", default="mstt", help="key-expression prefix (default mstt)")
+    z.add_argument("--method-prefixes", action="store_true",
+                   help="serve each method under PREFIX/<method> (several methods of one env side by side; "
+                        "clients use --prefix PREFIX/<method>)")
     b = p.add_argument_group("service")
     b.add_argument("--max-batch", type=int, default=16, help="rows per plan_batch call (default 16; 1 = no batching)")
     b.add_argument("--max-wait-ms", type=float, default=2.0, help="longest wait to fill a batch (default 2 ms)")
@@ -145,10 +148,17 @@ def main(argv: Optional[list] = None) -> int:
     except Exception as e:
         print(f"planner-server: cannot load planners: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
-    envs = [p.spec.name for p, _ in loaded]
-    if len(set(envs)) != len(envs):
-        print(f"planner-server: two planners for the same env in {envs}", file=sys.stderr)
-        return 2
+    groups: dict = {}
+    for p, src in loaded:
+        key = f"{args.prefix}/{(p.info() or {}).get('method', 'mstt')}" if args.method_prefixes else args.prefix
+        groups.setdefault(key, []).append((p, src))
+    for key, members in groups.items():
+        envs = [p.spec.name for p, _ in members]
+        if len(set(envs)) != len(envs):
+            print(f"planner-server: two planners for the same env under {key} in {envs}"
+                  + ("" if args.method_prefixes else " (--method-prefixes serves each method under its own prefix)"),
+                  file=sys.stderr)
+            return 2
 
     import zenoh
 
@@ -161,25 +171,27 @@ def main(argv: Optional[list] = None) -> int:
     except Exception as e:
         print(f"planner-server: cannot open the zenoh session ({json.dumps(summary)}): {e}", file=sys.stderr)
         return 1
-    svc = None
+    svcs = []
     try:
-        svc = PlannerService(session, [p for p, _ in loaded], prefix=args.prefix, max_batch=args.max_batch,
-                             max_wait_ms=args.max_wait_ms, workers=args.workers, queue_limit=args.queue_limit,
-                             mask_cache_size=args.mask_cache, server_id=args.server_id,
-                             limits=RequestLimits(max_payload_bytes=args.max_payload_bytes)).start()
-        log.info("planner-server %s up: server_id=%s mode=%s listen=%s connect=%s multicast=%s prefix=%s",
-                 svc.version, svc.server_id, summary["mode"], summary["listen"], summary["connect"],
-                 summary["multicast_scouting"], args.prefix)
-        for (planner, source), env in zip(loaded, envs):
-            s = planner.spec
-            log.info("serving env=%s H=%d state_dim=%d action_dim=%d skill_slice=%s L=%d manifest=%s from %s",
-                     env, s.horizon, s.state_dim, s.action_dim, list(s.skill_slice), planner.codebook_size,
-                     planner.manifest_hash, source)
-        log.info("ready: %s", ", ".join(svc.keys.plan(e) for e in envs))
+        for key, members in groups.items():
+            svc = PlannerService(session, [p for p, _ in members], prefix=key, max_batch=args.max_batch,
+                                 max_wait_ms=args.max_wait_ms, workers=args.workers, queue_limit=args.queue_limit,
+                                 mask_cache_size=args.mask_cache, server_id=args.server_id,
+                                 limits=RequestLimits(max_payload_bytes=args.max_payload_bytes)).start()
+            svcs.append(svc)
+            log.info("planner-server %s up: server_id=%s mode=%s listen=%s connect=%s multicast=%s prefix=%s",
+                     svc.version, svc.server_id, summary["mode"], summary["listen"], summary["connect"],
+                     summary["multicast_scouting"], key)
+            for planner, source in members:
+                s = planner.spec
+                log.info("serving env=%s H=%d state_dim=%d action_dim=%d skill_slice=%s L=%d manifest=%s from %s",
+                         s.name, s.horizon, s.state_dim, s.action_dim, list(s.skill_slice), planner.codebook_size,
+                         planner.manifest_hash, source)
+            log.info("ready: %s", ", ".join(svc.keys.plan(p.spec.name) for p, _ in members))
         while not stop.wait(0.5):
             pass
     finally:
-        if svc is not None:
+        for svc in svcs:
             svc.close()
         session.close()
         log.info("stopped")

@@ -165,3 +165,44 @@ def test_zenoh_round_trip_matches_in_process(trained):
                 s.close()
     finally:
         router.close()
+
+
+def test_one_planner_server_serves_two_methods_side_by_side(trained):
+    """The real ``planner-server`` with ``--method-prefixes``: bc and diffuser_t of one env, each
+    under PREFIX/<method>, reached by RemotePlanner as any planner is."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from shared.zenoh_config import free_port
+    from sim_client.remote import RemotePlanner
+
+    root = Path(__file__).resolve().parents[1]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    prefix = f"t{uuid.uuid4().hex[:8]}"
+    proc = subprocess.Popen([sys.executable, "-m", "planner_server.cli", "--artifacts", str(trained / "bc"),
+                             "--artifacts", str(trained / "diffuser_t"), "--method-prefixes", "--prefix", prefix,
+                             "--listen", ep, "--log-level", "WARNING"], cwd=root,
+                            env=dict(os.environ, PYTHONPATH=str(root)), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    try:
+        state = np.array([1.0, 1.1, 0.0, 0.0], np.float32)
+        for method in ("bc", "diffuser_t"):
+            rp = RemotePlanner("maze2d", connect=[ep], prefix=f"{prefix}/{method}", timeout_s=10.0, wait_s=30.0)
+            try:
+                assert rp.info()["method"] == method
+                mask_id, _ = rp.infer_mask(np.linspace([1.0, 1.0], [1.0, 2.0], 5))
+                out = rp.plan(state, mask_id=mask_id, seed=3)
+                ref = load_planner(trained / method).plan(state, np.ones(1, bool), seed=3)
+                assert np.allclose(out["actions"], ref["actions"], atol=1e-5)
+            finally:
+                rp.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
