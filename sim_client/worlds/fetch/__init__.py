@@ -74,4 +74,5 @@ WORLD = World(
     plot_target=lazy("sim_client.worlds.fetch.plots:plot_target"),
     show_data=lazy("sim_client.worlds.fetch.plots:show_data"),
     train_presets={"mstt": MSTT_PRESET},
+    expert=lazy("sim_client.worlds.fetch.expert:expert_episodes"),
 )
