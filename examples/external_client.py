@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 import zenoh
 
+SCHEMA = 2
 DTYPES = {"float32": "<f4", "float64": "<f8", "int32": "<i4", "int64": "<i8", "bool": "|b1"}
 
 
@@ -134,16 +135,24 @@ def main(argv=None):
             state = out["observations"][-1].astype(np.float32)
 
         if args.publish_run:
+            run = f"{args.prefix}/sim/{args.env}/{args.publish_run}"
+
+            def publish(key, kind, episode, demo_id, arrays, meta, seq):
+                sha = hashlib.sha256(pack(canonical({"arrays": arrays, "meta": meta}))).hexdigest()
+                msg = {"schema": SCHEMA, "kind": kind, "env": args.env, "run": args.publish_run, "episode": episode,
+                       "demo_id": demo_id, "seq": seq, "arrays": {k: nd(v) for k, v in arrays.items()},
+                       "meta": meta, "sha256": sha}
+                session.put(key, pack(msg), congestion_control=zenoh.CongestionControl.BLOCK)
+                return sha
+
+            sha = publish(f"{run}/demo/line", "demo", None, "line", {"demo": demo}, {"source": "external_client"}, 0)
+            print(f"published demo {args.publish_run}/demo/line sha256={sha[:12]}")
             arrays = {"observations": np.concatenate(observations).astype(np.float32),
                       "actions": np.concatenate(actions).astype(np.float32)}
-            meta = {"source": "external_client", "steps": args.steps}
-            sha = hashlib.sha256(pack(canonical({"arrays": arrays, "meta": meta}))).hexdigest()
-            msg = {"schema": 1, "kind": "traj", "env": args.env, "run": args.publish_run, "episode": "0", "seq": 1,
-                   "arrays": {k: nd(v) for k, v in arrays.items()}, "meta": meta, "sha256": sha}
-            session.put(f"{args.prefix}/sim/{args.env}/{args.publish_run}/traj/0", pack(msg),
-                        congestion_control=zenoh.CongestionControl.BLOCK)
-            print(f"published trajectory {args.publish_run}/0 sha256={sha[:12]}")
-            time.sleep(0.5)        # let the put leave before the session closes
+            sha = publish(f"{run}/traj/0", "traj", "0", "line", arrays,
+                          {"source": "external_client", "steps": args.steps}, 1)
+            print(f"published trajectory {args.publish_run}/0 (demo line) sha256={sha[:12]}")
+            time.sleep(0.5)        # let the puts leave before the session closes
         return 0
     except PlannerError as e:
         print(f"planner error: {e}", file=sys.stderr)

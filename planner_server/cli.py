@@ -14,6 +14,13 @@ Multicast scouting stays off unless ``--scouting`` (or the config file) turns it
 list (tests, benchmarks, baselines): it replaces the artifact loader and needs no torch.
 SIGINT/SIGTERM: the liveliness token and queryables are withdrawn, queued requests are answered
 ``shutting_down``, the session is closed, exit status 0.
+
+As a zenoh client (``--connect``) the server keeps trying to reach its router until ``--wait``
+seconds (default: forever), logging each try, so it may be started before the router.
+Several servers may serve the same env (replicas): give each its own ``--server-id`` (default:
+the zenoh session id). ``--metrics-port P`` serves Prometheus metrics on 127.0.0.1:P
+(``--metrics-addr`` to change; off by default). ``--device cpu|cuda|auto`` picks where artifact
+planners run (auto: cuda when torch sees one).
 """
 from __future__ import annotations
 
@@ -57,7 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--queue-limit", type=int, default=256, help="waiting requests per env before 'overloaded'")
     b.add_argument("--mask-cache", type=int, default=1024, help="masks kept per env (LRU, default 1024)")
     b.add_argument("--max-payload-bytes", type=int, default=RequestLimits.max_payload_bytes)
-    b.add_argument("--server-id", default=None, help="liveliness id (default: the zenoh session id)")
+    b.add_argument("--server-id", default=None, help="replica id in keys and liveliness (default: the zenoh session id)")
+    b.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
+                   help="where artifact planners run (default cpu; auto = cuda when available)")
+    b.add_argument("--metrics-port", type=int, default=None,
+                   help="serve Prometheus metrics on this port (default: off; 0 = any free port)")
+    b.add_argument("--metrics-addr", default="127.0.0.1", help="address for --metrics-port (default 127.0.0.1)")
+    z.add_argument("--wait", type=float, default=None,
+                   help="as a client: seconds to keep trying to reach the router (default: forever)")
     b.add_argument("--torch-threads", type=int, default=1,
                    help="torch.set_num_threads for artifact planners (default 1: measured fastest on 2 cores)")
     p.add_argument("--log-level", default="INFO")
@@ -92,6 +106,35 @@ def _load_factory(spec: str):
     return list(out) if isinstance(out, (list, tuple)) else [out]
 
 
+def resolve_device(name: str) -> str:
+    """cpu | cuda | auto -> the device artifact planners are loaded on."""
+    if name == "cpu":
+        return "cpu"
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if not torch.cuda.is_available():
+        raise SystemExit("planner-server: --device cuda, but torch sees no CUDA device (use --device auto or cpu)")
+    return "cuda"
+
+
+def _load_on(load_planner, path, device: str):
+    """``load_planner(path, device=...)`` where the loader takes a device; CPU loaders otherwise."""
+    import inspect
+
+    try:
+        takes = "device" in inspect.signature(load_planner).parameters
+    except (TypeError, ValueError):
+        takes = False
+    if takes:
+        return load_planner(path, device=device)
+    if device != "cpu":
+        raise SystemExit(f"planner-server: this planner loader cannot place artifacts on {device!r} yet "
+                         "(it takes no device argument); use --device cpu")
+    return load_planner(path)
+
+
 def load_planners(args) -> list[tuple[object, str]]:
     """[(planner, source)] from --planner-factory, --artifacts, or the embedded artifacts."""
     found: list[tuple[object, str]] = []
@@ -118,8 +161,10 @@ def load_planners(args) -> list[tuple[object, str]]:
             torch.set_num_threads(int(args.torch_threads))
         from planner_server.planner import load_planner
 
+        device = resolve_device(getattr(args, "device", "cpu"))
+        args.resolved_device = device
         for path in paths:
-            found.append((load_planner(path), str(path)))
+            found.append((_load_on(load_planner, path, device), str(path)))
     return found
 
 
@@ -153,20 +198,32 @@ def main(argv: Optional[list] = None) -> int:
     import zenoh
 
     from planner_server.service import PlannerService
+    from shared.zenoh_config import open_session
 
     cfg = zenoh_config_from_args(args)
     summary = config_summary(cfg)
     try:
-        session = zenoh.open(cfg)
+        session = open_session(lambda: zenoh_config_from_args(args), wait_s=args.wait, what="planner-server",
+                               logger=log, stop=stop)
     except Exception as e:
         print(f"planner-server: cannot open the zenoh session ({json.dumps(summary)}): {e}", file=sys.stderr)
         return 1
+    if session is None:
+        log.info("stopped before the router was reached")
+        return 0
     svc = None
+    metrics = None
     try:
+        if args.metrics_port is not None:
+            from planner_server.metrics import ServiceMetrics
+
+            metrics = ServiceMetrics(args.metrics_port, addr=args.metrics_addr)
+            log.info("metrics on http://%s:%d/metrics", args.metrics_addr, metrics.port)
         svc = PlannerService(session, [p for p, _ in loaded], prefix=args.prefix, max_batch=args.max_batch,
                              max_wait_ms=args.max_wait_ms, workers=args.workers, queue_limit=args.queue_limit,
                              mask_cache_size=args.mask_cache, server_id=args.server_id,
-                             limits=RequestLimits(max_payload_bytes=args.max_payload_bytes)).start()
+                             limits=RequestLimits(max_payload_bytes=args.max_payload_bytes),
+                             device=getattr(args, "resolved_device", "cpu"), metrics=metrics).start()
         log.info("planner-server %s up: server_id=%s mode=%s listen=%s connect=%s multicast=%s prefix=%s",
                  svc.version, svc.server_id, summary["mode"], summary["listen"], summary["connect"],
                  summary["multicast_scouting"], args.prefix)
@@ -182,6 +239,8 @@ def main(argv: Optional[list] = None) -> int:
         if svc is not None:
             svc.close()
         session.close()
+        if metrics is not None:
+            metrics.close()
         log.info("stopped")
     return 0
 

@@ -2,8 +2,15 @@
 
 One ``PlannerService`` serves one or more planners (one per env) on one zenoh session::
 
-    <prefix>/planner/<env>/info | mask | plan | stats     queryables
-    <prefix>/planner/<env>/alive/<server_id>              liveliness token (declared last, when ready)
+    <prefix>/planner/<env>/info | mask | plan | stats               shared queryables (any replica)
+    <prefix>/planner/<env>/<server_id>/info | mask | plan | stats   this replica's own queryables
+    <prefix>/planner/<env>/alive/<server_id>                        liveliness token (declared last)
+
+Several servers (replicas) may serve the same env: a client that wants to spread its load reads
+the tokens, asks each replica's ``info`` (its load and ``manifest_hash``) and sends to the
+per-replica keys (``sim_client.planner_client``); the shared keys go to the nearest replica only.
+Any query whose selector has ``format=json`` (``.../info?format=json``) is answered in JSON, error
+replies included, so stock Zenoh tools can read the service.
 
 Threads per env: ``workers`` plan workers (dynamic batching) and one control worker (info, stats,
 mask), plus one service-wide reject worker. Zenoh callbacks only put the query on a queue (or, when
@@ -41,20 +48,25 @@ from shared.protocol import (
     ErrorCode,
     Keys,
     ProtocolError,
+    REPLICA_KINDS,
     RequestLimits,
+    check_replica_id,
     info_reply,
+    json_bytes,
     mask_id_for,
     mask_reply,
     parse_mask_request,
     parse_plan_request,
     plan_reply,
     sanitize_chunk,
+    wants_json,
 )
 from shared.zenoh_config import close_at_exit
 
 log = logging.getLogger("mstt.planner_server")
 
 _STOP = object()
+_JSON = zenoh.Encoding.APPLICATION_JSON
 
 
 def server_version() -> str:
@@ -196,6 +208,8 @@ class _Item:
     query: Any                # zenoh.Query
     t: float                  # perf_counter at arrival
     key: str                  # the queryable's key expression (replies go there)
+    json: bool = False        # the selector asked for format=json
+    queued: bool = False      # counted in the env's in-flight gauge until answered
 
 
 @dataclass
@@ -231,6 +245,8 @@ class _EnvServer:
         self.threads: list[threading.Thread] = []
         self.queryables: list = []
         self.token = None
+        self.in_flight = 0            # plan requests accepted and not yet answered
+        self.in_flight_lock = threading.Lock()
         try:
             pinfo = dict(planner.info() or {})
         except Exception as e:            # a planner's info() must never keep the service down
@@ -240,8 +256,22 @@ class _EnvServer:
             server_version=svc.version, server_id=svc.server_id, planner_info=pinfo, limits=svc.limits,
             batching={"max_batch": svc.max_batch, "max_wait_ms": svc.max_wait_s * 1e3, "workers": svc.workers,
                       "queue_limit": svc.queue_limit, "mask_cache": svc.mask_cache_size},
+            device=svc.device,
         )
-        self.info_bytes = codec.encode(self.info)   # fails fast if planner.info() is not encodable
+        codec.encode(self.info)                     # fails fast if planner.info() is not encodable
+
+    def load(self) -> dict:
+        """What a balancing client reads: queue depth, in-flight, batch limits, device."""
+        return {"queue_depth": self.plan_q.qsize(), "in_flight": self.in_flight,
+                "max_batch": self.svc.max_batch, "queue_limit": self.svc.queue_limit,
+                "workers": self.svc.workers, "device": self.svc.device}
+
+    def info_now(self) -> dict:
+        return dict(self.info, load=self.load())
+
+    def track(self, delta: int) -> None:
+        with self.in_flight_lock:
+            self.in_flight += delta
 
     # ---------------------------------------------------------------- masks
     def n_windows(self, demo: np.ndarray) -> int:
@@ -307,7 +337,11 @@ class PlannerService:
         lock_planner: bool = True,
         stats_window: int = 4096,
         version: Optional[str] = None,
+        device: str = "cpu",
+        metrics=None,
     ):
+        """``device`` is reported in info/load (the planners were loaded on it by the caller);
+        ``metrics``: a ``planner_server.metrics.ServiceMetrics`` (Prometheus) or None (off)."""
         if isinstance(planners, Mapping):
             planners = list(planners.values())
         planners = list(planners)
@@ -325,7 +359,9 @@ class PlannerService:
         self.lock_planner = lock_planner
         self.stats_window = int(stats_window)
         self.version = version or server_version()
-        self.server_id = sanitize_chunk(server_id or str(session.zid()))
+        self.device = str(device)
+        self.metrics = metrics
+        self.server_id = check_replica_id(sanitize_chunk(server_id or str(session.zid())))
         self._reject_q: "queue.Queue" = queue.Queue()
         self._closing = False
         self._drain_deadline = float("inf")
@@ -338,6 +374,11 @@ class PlannerService:
             if es.env in self.envs:
                 raise ValueError(f"two planners for env {es.env!r}")
             self.envs[es.env] = es
+        if metrics is not None:
+            for es in self.envs.values():
+                metrics.add_env(es.env, manifest_hash=es.manifest_hash, server_version=self.version,
+                                server_id=self.server_id, device=self.device,
+                                queue_depth=es.plan_q.qsize, in_flight=lambda es=es: es.in_flight)
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> "PlannerService":
@@ -355,9 +396,12 @@ class PlannerService:
             t = threading.Thread(target=self._control_worker, args=(es,), name=f"mstt-control-{env}", daemon=True)
             t.start()
             es.threads.append(t)
-            for kind, key in (("info", self.keys.info(env)), ("mask", self.keys.mask(env)),
-                              ("plan", self.keys.plan(env)), ("stats", self.keys.stats(env))):
-                es.queryables.append(self.session.declare_queryable(key, self._callback(es, kind, key), complete=True))
+            shared = {"info": self.keys.info(env), "mask": self.keys.mask(env), "plan": self.keys.plan(env),
+                      "stats": self.keys.stats(env)}
+            for kind in REPLICA_KINDS:
+                for key in (shared[kind], self.keys.replica(env, self.server_id, kind)):
+                    es.queryables.append(self.session.declare_queryable(key, self._callback(es, kind, key),
+                                                                        complete=True))
         # liveliness last: a client that sees the token can query right away
         for env, es in self.envs.items():
             es.token = self.session.liveliness().declare_token(self.keys.alive(env, self.server_id))
@@ -413,6 +457,8 @@ class PlannerService:
             "queue_depth": {"plan": es.plan_q.qsize(), "control": es.control_q.qsize()},
             "mask_cache": es.cache.stats(),
             "batching": es.info["batching"],
+            "load": es.load(),
+            "device": self.device,
         })
         return snap
 
@@ -423,13 +469,17 @@ class PlannerService:
 
         def on_query(query) -> None:
             try:
-                item = _Item(kind, query, time.perf_counter(), key)
+                item = _Item(kind, query, time.perf_counter(), key, wants_json(query.parameters))
                 if self._closing:
                     self._reject_q.put((es, item, ErrorCode.SHUTTING_DOWN, "the server is shutting down"))
                 elif q.qsize() >= limit:
                     self._reject_q.put((es, item, ErrorCode.OVERLOADED,
-                                        f"{q.qsize()} requests waiting (limit {limit}); retry later"))
+                                        f"{q.qsize()} requests waiting (limit {limit}) on replica "
+                                        f"{self.server_id}; retry later or on another replica"))
                 else:
+                    if kind == "plan":
+                        item.queued = True
+                        es.track(1)
                     q.put(item)
             except BaseException:       # never let a query leak un-finalized
                 _quiet(query.drop)
@@ -437,17 +487,29 @@ class PlannerService:
         return on_query
 
     # ---------------------------------------------------------------- replies
-    def _finish(self, es: Optional[_EnvServer], item: _Item, payload: Optional[bytes] = None,
+    def _encode(self, item: _Item, msg: Any) -> bytes:
+        return json_bytes(msg) if item.json else codec.encode(msg)
+
+    def _finish(self, es: Optional[_EnvServer], item: _Item, payload: Any = None,
                 err: Optional[ProtocolError] = None) -> None:
+        """Reply (``payload``: bytes, or a message to encode as the query asked) and finalize."""
         query = item.query
         if es is not None:          # counted first so a client never sees stats lag its own reply
             es.stats.done(item.kind, None if err is None else err.code)
+            if item.queued:
+                item.queued = False
+                es.track(-1)
+            if self.metrics is not None:
+                self.metrics.request(es.env, item.kind, "ok" if err is None else err.code,
+                                     time.perf_counter() - item.t)
         try:
             with query:
+                enc = _JSON if item.json else None
                 if err is None:
-                    query.reply(item.key, payload)
+                    data = payload if isinstance(payload, (bytes, bytearray)) else self._encode(item, payload)
+                    query.reply(item.key, data, encoding=enc)
                 else:
-                    query.reply_err(err.to_bytes())
+                    query.reply_err(json_bytes(err.to_dict()) if item.json else err.to_bytes(), encoding=enc)
         except Exception as e:          # the querier may be gone; nothing else to do
             log.debug("reply on %s failed: %r", item.key, e)
 
@@ -490,14 +552,14 @@ class PlannerService:
             es.stats.request(item.kind)
             try:
                 if item.kind == "info":
-                    self._finish(es, item, es.info_bytes)
+                    self._finish(es, item, es.info_now())
                 elif item.kind == "stats":
-                    self._finish(es, item, codec.encode(self.stats(es.env)))
+                    self._finish(es, item, self.stats(es.env))
                 else:
                     req = parse_mask_request(_payload_bytes(item.query), es.dims, self.limits)
                     mid, entry, cached = es.mask_for_demo(req.demo)
-                    self._finish(es, item, codec.encode(mask_reply(mask_id=mid, mask=entry.mask,
-                                                                   n_windows=entry.n_windows, cached=cached)))
+                    self._finish(es, item, mask_reply(mask_id=mid, mask=entry.mask,
+                                                      n_windows=entry.n_windows, cached=cached))
             except BaseException as e:
                 self._fail(es, item, e)
         self._drain(es.control_q, es)
@@ -601,6 +663,9 @@ class PlannerService:
             es.stats.batch(len(rows))
             compute_ms = (t1 - t0) * 1e3
             es.stats.latency("plan_compute_ms", compute_ms)
+            if self.metrics is not None:
+                self.metrics.batch(es.env, len(rows), t1 - t0,
+                                   "ok" if not any(isinstance(o, BaseException) for o in outs) else "partial")
             for r, out in zip(rows, outs):
                 if isinstance(out, BaseException):
                     self._fail(es, r.item, out)
@@ -609,16 +674,20 @@ class PlannerService:
                 try:
                     timing = {"queue_ms": queue_ms, "compute_ms": compute_ms, "batch_size": len(rows),
                               "server_ms": (time.perf_counter() - r.item.t) * 1e3}
-                    msg = plan_reply(out, mask_id=r.mask_id, request_id=r.request_id, timing=timing, spec=es.spec)
+                    msg = plan_reply(out, mask_id=r.mask_id, request_id=r.request_id, timing=timing, spec=es.spec,
+                                     replica=self.server_id,
+                                     load={"queue_depth": es.plan_q.qsize(), "in_flight": es.in_flight})
                     try:
-                        payload = codec.encode(msg)
-                    except codec.CodecError as ce:      # diagnostics are best effort
+                        payload = self._encode(r.item, msg)
+                    except (codec.CodecError, TypeError) as ce:      # diagnostics are best effort
                         msg["diagnostics"] = {"unencodable": str(ce)}
-                        payload = codec.encode(msg)
+                        payload = self._encode(r.item, msg)
                 except Exception as e:
                     self._fail(es, r.item, RuntimeError(f"unusable planner output: {e}"))
                     continue
                 es.stats.latency("plan_queue_ms", queue_ms)
+                if self.metrics is not None:
+                    self.metrics.queue_wait(es.env, "ok", queue_ms / 1e3)
                 es.stats.latency("plan_server_ms", (time.perf_counter() - r.item.t) * 1e3)
                 self._finish(es, r.item, payload)
         return first_reply if first_reply is not None else time.perf_counter()

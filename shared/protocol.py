@@ -9,8 +9,9 @@ Key expressions (``<prefix>`` defaults to ``mstt``)::
     <prefix>/planner/<env>/mask            query   {"demo"} -> {"mask_id", "feasible_tokens", "n_windows", ...}
     <prefix>/planner/<env>/plan            query   {"state", "demo" | "mask_id", ...} -> option
     <prefix>/planner/<env>/stats           query   -> counters and latency percentiles
-    <prefix>/planner/<env>/alive/<id>      liveliness token, one per server process
-    <prefix>/sim/<env>/<run>/demo          put     demo message
+    <prefix>/planner/<env>/alive/<id>      liveliness token, one per server process (replica)
+    <prefix>/planner/<env>/<id>/info|mask|plan|stats   the same queries on one replica only
+    <prefix>/sim/<env>/<run>/demo/<demo>   put     demo message (one identity per demo of a run)
     <prefix>/sim/<env>/<run>/traj/<ep>     put     trajectory message (also answerable as a query
                                                    from the publisher's history)
     <prefix>/sim/<env>/<run>/manifest      query   what this run published (episodes and checksums)
@@ -31,7 +32,7 @@ import numpy as np
 from shared import codec
 from shared.codec import CodecError, Limits as CodecLimits
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DEFAULT_PREFIX = "mstt"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -110,6 +111,18 @@ def check_chunk(value: Any, what: str) -> str:
     return s
 
 
+#: the per-replica queries; a replica id may not be one of these words (nor ``alive``)
+REPLICA_KINDS = ("info", "mask", "plan", "stats")
+
+
+def check_replica_id(value: Any) -> str:
+    """A server (replica) id: one chunk, and not a word the shared keys use at that level."""
+    s = check_chunk(value, "server id")
+    if s in REPLICA_KINDS or s == "alive":
+        raise ValueError(f"server id {s!r} is reserved (it would collide with <prefix>/planner/<env>/{s})")
+    return s
+
+
 def sanitize_chunk(value: Any) -> str:
     """Best-effort conversion of any string into a valid chunk (used for generated ids)."""
     s = re.sub(r"[^A-Za-z0-9_.\-]", "-", str(value)).strip("-.") or "x"
@@ -146,12 +159,19 @@ class Keys:
         return self._k("planner", self._env(env), "stats")
 
     def alive(self, env: str, server_id: str = "*") -> str:
-        sid = server_id if server_id == "*" else check_chunk(server_id, "server id")
+        sid = server_id if server_id == "*" else check_replica_id(server_id)
         return self._k("planner", self._env(env), "alive", sid)
 
+    def replica(self, env: str, server_id: str, kind: str) -> str:
+        """One replica's own queryable: ``<prefix>/planner/<env>/<server_id>/<kind>``."""
+        if kind not in REPLICA_KINDS:
+            raise ValueError(f"replica query kind {kind!r} is not one of {REPLICA_KINDS}")
+        return self._k("planner", self._env(env), check_replica_id(server_id), kind)
+
     # sim side
-    def sim_demo(self, env: str, run: str) -> str:
-        return self._k("sim", self._env(env), run if run == "*" else check_chunk(run, "run"), "demo")
+    def sim_demo(self, env: str, run: str, demo_id: str = "*") -> str:
+        did = demo_id if demo_id == "*" else check_chunk(demo_id, "demo id")
+        return self._k("sim", self._env(env), run if run == "*" else check_chunk(run, "run"), "demo", did)
 
     def sim_traj(self, env: str, run: str, episode: Any = "*") -> str:
         ep = episode if episode == "*" else check_chunk(episode, "episode")
@@ -173,16 +193,16 @@ class Keys:
         return self._k("recorder", check_chunk(recorder_id, "recorder id"), "written")
 
     def parse_sim_key(self, key: str) -> Optional[tuple]:
-        """``("demo", env, run, None)`` / ``("traj", env, run, episode)`` / ``("manifest", env, run, None)`` or None."""
+        """``("demo", env, run, demo_id)`` / ``("traj", env, run, episode)`` / ``("manifest", env, run, None)`` or None."""
         parts = str(key).split("/")
         n = len(self.prefix.split("/"))
         if parts[:n] != self.prefix.split("/") or len(parts) < n + 4 or parts[n] != "sim":
             return None
         rest = parts[n + 1:]
-        if len(rest) == 3 and rest[2] in ("demo", "manifest"):
-            return (rest[2], rest[0], rest[1], None)
-        if len(rest) == 4 and rest[2] == "traj":
-            return ("traj", rest[0], rest[1], rest[3])
+        if len(rest) == 3 and rest[2] == "manifest":
+            return ("manifest", rest[0], rest[1], None)
+        if len(rest) == 4 and rest[2] in ("traj", "demo"):
+            return (rest[2], rest[0], rest[1], rest[3])
         return None
 
 
@@ -415,7 +435,7 @@ def traj_digest(arrays: Mapping[str, np.ndarray], meta: Optional[Mapping] = None
 
 def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server_version: str,
                server_id: str, planner_info: Optional[dict] = None, limits: RequestLimits = DEFAULT_REQUEST_LIMITS,
-               batching: Optional[dict] = None) -> dict:
+               batching: Optional[dict] = None, device: str = "cpu") -> dict:
     info = {
         "schema": SCHEMA_VERSION,
         "env": env,
@@ -432,6 +452,7 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
         "planner": planner_info or {},
         "limits": limits.to_dict(),
         "batching": batching or {},
+        "device": str(device),
     }
     # the planner's own metadata also appears flat (as in-process callers see it), never
     # overriding a protocol field
@@ -451,7 +472,8 @@ def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) 
     }
 
 
-def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None) -> dict:
+def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,
+               replica: Optional[str] = None, load: Optional[dict] = None) -> dict:
     """Turn one ``Planner.plan_batch`` row into the wire reply (checks shapes against ``spec``)."""
     obs = np.asarray(out["observations"], dtype=np.float32)
     act = np.asarray(out["actions"], dtype=np.float32)
@@ -473,6 +495,8 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
         "request_id": request_id,
         "timing": timing,
         "diagnostics": out.get("diagnostics") or {},
+        "replica": replica,
+        "load": load or {},
     }
 
 
@@ -497,8 +521,10 @@ def check_plan_reply(obj: Any, dims: Optional[Dims] = None, action_dim: Optional
 
 
 def traj_message(*, env: str, run: str, episode: Any, arrays: Mapping[str, np.ndarray],
-                 meta: Optional[Mapping] = None, seq: int = 0) -> dict:
-    """A trajectory as published on ``<prefix>/sim/<env>/<run>/traj/<episode>``."""
+                 meta: Optional[Mapping] = None, seq: int = 0, demo_id: Optional[str] = None) -> dict:
+    """A trajectory as published on ``<prefix>/sim/<env>/<run>/traj/<episode>``.
+
+    ``demo_id`` names the demo of this run the trajectory was planned under (or None)."""
     arrays = {str(k): np.asarray(v) for k, v in arrays.items()}
     meta = dict(meta or {})
     return {
@@ -507,6 +533,7 @@ def traj_message(*, env: str, run: str, episode: Any, arrays: Mapping[str, np.nd
         "env": env,
         "run": run,
         "episode": str(episode),
+        "demo_id": None if demo_id is None else check_chunk(demo_id, "demo id"),
         "seq": int(seq),
         "arrays": arrays,
         "meta": meta,
@@ -514,8 +541,8 @@ def traj_message(*, env: str, run: str, episode: Any, arrays: Mapping[str, np.nd
     }
 
 
-def demo_message(*, env: str, run: str, demo: np.ndarray, meta: Optional[Mapping] = None) -> dict:
-    """A demo as published on ``<prefix>/sim/<env>/<run>/demo`` (same layout as a trajectory)."""
+def demo_message(*, env: str, run: str, demo: np.ndarray, demo_id: str, meta: Optional[Mapping] = None) -> dict:
+    """A demo as published on ``<prefix>/sim/<env>/<run>/demo/<demo_id>`` (same layout as a trajectory)."""
     arrays = {"demo": np.asarray(demo)}
     meta = dict(meta or {})
     return {
@@ -523,7 +550,8 @@ def demo_message(*, env: str, run: str, demo: np.ndarray, meta: Optional[Mapping
         "kind": "demo",
         "env": env,
         "run": run,
-        "episode": "demo",
+        "episode": None,
+        "demo_id": check_chunk(demo_id, "demo id"),
         "seq": 0,
         "arrays": arrays,
         "meta": meta,
@@ -531,21 +559,34 @@ def demo_message(*, env: str, run: str, demo: np.ndarray, meta: Optional[Mapping
     }
 
 
+def message_name(msg: Mapping) -> str:
+    """The name a sim message has within its run: the episode of a trajectory, the id of a demo."""
+    return str(msg["demo_id"] if msg["kind"] == "demo" else msg["episode"])
+
+
 def check_sim_message(obj: Any) -> dict:
     """Validate a decoded demo/trajectory message and its checksum (raises ProtocolError)."""
     if not isinstance(obj, dict):
         raise ProtocolError(ErrorCode.UNDECODABLE, "sim message is not a map")
-    need = ("schema", "kind", "env", "run", "episode", "arrays", "meta", "sha256")
+    need = ("schema", "kind", "env", "run", "episode", "demo_id", "arrays", "meta", "sha256")
     missing = [k for k in need if k not in obj]
     if missing:
         raise ProtocolError(ErrorCode.MISSING_FIELD, f"sim message lacks {missing}")
+    if obj["schema"] != SCHEMA_VERSION:
+        raise ProtocolError(ErrorCode.SCHEMA_MISMATCH, f"sim message schema {obj['schema']!r}, "
+                                                       f"this side speaks {SCHEMA_VERSION}")
     if obj["kind"] not in ("traj", "demo"):
         raise ProtocolError(ErrorCode.BAD_VALUE, f"sim message kind {obj['kind']!r}")
     if not isinstance(obj["arrays"], dict) or not all(isinstance(v, np.ndarray) for v in obj["arrays"].values()):
         raise ProtocolError(ErrorCode.BAD_VALUE, "sim message 'arrays' must map names to arrays")
     if not isinstance(obj["meta"], dict):
         raise ProtocolError(ErrorCode.BAD_VALUE, "sim message 'meta' must be a map")
-    for k in ("env", "run", "episode"):
+    chunks = ["env", "run"] + (["demo_id"] if obj["kind"] == "demo" else ["episode"])
+    if obj["kind"] == "demo" and obj["episode"] is not None:
+        raise ProtocolError(ErrorCode.BAD_VALUE, "a demo message has 'episode': nil")
+    if obj["kind"] == "traj" and obj["demo_id"] is not None:
+        chunks.append("demo_id")
+    for k in chunks:
         try:
             check_chunk(obj[k], k)
         except ValueError as e:
@@ -554,3 +595,42 @@ def check_sim_message(obj: Any) -> dict:
     if got != obj["sha256"]:
         raise ProtocolError(ErrorCode.BAD_VALUE, f"checksum mismatch: message says {obj['sha256']}, content is {got}")
     return obj
+
+
+# --------------------------------------------------------------------------- JSON for stock tools
+
+
+def wants_json(parameters: Any) -> bool:
+    """True when a query's selector parameters ask for JSON (``...?format=json``)."""
+    text = str(parameters or "")
+    for part in text.replace("&", ";").split(";"):
+        k, _, v = part.partition("=")
+        if k.strip() == "format" and v.strip().lower() == "json":
+            return True
+    return False
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, (bytes, bytearray)):
+        return {"__bytes__": len(o)}
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
+
+
+def json_bytes(obj: Any) -> bytes:
+    """UTF-8 JSON of a reply (arrays as nested lists; non-finite floats as null)."""
+    import json
+
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {str(k): clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(obj), default=_jsonable, sort_keys=True).encode()

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import atexit
 import json
+import logging
 import socket
 import threading
+import time
 import weakref
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
@@ -82,6 +84,42 @@ def make_config(
     for key, value in (extra or {}).items():
         cfg.insert_json5(key, json.dumps(value))
     return cfg
+
+
+def open_session(make_cfg, *, wait_s: Optional[float] = None, what: str = "zenoh session",
+                 logger: Optional[logging.Logger] = None, attempt_s: float = 2.0,
+                 stop: Optional[threading.Event] = None) -> Optional[zenoh.Session]:
+    """Open a session, retrying while its router is not up yet (daemons started before their router).
+
+    ``make_cfg()`` builds a fresh config for each try; a client-mode config gets
+    ``connect/timeout_ms`` = ``attempt_s`` so each try is bounded (zenoh retries the endpoints
+    within it, every 0.1-1 s). Each failed try is logged. ``wait_s=None`` tries forever, otherwise
+    the last error is raised after ``wait_s`` seconds. Returns None if ``stop`` is set meanwhile.
+    """
+    logger = logger or logging.getLogger("mstt.zenoh")
+    deadline = None if wait_s is None else time.monotonic() + max(0.0, float(wait_s))
+    n = 0
+    while True:
+        n += 1
+        cfg = make_cfg()
+        left = None if deadline is None else deadline - time.monotonic()
+        per_try = attempt_s if left is None else max(0.2, min(attempt_s, left))
+        try:
+            if json.loads(cfg.get_json("mode")) == "client":
+                cfg.insert_json5("connect/timeout_ms", json.dumps(int(per_try * 1000)))
+        except Exception:
+            pass
+        try:
+            return zenoh.open(cfg)
+        except Exception as e:
+            summary = config_summary(cfg)
+            if deadline is not None and time.monotonic() >= deadline:
+                raise
+            logger.warning("%s: try %d to reach %s failed (%s); retrying%s", what, n, summary.get("connect"),
+                           str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__,
+                           "" if deadline is None else f" for {max(0.0, deadline - time.monotonic()):.0f} s more")
+            if stop is not None and stop.wait(0.1):
+                return None
 
 
 def config_summary(cfg: zenoh.Config) -> dict:

@@ -4,15 +4,16 @@ On-disk format (documented in ``docs/protocol.md`` too; no pickle, no npz)::
 
     OUT/
       index.jsonl                       one JSON line per file written (append-only):
-                                        {"env", "run", "episode", "kind", "sha256", "file", "bytes",
-                                         "file_sha256", "n_steps", "seq", "time"}
+                                        {"env", "run", "kind", "name", "episode", "demo_id", "sha256",
+                                         "file", "bytes", "file_sha256", "n_steps", "seq", "time"}
       summary.json                      counts per env/run, rewritten on every catch-up and at exit
-      <env>/<run>/demo.mpk              the run's demo message
+      <env>/<run>/demo/<demo_id>.mpk    one demo of the run (a run has one per target it evaluated)
       <env>/<run>/traj/<episode>.mpk    one trajectory message
+      <name>.conflict-<sha12>.mpk       beside them: a different message published under the same name
       .lock                             held (flock) while a recorder writes here
 
 Each ``.mpk`` file is exactly the msgpack message that was published (``shared.codec`` format):
-``{"schema", "kind", "env", "run", "episode", "seq", "arrays": {name: array}, "meta", "sha256"}``
+``{"schema", "kind", "env", "run", "episode", "demo_id", "seq", "arrays": {name: array}, "meta", "sha256"}``
 where ``sha256 = shared.protocol.traj_digest(arrays, meta)``. Read one with ``load_message(path)``.
 Files are written to a temporary name, fsynced and renamed, so a crash leaves no half file.
 
@@ -20,9 +21,12 @@ Losing none: messages arrive on the subscriber (reliable, congestion control BLO
 publisher side). Every ``resync_s`` seconds (and at start) the recorder asks each live run for its
 manifest (``<prefix>/sim/<env>/<run>/manifest``: episode -> sha256) and fetches anything it lacks
 from the run's history queryable — that covers messages published while the recorder was down or
-restarting. A message already on disk with the same checksum is a duplicate and is not rewritten
-(restarts are idempotent); one with a different checksum is kept beside it as a conflict. Publishers
-ask ``<prefix>/recorder/<id>/written`` before closing (``RemotePlanner.flush``).
+restarting. A message is identified by (env, run, kind, name), name being the episode of a
+trajectory or the id of a demo. One already on disk with the same checksum is a duplicate and is
+not rewritten (restarts are idempotent); one with a different checksum is kept beside it as a
+conflict, once: a conflict already on disk (or seen) is a duplicate too, and catch-up does not fetch
+it again. So each distinct message is written, and counted, once. Publishers ask
+``<prefix>/recorder/<id>/written`` before closing (``RunPublisher.flush``).
 
 Wiring into ``sim_client/cli.py``: ``add_parser(subparsers)`` adds the ``record`` sub-command whose
 ``func`` is ``run(args)``.
@@ -54,6 +58,7 @@ from shared.protocol import (
     ProtocolError,
     check_chunk,
     check_sim_message,
+    message_name,
     sanitize_chunk,
 )
 
@@ -105,7 +110,8 @@ class Recorder:
         self.resync_s = float(resync_s)
         self.fsync = fsync
         self._q: "queue.Queue" = queue.Queue()
-        self._have: dict[tuple, str] = {}          # (env, run, episode) -> sha256
+        self._have: dict[tuple, str] = {}          # (env, run, kind, name) -> sha256 of the file kept
+        self._conflicts: set = set()               # (env, run, kind, name, sha256) kept as conflicts
         self._published: dict[tuple, dict] = {}    # (env, run) -> last manifest seen
         self._lock = threading.Lock()
         self.counts = {"received": 0, "written": 0, "duplicates": 0, "conflicts": 0, "rejected": 0,
@@ -117,10 +123,8 @@ class Recorder:
         self._started = False
 
     # ------------------------------------------------------------------ disk
-    def _path(self, env: str, run: str, episode: str, kind: str) -> Path:
-        if kind == "demo":
-            return self.out / env / run / "demo.mpk"
-        return self.out / env / run / "traj" / f"{episode}.mpk"
+    def _path(self, env: str, run: str, kind: str, name: str) -> Path:
+        return self.out / env / run / kind / f"{name}.mpk"
 
     def _scan(self) -> None:
         """Rebuild what is on disk: the index first, then any file the index misses."""
@@ -131,9 +135,11 @@ class Recorder:
                 indexed[row["file"]] = row
         for tmp in self.out.glob("*/*/**/.*.tmp"):
             tmp.unlink(missing_ok=True)
-        for f in sorted(self.out.glob("*/*/demo.mpk")) + sorted(self.out.glob("*/*/traj/*.mpk")):
+        for f in sorted(self.out.glob("*/*/demo/*.mpk")) + sorted(self.out.glob("*/*/traj/*.mpk")):
             rel = str(f.relative_to(self.out))
             row = indexed.get(rel)
+            if row is not None and "name" not in row:      # an index line of an older schema
+                row = None
             if row is None:
                 try:
                     msg = load_message(f)
@@ -144,11 +150,15 @@ class Recorder:
                 row = self._index_row(msg, rel, data)
                 self._append_index(row)
                 self.counts["recovered_on_start"] += 1
-            if ".conflict-" not in f.name:
-                self._have[(row["env"], row["run"], row["episode"])] = row["sha256"]
+            ident = (row["env"], row["run"], row["kind"], row["name"])
+            if ".conflict-" in f.name:
+                self._conflicts.add(ident + (row["sha256"],))
+            else:
+                self._have[ident] = row["sha256"]
 
     def _index_row(self, msg: dict, rel: str, data: bytes) -> dict:
         return {"env": msg["env"], "run": msg["run"], "episode": msg["episode"], "kind": msg["kind"],
+                "name": message_name(msg), "demo_id": msg["demo_id"],
                 "sha256": msg["sha256"], "file": rel, "bytes": len(data),
                 "file_sha256": hashlib.sha256(data).hexdigest(), "n_steps": _n_steps(msg),
                 "seq": int(msg.get("seq", 0)), "time": time.time()}
@@ -176,29 +186,32 @@ class Recorder:
             if key is not None:
                 parsed = self.keys.parse_sim_key(key)
                 if parsed is None or parsed[0] != msg["kind"] or parsed[1] != msg["env"] or parsed[2] != msg["run"] \
-                        or (msg["kind"] == "traj" and parsed[3] != msg["episode"]):
-                    raise ProtocolError("bad_value", f"message for {msg['env']}/{msg['run']}/{msg['episode']} "
-                                                     f"arrived on key {key}")
+                        or parsed[3] != message_name(msg):
+                    raise ProtocolError("bad_value", f"{msg['kind']} message for {msg['env']}/{msg['run']}/"
+                                                     f"{message_name(msg)} arrived on key {key}")
         except Exception as e:
             self.counts["rejected"] += 1
             log.warning("rejected a message on %s: %s", key, e)
             return
-        ident = (msg["env"], msg["run"], msg["episode"])
+        ident = (msg["env"], msg["run"], msg["kind"], message_name(msg))
         with self._lock:
             old = self._have.get(ident)
-        if old == msg["sha256"]:
+            seen = old == msg["sha256"] or ident + (msg["sha256"],) in self._conflicts
+        if seen:
             self.counts["duplicates"] += 1
             return
-        path = self._path(msg["env"], msg["run"], msg["episode"], msg["kind"])
+        path = self._path(*ident)
         if old is not None:
             self.counts["conflicts"] += 1
             path = path.with_name(f"{path.stem}.conflict-{msg['sha256'][:12]}.mpk")
             log.warning("conflicting content for %s (kept as %s)", "/".join(ident), path.name)
         self._write_atomic(path, data)
         self._append_index(self._index_row(msg, str(path.relative_to(self.out)), data))
-        if old is None:
-            with self._lock:
+        with self._lock:
+            if old is None:
                 self._have[ident] = msg["sha256"]
+            else:
+                self._conflicts.add(ident + (msg["sha256"],))
         self.counts["written"] += 1
         if source == "fetch":
             self.counts["fetched"] += 1
@@ -206,17 +219,24 @@ class Recorder:
     def write_summary(self) -> dict:
         with self._lock:
             have = dict(self._have)
+            conflicts = set(self._conflicts)
             published = {k: dict(v) for k, v in self._published.items()}
+
+        def new_run():
+            return {"trajectories": 0, "demos": 0, "conflicts": 0}
+
         runs: dict[str, dict] = {}
-        for (env, run, ep), _ in have.items():
-            r = runs.setdefault(f"{env}/{run}", {"trajectories": 0, "demo": False})
-            if ep == "demo":
-                r["demo"] = True
-            else:
-                r["trajectories"] += 1
+        for (env, run, kind, _name) in have:
+            r = runs.setdefault(f"{env}/{run}", new_run())
+            r["demos" if kind == "demo" else "trajectories"] += 1
+        for (env, run, *_rest) in conflicts:
+            runs.setdefault(f"{env}/{run}", new_run())["conflicts"] += 1
         for (env, run), man in published.items():
-            r = runs.setdefault(f"{env}/{run}", {"trajectories": 0, "demo": False})
-            missing = [ep for ep, sha in man.get("episodes", {}).items() if have.get((env, run, ep)) != sha]
+            r = runs.setdefault(f"{env}/{run}", new_run())
+            missing = [ep for ep, sha in (man.get("episodes") or {}).items()
+                       if have.get((env, run, "traj", ep)) != sha]
+            missing += [f"demo/{d}" for d, sha in (man.get("demos") or {}).items()
+                        if have.get((env, run, "demo", d)) != sha]
             r["published"] = int(man.get("count", 0))
             r["missing"] = sorted(missing)
         summary = {"recorder_id": self.recorder_id, "counts": dict(self.counts), "runs": runs,
@@ -259,10 +279,11 @@ class Recorder:
             except Exception:
                 env = run = ""
             with self._lock:
-                eps = {ep: sha for (e, r, ep), sha in self._have.items() if e == env and r == run and ep != "demo"}
-                demo = self._have.get((env, run, "demo"))
+                mine = [(k, n, sha) for (e, r, k, n), sha in self._have.items() if e == env and r == run]
+            eps = {n: sha for k, n, sha in mine if k == "traj"}
+            demos = {n: sha for k, n, sha in mine if k == "demo"}
             query.reply(str(query.key_expr), codec.encode({"recorder_id": self.recorder_id, "env": env, "run": run,
-                                                           "episodes": eps, "demo": demo, "count": len(eps)}))
+                                                           "episodes": eps, "demos": demos, "count": len(eps)}))
 
     def resync(self, timeout: float = 3.0) -> int:
         """Ask live runs what they published and fetch what is missing; returns how many were fetched."""
@@ -286,13 +307,17 @@ class Recorder:
             with self._lock:
                 self._published[(env, run)] = man
                 have = dict(self._have)
-            want = dict(man.get("episodes", {}))
-            if man.get("demo"):
-                want["demo"] = man["demo"]
-            for ep, sha in want.items():
-                if have.get((env, run, ep)) == sha:
+                conflicts = set(self._conflicts)
+            want = [("traj", ep, sha) for ep, sha in (man.get("episodes") or {}).items()]
+            want += [("demo", d, sha) for d, sha in (man.get("demos") or {}).items()]
+            for kind, name, sha in want:
+                ident = (env, run, kind, name)
+                if have.get(ident) == sha or ident + (sha,) in conflicts:
                     continue
-                key = self.keys.sim_demo(env, run) if ep == "demo" else self.keys.sim_traj(env, run, ep)
+                try:
+                    key = self.keys.sim_demo(env, run, name) if kind == "demo" else self.keys.sim_traj(env, run, name)
+                except ValueError:
+                    continue
                 try:
                     for r in self.session.get(key, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout):
                         if r.ok is not None:
@@ -325,7 +350,7 @@ class Recorder:
         t.start()
         self._threads.append(t)
         self._decls.append(self.session.declare_subscriber(self.keys.sim_traj(self.env, "*", "*"), self._on_sample))
-        self._decls.append(self.session.declare_subscriber(self.keys.sim_demo(self.env, "*"), self._on_sample))
+        self._decls.append(self.session.declare_subscriber(self.keys.sim_demo(self.env, "*", "*"), self._on_sample))
         self._decls.append(self.session.declare_queryable(self.keys.recorder_written(self.recorder_id), self._on_written))
         self._decls.append(self.session.liveliness().declare_token(self.keys.recorder_alive(self.recorder_id)))
         t = threading.Thread(target=self._resync_loop, name="mstt-recorder-resync", daemon=True)
@@ -403,6 +428,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--resync-s", type=float, default=2.0, help="catch-up period in seconds (default 2)")
     p.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
     p.add_argument("--no-fsync", action="store_true", help="do not fsync each file (faster, less durable)")
+    p.add_argument("--wait", type=float, default=None,
+                   help="seconds to keep trying to reach the router at start (default: forever, logging each try)")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_arguments(p)
     p.set_defaults(func=run)
@@ -410,7 +437,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from shared.zenoh_config import config_from_args, config_summary
+    from shared.zenoh_config import config_from_args, config_summary, open_session
 
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -424,10 +451,17 @@ def run(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        session = zenoh.open(cfg)
+        session = open_session(lambda: config_from_args(args, default_mode="client"), wait_s=args.wait,
+                               what="sim-client record", logger=log, stop=stop)
     except Exception as e:
         print(f"sim-client record: cannot open a zenoh session ({config_summary(cfg)}): {e}")
+        for s, h in old.items():
+            signal.signal(s, h)
         return 1
+    if session is None:            # stopped while waiting for the router
+        for s, h in old.items():
+            signal.signal(s, h)
+        return 0
     try:
         rec = Recorder(session, args.out, prefix=args.prefix, env=args.env, recorder_id=args.recorder_id,
                        resync_s=args.resync_s, fsync=not args.no_fsync).start()

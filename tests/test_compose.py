@@ -213,7 +213,8 @@ def test_launcher_runs_the_compose_topology_as_processes(tmp_path):
     from sim_client.recorder import load_message, read_index
 
     rows = read_index(tmp_path / "records")
-    assert sorted(r["run"] for r in rows) == ["ext-0", "ext-1"]           # both clients' trajectories, once
+    assert sorted((r["run"], r["kind"], r["name"]) for r in rows) == [      # both clients' messages, once
+        ("ext-0", "demo", "line"), ("ext-0", "traj", "0"), ("ext-1", "demo", "line"), ("ext-1", "traj", "0")]
     for r in rows:
         assert load_message(tmp_path / "records" / r["file"])["sha256"] == r["sha256"]
     assert "planner-server" in (tmp_path / "logs" / "planner-0.log").read_text()

@@ -38,7 +38,14 @@ def test_keys_default_and_custom_prefix():
     assert k.stats("maze2d") == "mstt/planner/maze2d/stats"
     assert k.alive("maze2d") == "mstt/planner/maze2d/alive/*"
     assert k.alive("maze2d", "abc") == "mstt/planner/maze2d/alive/abc"
-    assert k.sim_demo("maze2d", "run1") == "mstt/sim/maze2d/run1/demo"
+    assert k.sim_demo("maze2d", "run1", "T1") == "mstt/sim/maze2d/run1/demo/T1"
+    assert k.sim_demo("*", "*") == "mstt/sim/*/*/demo/*"
+    assert k.replica("maze2d", "r1", "plan") == "mstt/planner/maze2d/r1/plan"
+    with pytest.raises(ValueError):
+        k.replica("maze2d", "r1", "bogus")
+    for reserved in ("alive", "info", "plan"):                  # would collide with the shared keys
+        with pytest.raises(ValueError):
+            k.alive("maze2d", reserved)
     assert k.sim_traj("maze2d", "run1", 7) == "mstt/sim/maze2d/run1/traj/7"
     assert k.sim_traj("*", "*") == "mstt/sim/*/*/traj/*"
     assert k.sim_manifest("maze2d", "*") == "mstt/sim/maze2d/*/manifest"
@@ -46,8 +53,10 @@ def test_keys_default_and_custom_prefix():
     k2 = Keys("lab/a1")
     assert k2.plan("maze2d") == "lab/a1/planner/maze2d/plan"
     assert k2.parse_sim_key("lab/a1/sim/maze2d/r/traj/3") == ("traj", "maze2d", "r", "3")
-    assert k2.parse_sim_key("lab/a1/sim/maze2d/r/demo") == ("demo", "maze2d", "r", None)
-    assert k2.parse_sim_key("mstt/sim/maze2d/r/demo") is None
+    assert k2.parse_sim_key("lab/a1/sim/maze2d/r/demo/T2") == ("demo", "maze2d", "r", "T2")
+    assert k2.parse_sim_key("lab/a1/sim/maze2d/r/manifest") == ("manifest", "maze2d", "r", None)
+    assert k2.parse_sim_key("lab/a1/sim/maze2d/r/demo") is None               # schema 1's one demo per run
+    assert k2.parse_sim_key("mstt/sim/maze2d/r/demo/T1") is None
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "a*", "$x", "..", "a b", "x?y"])
@@ -195,7 +204,28 @@ def test_sim_messages_carry_a_checksum_that_detects_tampering():
     tampered["arrays"]["actions"][0, 0] = 0.5
     with pytest.raises(ProtocolError):
         check_sim_message(tampered)
-    d = demo_message(env="maze2d", run="r1", demo=DEMO)
-    assert check_sim_message(codec.decode(codec.encode(d)))["kind"] == "demo"
+    assert back["demo_id"] is None
+    d = demo_message(env="maze2d", run="r1", demo=DEMO, demo_id="T1")
+    back = check_sim_message(codec.decode(codec.encode(d)))
+    assert back["kind"] == "demo" and back["demo_id"] == "T1" and back["episode"] is None
     with pytest.raises(ProtocolError):
         check_sim_message({**d, "run": "a/b"})
+    with pytest.raises(ProtocolError):
+        check_sim_message({**d, "demo_id": "a b"})
+    with pytest.raises(ProtocolError, match="schema"):
+        check_sim_message({**d, "schema": 1})
+    t = traj_message(env="maze2d", run="r1", episode="T1-0000", arrays=arrays, demo_id="T1")
+    assert check_sim_message(codec.decode(codec.encode(t)))["demo_id"] == "T1"
+
+
+def test_json_replies_for_stock_tools():
+    import json
+
+    from shared.protocol import json_bytes, wants_json
+
+    assert wants_json("format=json") and wants_json("a=1;format=JSON") and not wants_json("")
+    assert not wants_json("format=msgpack") and not wants_json(None)
+    info = info_reply(env="maze2d", spec=SPEC, codebook_size=240, manifest_hash="abc", server_version="1",
+                      server_id="s1")
+    back = json.loads(json_bytes({**info, "x": np.arange(3), "q": float("nan")}))
+    assert back["env"] == "maze2d" and back["x"] == [0, 1, 2] and back["q"] is None

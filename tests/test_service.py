@@ -441,7 +441,7 @@ def test_recorder_loses_nothing_across_a_restart(router, prefix, tmp_path):
     try:
         rec = start_recorder()
         time.sleep(0.2)
-        published["demo"] = pub.publish_demo(DEMO)
+        published["demo/T1"] = pub.publish_demo(DEMO, demo_id="T1")
         for i in range(5):
             published[str(i)] = pub.publish_traj(i, _traj(i), meta={"success": i % 2 == 0})
         assert pub.flush(5.0)
@@ -461,18 +461,80 @@ def test_recorder_loses_nothing_across_a_restart(router, prefix, tmp_path):
         pub.close(flush=False)
 
     manifest = pub.published()
-    assert manifest["count"] == 13 and manifest["demo"] == published["demo"]
+    assert manifest["count"] == 13 and manifest["demos"] == {"T1": published["demo/T1"]}
     rows = read_index(out)
-    got = {r["episode"]: r["sha256"] for r in rows}
+    got = {(r["name"] if r["kind"] == "traj" else "demo/" + r["name"]): r["sha256"] for r in rows}
     assert got == published                                       # count and checksums agree
     assert len(rows) == 14                                        # each written exactly once (13 + demo)
     assert summary["counts"]["fetched"] >= 5 and summary["counts"]["conflicts"] == 0
     for r in rows:
         msg = load_message(out / r["file"])                      # re-read and re-verify from disk
-        assert msg["sha256"] == published[r["episode"]]
+        assert msg["sha256"] == r["sha256"]
+        assert r["kind"] == "demo" or msg["demo_id"] == "T1"     # each trajectory names its demo
+    assert (out / "maze2d" / "run-a" / "demo" / "T1.mpk").is_file()
     again = load_message(out / "maze2d" / "run-a" / "traj" / "7.mpk")
     assert np.array_equal(again["arrays"]["actions"], _traj(7)["actions"])
     assert summary["runs"]["maze2d/run-a"]["missing"] == []
+
+
+def test_multi_target_run_keeps_each_demo_and_counts_each_message_once(router, prefix, tmp_path):
+    """Two sim clients, three targets each (a demo per target): one file per distinct message, no
+    conflicts, and a resync or a restart on the same folder writes nothing again. A genuinely
+    conflicting republish is kept once, however often catch-up sees it."""
+    out = tmp_path / "rec"
+    pubs = [remote(router, prefix, run_id=f"sim-{c}") for c in range(2)]
+    opened = []
+
+    def start_recorder():
+        rs = open_client(router)
+        rec = Recorder(rs, out, prefix=prefix, resync_s=0.2, fsync=False)
+        opened.extend([rs, rec])
+        return rec.start()
+
+    try:
+        rec = start_recorder()
+        time.sleep(0.2)
+        expect = set()
+        for c, pub in enumerate(pubs):
+            for t, target in enumerate(("T1", "T2", "T3")):
+                pub.publish_demo(demo_for(SPEC, seed=10 * c + t), demo_id=target)
+                expect.add((f"sim-{c}", "demo", target))
+                for i in range(3):
+                    pub.publish_traj(f"{target}-{i:04d}", _traj(100 * c + 10 * t + i))
+                    expect.add((f"sim-{c}", "traj", f"{target}-{i:04d}"))
+        for pub in pubs:
+            assert pub.flush(10.0)
+        time.sleep(0.5)                               # two more resync rounds see the same manifests
+        assert rec.wait_idle(5)
+        s1 = rec.write_summary()
+        assert s1["counts"]["written"] == len(expect) == 24 and s1["counts"]["conflicts"] == 0
+        for c in range(2):
+            r = s1["runs"][f"maze2d/sim-{c}"]
+            assert r["demos"] == 3 and r["trajectories"] == 9 and r["missing"] == [] and r["conflicts"] == 0
+        rows = read_index(out)
+        assert {(r["run"], r["kind"], r["name"]) for r in rows} == expect and len(rows) == 24
+        for r in rows:
+            if r["kind"] == "traj":
+                assert load_message(out / r["file"])["demo_id"] == r["name"][:2]
+        # a real conflict: the same trajectory name, other content; catch-up keeps offering it
+        pubs[0].publish_traj("T1-0000", _traj(999))
+        time.sleep(0.8)
+        assert rec.wait_idle(5)
+        s2 = rec.close()
+        assert s2["counts"]["conflicts"] == 1 and s2["counts"]["written"] == 25
+        assert len(list((out / "maze2d" / "sim-0" / "traj").glob("T1-0000.conflict-*.mpk"))) == 1
+        # a restart on the same folder: nothing is written again, the conflict is not re-fetched
+        rec = start_recorder()
+        time.sleep(0.6)
+        assert rec.wait_idle(5)
+        s3 = rec.close()
+        assert s3["counts"]["written"] == 0 and s3["counts"]["conflicts"] == 0
+        assert s3["runs"]["maze2d/sim-0"]["conflicts"] == 1 and len(read_index(out)) == 25
+    finally:
+        for x in reversed(opened):
+            x.close()
+        for pub in pubs:
+            pub.close(flush=False)
 
 
 def test_mask_cache_is_a_bounded_lru():
