@@ -145,7 +145,7 @@ class PlannerClient:
         self._rng = rng or random.Random()
         self.counters = {"requests": 0, "retries": 0, "timeouts": 0, "no_route": 0, "resent_demo": 0,
                          "errors": 0, "failovers": 0, "vanished": 0, "overloaded": 0}
-        self.by_replica: dict[str, int] = {}
+        self.by_replica: dict[str, int] = {}                          # plans answered, per replica
         self._demos: "OrderedDict[str, np.ndarray]" = OrderedDict()   # mask_id -> demo (for re-sends)
         self._req_n = 0
         self._lock = threading.RLock()
@@ -348,8 +348,9 @@ class PlannerClient:
             rep = self._pick(avoid)
             status, data, dt = self._get_once(rep, kind, make_payload(rep), timeout)
             if status == "ok":
-                with self._lock:
-                    self.by_replica[rep.rid] = self.by_replica.get(rep.rid, 0) + 1
+                if kind == "plan":
+                    with self._lock:
+                        self.by_replica[rep.rid] = self.by_replica.get(rep.rid, 0) + 1
                 return rep, data, dt
             others = len([r for r in self._usable() if r.rid != rep.rid]) > 0
             if status in ("none", "vanished"):
