@@ -72,7 +72,7 @@ class OverZenoh:
         return self.remote.info()
 
     def mask(self, demo: np.ndarray):
-        self.remote.publish_demo(demo)      # RemotePlanner keeps the demo to re-send after a restart
+        self.remote.publish_demo(demo)      # its own demo id (a content hash); trajectories name it
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
@@ -183,19 +183,32 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "track", png_dir: Optional[Path] = None, progress: bool = True,
-             publish: bool = False, replan_every: Optional[int] = None) -> Dict[str, dict]:
+             publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
+             worker_spec: Optional[dict] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
     from sim_client.runner import run_episode
 
     results, records = {}, {}
+    pool = None
+    if workers > 1:                     # episodes in worker processes (sim_client/parallel.py)
+        from sim_client.parallel import EpisodePool
+
+        pool = EpisodePool(worker_spec, workers)
     for target in targets:
         demo = load_demo(demo_file, env) if demo_file else builtin_demo(env, target, seed=seed)
         handle, n_feasible_tokens = planner.mask(demo)
         plan_fn = planner.plan_fn(handle)
         eps = []
-        for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
+        if pool is not None:
+            with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:
+                eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo, "execution": execution,
+                                 "replan_every": replan_every} for i in range(episodes)], progress=bar.update)
+            for i, rec in enumerate(eps if publish else []):
+                planner.publish(rec, f"{target}-{i:04d}")
+        for i in tqdm(range(episodes if pool is None else 0), desc=f"{env} {target}", disable=not progress,
+                      mininterval=1.0):
             pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
             eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
                                    replan_every=replan_every))
@@ -206,6 +219,8 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         records[target] = eps
         if png_dir is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
+    if pool is not None:
+        pool.close()
     return results
 
 
@@ -229,6 +244,7 @@ def add_parser(sub) -> None:
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--plan-set", action="append", metavar="FIELD=VALUE", default=[],
                    help="with --in-process: override a test-time plan setting, e.g. --plan-set max_rounds=2")
+    e.add_argument("--workers", type=int, default=1, help="episodes in N processes (same table as 1)")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
@@ -244,8 +260,8 @@ def _eval_cmd(args) -> int:
     from sim_client.remote import default_run_id
 
     run = args.run or default_run_id()
+    over = {}
     if args.in_process:
-        over = {}
         for item in args.plan_set:
             key, sep, val = item.partition("=")
             if not sep:
@@ -259,10 +275,16 @@ def _eval_cmd(args) -> int:
         execution = args.execution or info.get("execution", "open_loop")
         replan_every = args.replan_every or info.get("replan_every")
         t0 = time.perf_counter()
+        from sim_client.parallel import worker_spec
+
+        spec = worker_spec(in_process=args.in_process, env=args.env, n_candidates=args.n_candidates,
+                           artifacts=args.artifacts, plan_overrides=over if args.in_process else None,
+                           connect=args.connect, prefix=args.prefix, wait=args.wait,
+                           manifest_hash=None if args.in_process else planner.remote.manifest_hash)
         results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
-                           replan_every=replan_every)
+                           replan_every=replan_every, workers=args.workers, worker_spec=spec)
         wall = time.perf_counter() - t0
     finally:
         planner.close()

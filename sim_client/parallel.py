@@ -1,0 +1,113 @@
+"""Episodes in N processes: ``sim-client eval --workers N``.
+
+    with EpisodePool(worker_spec, workers=2) as pool:
+        records = pool.run([{"env": "maze2d", "target": "T1", "seed": 0, "demo": demo, ...}, ...])
+
+Each worker is a fresh interpreter (``spawn``: nothing of the parent's zenoh session or threads
+is inherited) that builds its own planner from ``worker_spec`` once and opens its own Zenoh
+session there, after the start:
+
+- ``{"kind": "zenoh", "env", "connect", "prefix", "wait", "n_candidates", "manifest_hash"}``: a
+  ``PlannerClient`` pinned to the parent's manifest hash, so all workers plan with the artifacts
+  the parent's run is pinned to (and spread over the replicas like any client);
+- ``{"kind": "in_process", "env", "artifacts", "n_candidates", "plan_overrides"}``: the planner
+  loaded in the worker (``sim_client.evaluate.InProcess``, one torch thread).
+
+An episode is a pure function of (env, target, demo, seed, execution, replan_every) and the
+planner's per-seed determinism, so which worker runs it does not change it: the records come back
+in job order and the table equals the ``--workers 1`` table for the same seeds. Records travel
+between processes msgpack-encoded (``shared.codec``), not pickled; the parent does the publishing,
+so the run's messages are the same as with one worker.
+"""
+from __future__ import annotations
+
+import multiprocessing
+from typing import Iterable, Optional
+
+from shared import codec
+
+_LIMITS = codec.Limits(max_bytes=1 << 30, max_elements=1 << 28, max_container_len=1 << 24)
+_W: dict = {}           # the worker's planner and its masks (one per demo)
+
+
+def worker_spec(*, in_process: bool, env: str, n_candidates: Optional[int], artifacts: Optional[str] = None,
+                plan_overrides: Optional[dict] = None, connect: Optional[str] = None, prefix: str = "mstt",
+                wait: float = 30.0, manifest_hash: Optional[str] = None) -> dict:
+    """How a worker builds its planner (see the module docstring)."""
+    if in_process:
+        return {"kind": "in_process", "env": env, "artifacts": artifacts, "n_candidates": n_candidates,
+                "plan_overrides": plan_overrides or None}
+    return {"kind": "zenoh", "env": env, "connect": connect, "prefix": prefix, "wait": float(wait),
+            "n_candidates": n_candidates, "manifest_hash": manifest_hash}
+
+
+def _init(spec_bytes: bytes) -> None:
+    spec = codec.decode(spec_bytes, limits=_LIMITS)
+    if spec["kind"] == "zenoh":
+        from sim_client.planner_client import PlannerClient
+
+        pc = PlannerClient(spec["env"], spec["connect"], prefix=spec["prefix"], wait_s=spec["wait"],
+                           manifest_hash=spec["manifest_hash"])
+        nc = spec["n_candidates"]
+        _W["mask"] = lambda demo: pc.infer_mask(demo)[0]
+        _W["plan_fn"] = lambda handle: (lambda state, seed: pc.plan(state, mask_id=handle, seed=seed,
+                                                                     n_candidates=nc))
+        _W["close"] = pc.close
+    else:
+        from sim_client.evaluate import InProcess
+
+        ip = InProcess(spec["artifacts"], spec["env"], spec["n_candidates"], plan_overrides=spec["plan_overrides"])
+        _W["mask"] = lambda demo: ip.mask(demo)[0]
+        _W["plan_fn"] = ip.plan_fn
+        _W["close"] = ip.close
+    _W["masks"] = {}
+    import atexit
+
+    atexit.register(_W["close"])
+
+
+def _run(job_bytes: bytes) -> bytes:
+    from shared.protocol import demo_digest
+    from sim_client.runner import run_episode
+
+    job = codec.decode(job_bytes, limits=_LIMITS)
+    key = demo_digest(job["demo"])
+    if key not in _W["masks"]:
+        _W["masks"][key] = _W["mask"](job["demo"])
+    rec = run_episode(job["env"], job["target"], _W["plan_fn"](_W["masks"][key]), seed=job["seed"],
+                      execution=job["execution"], replan_every=job.get("replan_every"))
+    return codec.encode(rec)
+
+
+class EpisodePool:
+    """``workers`` processes that run episodes; ``run(jobs)`` returns their records in job order."""
+
+    def __init__(self, spec: dict, workers: int):
+        if workers < 2:
+            raise ValueError("EpisodePool wants at least 2 workers (run episodes in this process otherwise)")
+        ctx = multiprocessing.get_context("spawn")
+        self._pool = ctx.Pool(int(workers), initializer=_init, initargs=(codec.encode(spec),))
+        self.workers = int(workers)
+
+    def run(self, jobs: Iterable[dict], progress=None) -> list[dict]:
+        """``progress``: a callable called once per finished episode (a tqdm's ``update``)."""
+        out = []
+        for data in self._pool.imap(_run, [codec.encode(j) for j in jobs], chunksize=1):
+            out.append(codec.decode(data, limits=_LIMITS))
+            if progress is not None:
+                progress(1)
+        return out
+
+    def close(self) -> None:
+        self._pool.close()
+        self._pool.join()
+
+    def __enter__(self) -> "EpisodePool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if exc and exc[0] is not None:
+            self._pool.terminate()
+            self._pool.join()
+        else:
+            self.close()
