@@ -4,8 +4,8 @@
 #
 # Docker does not run on the project's machines: compose/launch_local.py runs this same file as
 # plain processes (an in-process zenoh router on 127.0.0.1), and tests/test_compose.py checks that
-# every command below exists in our CLIs. Keep to block mappings, "- item" lists and [..] flow
-# lists of quoted strings here: the launcher reads this file without a YAML library.
+# every command below exists in our CLIs (the launcher reads this file with PyYAML).
+# Two hosts, two linked routers, two planner replicas: compose/docker-compose.two-hosts.yml.
 # Variants: config/router-tls.json5 + config/client-tls.json5 (TLS, certificates from
 # compose/make_certs.sh), config/router-acl.json5 + config/*-acl.json5 (logins and access control).
 name: "mstt"

@@ -6,17 +6,24 @@
     python compose/launch_local.py --append planner="--planner-factory tests.fakes:fake_maze2d" \\
         --set sim-client="python examples/external_client.py --connect {connect} --publish-run ext-{i}"
 
+    python compose/launch_local.py --compose compose/docker-compose.two-hosts.yml   # two linked routers
+
 How the compose file maps onto processes:
 
-- the ``eclipse/zenoh`` service becomes an in-process zenoh router (a Python session in router mode)
-  loaded from the same JSON5 config, listening on ``tcp/127.0.0.1:PORT`` instead;
+- each ``eclipse/zenoh`` service becomes an in-process zenoh router (a Python session in router
+  mode) loaded from the same JSON5 config, listening on ``tcp/127.0.0.1:PORT`` instead (PORT,
+  PORT+1, ... in the file's order); the endpoints its config connects to (``tcp/router-a:7447``)
+  become those routers' local endpoints, so linked routers stay linked;
 - ``planner-server`` / ``sim-client`` commands run as ``python -m planner_server.cli`` /
-  ``python -m sim_client.cli`` with the same arguments, where ``tcp/router:7447`` becomes the local
-  router, bind-mounted container paths become the host paths and named volumes become folders
-  under ``--run-dir``; ``--connect`` to the local router is added where the command has none;
-- services with a ``restart`` policy are daemons (started first, stopped with SIGTERM at the end);
-  the others are jobs, run ``deploy.replicas`` times (or ``--sim-clients``), and the launcher
-  returns when they have all finished: exit status 0 when every job and every daemon exited 0.
+  ``python -m sim_client.cli`` with the same arguments, where ``tcp/<router service>:7447`` becomes
+  that router's local endpoint, ``0.0.0.0`` becomes ``127.0.0.1``, bind-mounted container paths
+  become the host paths and named volumes become folders under ``--run-dir``; ``--connect`` to the
+  service's router (the one it depends on, else the first) is added where the command has none;
+- services with a ``restart`` policy are daemons (started first, stopped with SIGTERM at the end),
+  ``deploy.replicas`` of them (a ``--metrics-port P`` becomes P+i for replica i, as they share
+  one host here); the others are jobs, run ``deploy.replicas`` times (or ``--sim-clients``), and
+  the launcher returns when they have all finished: exit status 0 when every job and every daemon
+  exited 0.
 
 ``--set SERVICE=CMD`` replaces a command and ``--append SERVICE=ARGS`` extends one; both may use
 ``{connect}`` (the local router endpoint), ``{i}`` (the replica index) and ``{run_dir}``, and a
@@ -33,99 +40,44 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 MODULES = {"planner-server": "planner_server.cli", "sim-client": "sim_client.cli"}
 
 
-# ---------------------------------------------------------------------------- a small YAML subset
-
-
-def _strip_comment(line: str) -> str:
-    out, quote = [], None
-    for i, ch in enumerate(line):
-        if quote:
-            if ch == "\\" and quote == '"':
-                out.append(ch)
-                continue
-            if ch == quote and (i == 0 or line[i - 1] != "\\"):
-                quote = None
-        elif ch in "\"'":
-            quote = ch
-        elif ch == "#" and (i == 0 or line[i - 1] in " \t"):
-            break
-        out.append(ch)
-    return "".join(out).rstrip()
-
-
-def _scalar(text: str, where: str):
-    t = text.strip()
-    if t == "":
-        return None
-    if t[0] in "[\"" or t == "{}":
-        try:
-            return json.loads(t)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{where}: not in the supported YAML subset ({e}): {t}") from None
-    if t[0] in "'{&*!|>":
-        raise ValueError(f"{where}: unsupported YAML construct: {t}")
-    if t in ("true", "false"):
-        return t == "true"
-    if t.lstrip("-").isdigit():
-        return int(t)
-    return t
+# ---------------------------------------------------------------------------- the compose file
 
 
 def load_compose(path) -> dict:
-    """Parse the subset of YAML our compose file uses (block maps, '- scalar' lists, JSON flow values)."""
-    rows = []
-    for n, raw in enumerate(Path(path).read_text().splitlines(), 1):
-        if "\t" in raw[: len(raw) - len(raw.lstrip())]:
-            raise ValueError(f"{path}:{n}: tabs in indentation")
-        line = _strip_comment(raw)
-        if line.strip():
-            rows.append((n, len(line) - len(line.lstrip(" ")), line.strip()))
+    """Read a compose file with PyYAML (safe loader; a duplicated key is an error, as in compose)."""
+    import yaml
 
-    def block(i: int, indent: int):
-        if rows[i][2].startswith("- ") or rows[i][2] == "-":
-            out = []
-            while i < len(rows) and rows[i][1] == indent and rows[i][2].startswith("-"):
-                n, _, text = rows[i]
-                item = text[1:].strip()
-                if ":" in item and not item.startswith(("\"", "[")):
-                    raise ValueError(f"{path}:{n}: lists of maps are not in the supported subset")
-                out.append(_scalar(item, f"{path}:{n}"))
-                i += 1
-            return out, i
-        out = {}
-        while i < len(rows) and rows[i][1] == indent:
-            n, _, text = rows[i]
-            if text.startswith("-"):
-                raise ValueError(f"{path}:{n}: a list item where a key was expected")
-            key, sep, rest = text.partition(":")
-            if not sep or not key or key[0] in "\"'":
-                raise ValueError(f"{path}:{n}: expected 'key: value'")
-            key = key.strip()
-            if key in out:
-                raise ValueError(f"{path}:{n}: duplicate key {key!r}")
-            if rest.strip():
-                out[key] = _scalar(rest, f"{path}:{n}")
-                i += 1
-            elif i + 1 < len(rows) and rows[i + 1][1] > indent:
-                out[key], i = block(i + 1, rows[i + 1][1])
-            else:
-                out[key] = None
-                i += 1
-        if i < len(rows) and rows[i][1] > indent:
-            raise ValueError(f"{path}:{rows[i][0]}: unexpected indentation")
-        return out, i
+    class Loader(yaml.SafeLoader):
+        pass
 
-    if not rows:
+    def mapping(loader, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":          # "<<: *anchor" merges, not a key
+                continue
+            key = loader.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ValueError(f"{path}:{key_node.start_mark.line + 1}: duplicate key {key!r}")
+            seen.add(key)
+        loader.flatten_mapping(node)
+        return loader.construct_mapping(node, deep=deep)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    try:
+        doc = yaml.load(Path(path).read_text(), Loader=Loader)
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not valid YAML: {e}") from None
+    if doc is None:
         return {}
-    doc, i = block(0, rows[0][1])
-    if i != len(rows):
-        raise ValueError(f"{path}:{rows[i][0]}: unexpected indentation")
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: a compose file is a mapping at the top level")
     return doc
 
 
@@ -165,19 +117,32 @@ def order(services: dict) -> list[str]:
     return seq
 
 
-def translate(cmd: list, svc: dict, *, connect: str, compose_dir: Path, run_dir: Path) -> list[str]:
-    """A compose command as a local command line."""
+def map_endpoint(tok: str, routers: dict) -> str:
+    """``tcp/<router service>:7447`` (any scheme) -> that router's local endpoint."""
+    for name, local in routers.items():
+        for scheme in ("tcp", "tls", "udp", "quic"):
+            tok = tok.replace(f"{scheme}/{name}:7447", local)
+    return tok
+
+
+def translate(cmd: list, svc: dict, *, connect: str, compose_dir: Path, run_dir: Path,
+              routers: Optional[dict] = None, replica: int = 0) -> list[str]:
+    """A compose command as a local command line (``connect``: the service's own router)."""
     vols = volume_map(svc, compose_dir, run_dir)
+    routers = routers if routers is not None else {"router": connect}
     out = []
     for tok in cmd:
-        tok = str(tok)
-        for scheme in ("tcp", "tls", "udp", "quic"):
-            tok = tok.replace(f"{scheme}/router:7447", connect)
+        tok = map_endpoint(str(tok), routers)
+        if tok == "0.0.0.0":
+            tok = "127.0.0.1"
         for dst, host in vols:
             if tok == dst or tok.startswith(dst.rstrip("/") + "/"):
                 tok = host + tok[len(dst):]
                 break
         out.append(tok)
+    if "--metrics-port" in out[:-1] and replica:
+        i = out.index("--metrics-port") + 1
+        out[i] = str(int(out[i]) + replica)
     if out and out[0] in MODULES:
         if "--connect" not in out:
             out += ["--connect", connect]
@@ -185,6 +150,14 @@ def translate(cmd: list, svc: dict, *, connect: str, compose_dir: Path, run_dir:
     elif out and out[0] in ("python", "python3"):
         out[0] = sys.executable
     return out
+
+
+def router_of(name: str, services: dict, routers: list) -> str:
+    """The router a service talks to: the first router it depends on, else the first router."""
+    for dep in services[name].get("depends_on") or []:
+        if dep in routers:
+            return dep
+    return routers[0]
 
 
 def _fill(text: str, **kw) -> str:
@@ -228,19 +201,30 @@ def main(argv=None) -> int:
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     services = load_compose(compose_path)["services"]
     sets, appends = parse_kv(args.set), parse_kv(args.append)
-    connect = f"tcp/127.0.0.1:{args.port}"
 
     routers = [n for n, s in services.items() if is_router(s)]
-    if len(routers) != 1:
-        raise SystemExit(f"expected one eclipse/zenoh router service, found {routers}")
-    rsvc = services[routers[0]]
-    rcmd = [str(x) for x in rsvc.get("command") or []]
-    rconf = None
-    if "-c" in rcmd:
-        rconf = translate([rcmd[rcmd.index("-c") + 1]], rsvc, connect=connect, compose_dir=compose_dir,
-                          run_dir=run_dir)[0]
-    router = zenoh.open(make_config("router", listen=[connect], connect=[], config_file=rconf, scouting=False))
-    print(f"router: {connect} (config {rconf})", flush=True)
+    if not routers:
+        raise SystemExit("expected at least one eclipse/zenoh router service")
+    local = {name: f"tcp/127.0.0.1:{args.port + i}" for i, name in enumerate(routers)}
+    connect = local[routers[0]]
+    opened_routers = []
+    for name in order({n: services[n] for n in routers}):
+        rsvc = services[name]
+        rcmd = [str(x) for x in rsvc.get("command") or []]
+        rconf, links = None, []
+        if "-c" in rcmd:
+            rconf = translate([rcmd[rcmd.index("-c") + 1]], rsvc, connect=connect, compose_dir=compose_dir,
+                              run_dir=run_dir, routers=local)[0]
+            try:
+                links = json.loads(zenoh.Config.from_file(rconf).get_json("connect/endpoints")) or []
+            except Exception:
+                links = []
+        for flag in ("-e", "--connect"):
+            links += [rcmd[i + 1] for i, x in enumerate(rcmd[:-1]) if x == flag]
+        links = [map_endpoint(str(e), local) for e in links]
+        opened_routers.append(zenoh.open(make_config("router", listen=[local[name]], connect=links,
+                                                     config_file=rconf, scouting=False)))
+        print(f"router {name}: {local[name]} (config {rconf}; linked to {links or 'nothing'})", flush=True)
 
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
@@ -250,13 +234,13 @@ def main(argv=None) -> int:
 
     def spawn(name: str, i: int) -> subprocess.Popen:
         svc = services[name]
-        fill = {"connect": connect, "i": i, "run_dir": run_dir}
+        mine = local[router_of(name, services, routers)]
+        fill = {"connect": mine, "i": i, "run_dir": run_dir}
+        kw = {"connect": mine, "compose_dir": compose_dir, "run_dir": run_dir, "routers": local, "replica": i}
         if name in sets:
-            cmd = translate(shlex.split(_fill(sets[name], **fill)), svc, connect=connect,
-                            compose_dir=compose_dir, run_dir=run_dir)
+            cmd = translate(shlex.split(_fill(sets[name], **fill)), svc, **kw)
         else:
-            cmd = translate(list(svc.get("command") or []), svc, connect=connect, compose_dir=compose_dir,
-                            run_dir=run_dir)
+            cmd = translate(list(svc.get("command") or []), svc, **kw)
         if name in appends:
             cmd += shlex.split(_fill(appends[name], **fill))
         for _, host in volume_map(svc, compose_dir, run_dir):
@@ -267,22 +251,28 @@ def main(argv=None) -> int:
         print(f"start {name}[{i}]: {shlex.join(cmd)}", flush=True)
         return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
 
-    watcher = zenoh.open(make_config("client", connect=[connect], connect_timeout_s=10))
+    watcher = zenoh.open(make_config("client", connect=[local[routers[-1]]], connect_timeout_s=10))
     rc = 0
     status: dict[str, list] = {}
     try:
         names = [n for n in order(services) if n not in routers]
         for name in names:
             if services[name].get("restart"):
-                daemons.append((name, spawn(name, 0)))
+                n = int(((services[name].get("deploy") or {}).get("replicas")) or 1)
+                daemons += [(name, spawn(name, i)) for i in range(n)]
         keys = Keys(args.prefix)
         deadline = time.monotonic() + args.ready_timeout
-        while not [r for r in watcher.liveliness().get(keys.alive("*"), timeout=1.0) if r.ok is not None]:
+        n_planners = sum(1 for n, pr in daemons if "planner_server.cli" in " ".join(map(str, pr.args)))
+
+        def alive():
+            return len([r for r in watcher.liveliness().get(keys.alive("*"), timeout=1.0) if r.ok is not None])
+
+        while alive() < max(1, n_planners):
             dead = [(n, pr.returncode) for n, pr in daemons if pr.poll() is not None]
             if dead or time.monotonic() > deadline:
                 raise SystemExit(f"no planner became alive (exited: {dead}); see {run_dir / 'logs'}")
             time.sleep(0.2)
-        print("planner alive", flush=True)
+        print(f"planner alive ({max(1, n_planners)} replica(s))", flush=True)
         time.sleep(0.3)      # let daemons (the recorder) finish declaring
         for name in names:
             if not services[name].get("restart"):
@@ -313,7 +303,8 @@ def main(argv=None) -> int:
                 pr.wait()
             status.setdefault(name, []).append(pr.returncode)
         watcher.close()
-        router.close()
+        for r in reversed(opened_routers):
+            r.close()
         for log in logs:
             log.close()
     ok = all(c == 0 for codes in status.values() for c in codes)

@@ -53,15 +53,38 @@ def test_compose_file_has_the_topology(services):
     assert (COMPOSE / "Dockerfile").is_file()
 
 
-def test_the_yaml_subset_reader_rejects_what_it_does_not_understand(tmp_path):
-    for bad in ("a:\n  - b: c\n", "a: &x 1\n", "a: 'single'\n", "a:\n\tb: 1\n", "a: 1\na: 2\n", "a: [unclosed\n"):
+def test_the_compose_reader_is_pyyaml_and_rejects_duplicate_keys(tmp_path):
+    for bad in ("a: 1\na: 2\n", "a: [unclosed\n", "a:\n\tb: 1\n", "- just\n- a list\n"):
         p = tmp_path / "bad.yml"
         p.write_text(bad)
         with pytest.raises(ValueError):
             LAUNCH.load_compose(p)
     p = tmp_path / "ok.yml"
-    p.write_text('# c\nx:\n  y: "q # not a comment"  # a comment\n  z: [1, "a"]\n  w:\n    - "i"\n    - j\n  e: {}\n')
-    assert LAUNCH.load_compose(p) == {"x": {"y": "q # not a comment", "z": [1, "a"], "w": ["i", "j"], "e": {}}}
+    p.write_text('# c\nx: &base\n  y: "q # not a comment"  # a comment\n  z: [1, "a"]\n  w:\n    - "i"\n    - j\n'
+                 '  e: {}\nv:\n  <<: *base\n  y: 2\n')
+    assert LAUNCH.load_compose(p) == {"x": {"y": "q # not a comment", "z": [1, "a"], "w": ["i", "j"], "e": {}},
+                                      "v": {"y": 2, "z": [1, "a"], "w": ["i", "j"], "e": {}}}
+
+
+def test_two_hosts_compose_file_links_two_routers():
+    svcs = LAUNCH.load_compose(COMPOSE / "docker-compose.two-hosts.yml")["services"]
+    routers = [n for n, s in svcs.items() if LAUNCH.is_router(s)]
+    assert routers == ["router-a", "router-b"]
+    assert LAUNCH.router_of("planner", svcs, routers) == "router-a"
+    for name in ("sim-client", "recorder"):
+        assert LAUNCH.router_of(name, svcs, routers) == "router-b"
+    assert svcs["planner"]["deploy"]["replicas"] == 2 and svcs["planner"]["image"] == "mstt:latest"
+    b = zenoh.Config.from_file(str(CONFIG / "router-b.json5"))
+    assert json.loads(b.get_json("connect/endpoints")) == ["tcp/router-a:7447"]
+    for name in ("router-a.json5", "router-b.json5"):
+        lease = json.loads(zenoh.Config.from_file(str(CONFIG / name)).get_json("transport/link/tx/lease"))
+        assert lease <= 3000                                                 # short leases
+    from planner_server.cli import build_parser as planner_parser
+    from sim_client.cli import build_parser as sim_parser
+
+    args = planner_parser().parse_args(svcs["planner"]["command"][1:])
+    assert args.connect == ["tcp/router-a:7447"] and args.metrics_port == 9464
+    assert sim_parser().parse_args(svcs["recorder"]["command"][1:]).connect == ["tcp/router-b:7447"]
 
 
 def _container_paths_exist(svc, cmd):
@@ -218,3 +241,25 @@ def test_launcher_runs_the_compose_topology_as_processes(tmp_path):
     for r in rows:
         assert load_message(tmp_path / "records" / r["file"])["sha256"] == r["sha256"]
     assert "planner-server" in (tmp_path / "logs" / "planner-0.log").read_text()
+
+
+def test_launcher_runs_two_linked_routers(tmp_path):
+    port = free_port()
+    while free_port() == port + 1:                  # pragma: no cover - the next port must be free too
+        port = free_port()
+    cmd = [sys.executable, str(COMPOSE / "launch_local.py"), "--compose", str(COMPOSE / "docker-compose.two-hosts.yml"),
+           "--port", str(port), "--run-dir", str(tmp_path), "--sim-clients", "2", "--ready-timeout", "40",
+           "--timeout", "60", "--append", "planner=--planner-factory tests.fakes:fake_maze2d --metrics-port 0",
+           "--set", "sim-client=python examples/external_client.py --connect {connect} --publish-run h2-{i} --steps 2"]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert f"router router-b: tcp/127.0.0.1:{port + 1}" in p.stdout and "linked to ['tcp/127.0.0.1:%d']" % port in p.stdout
+    assert "planner alive (2 replica(s))" in p.stdout
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    assert summary["exit_codes"] == {"planner": [0, 0], "recorder": [0], "sim-client": [0, 0]}
+    from sim_client.recorder import read_index
+
+    assert sorted((r["run"], r["kind"]) for r in read_index(tmp_path / "records")) == [
+        ("h2-0", "demo"), ("h2-0", "traj"), ("h2-1", "demo"), ("h2-1", "traj")]
+    for i in range(2):                               # each replica connected to host 1's router
+        assert f"connect=['tcp/127.0.0.1:{port}']" in (tmp_path / "logs" / f"planner-{i}.log").read_text()
