@@ -367,7 +367,7 @@ class PlannerClient:
                 avoid.add(rep.rid)
                 if others:
                     self.counters["failovers"] += 1
-                    log.info("replica %s gone mid-%s: failing over", rep.rid, kind)
+                    log.warning("replica %s gone mid-%s: failing over", rep.rid, kind)
                     continue
                 self.wait_for_planner(max(0.1, no_route_deadline - now))
                 time.sleep(min(backoff, 0.2))

@@ -1,0 +1,79 @@
+"""sim_client.parallel: episodes in worker processes give the records one process gives, and
+planner-server's --device / --metrics-port / --wait flags are wired."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner_server.service import PlannerService
+from shared.specs import get_spec
+from shared.zenoh_config import free_port, make_config, open_router
+from tests.fakes import FakePlanner, demo_for
+
+
+def test_worker_processes_give_the_same_episodes_as_one_process():
+    import uuid
+
+    import zenoh
+
+    from sim_client.parallel import EpisodePool, worker_spec
+    from sim_client.planner_client import PlannerClient
+    from sim_client.runner import run_episode
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    prefix = f"p{uuid.uuid4().hex[:8]}"
+    router = open_router(ep)
+    s = zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5))
+    svc = PlannerService(s, [FakePlanner("maze2d")], prefix=prefix).start()
+    pc = PlannerClient("maze2d", ep, prefix=prefix, wait_s=10)
+    try:
+        spec = get_spec("maze2d")
+        demo = demo_for(spec)
+        target = spec.targets[0]
+        mid, _ = pc.infer_mask(demo)
+        plan_fn = lambda state, seed: pc.plan(state, mask_id=mid, seed=seed)   # noqa: E731
+        local = [run_episode("maze2d", target, plan_fn, seed=s_, execution="open_loop") for s_ in (3, 4, 5)]
+        spec_w = worker_spec(in_process=False, env="maze2d", n_candidates=None, connect=ep, prefix=prefix,
+                             wait=20, manifest_hash=pc.manifest_hash)
+        done = []
+        with EpisodePool(spec_w, workers=2) as pool:
+            remote = pool.run([{"env": "maze2d", "target": target, "seed": s_, "demo": demo,
+                                "execution": "open_loop", "replan_every": None} for s_ in (3, 4, 5)],
+                              progress=done.append)
+        assert len(done) == 3 and [r["seed"] for r in remote] == [3, 4, 5]              # job order
+        for a, b in zip(local, remote):
+            assert np.array_equal(a["states"], b["states"]) and np.array_equal(a["actions"], b["actions"])
+            assert a["return"] == b["return"] and a["steps"] == b["steps"] and a["tokens"] == b["tokens"]
+            assert a["fallbacks"] == b["fallbacks"]
+        # the workers planned too (their own sessions, pinned to the parent's manifest)
+        assert svc.stats("maze2d")["ok"]["plan"] == 2 * sum(len(r["tokens"]) for r in local)
+    finally:
+        pc.close()
+        svc.close()
+        s.close()
+        router.close()
+    with pytest.raises(ValueError):
+        EpisodePool(spec_w, workers=1)
+
+
+def test_planner_server_device_metrics_and_wait_flags():
+    from planner_server import cli
+
+    a = cli.build_parser().parse_args(["--device", "auto", "--metrics-port", "0", "--wait", "5"])
+    assert a.device == "auto" and a.metrics_port == 0 and a.wait == 5.0
+    assert cli.build_parser().parse_args([]).wait is None and cli.build_parser().parse_args([]).device == "cpu"
+    assert cli.resolve_device("cpu") == "cpu"
+    seen = []
+
+    def old_loader(path):                       # a loader without a device argument
+        seen.append(path)
+        return "planner"
+
+    assert cli._load_on(old_loader, "A", "cpu") == "planner" and seen == ["A"]
+    with pytest.raises(SystemExit, match="device"):
+        cli._load_on(old_loader, "A", "cuda")
+
+    def new_loader(path, plan_overrides=None, device="cpu"):
+        return device
+
+    assert cli._load_on(new_loader, "A", "cuda") == "cuda"
