@@ -7,7 +7,7 @@
 #   OUT=/tmp/g STEPS=200000 bash benchmarks/bench_gpu.sh
 #
 # Needs: the project installed (.venv), a CUDA build of torch for DEVICE=cuda, and the lead's
-# device argument in the loader (`load_planner(path, plan_overrides=None, device=...)`) and
+# device argument of the loader (`planner_server.methods.load_planner(path, device=...)`) and
 # `mstt-train --device`; a missing one is reported and that part skipped, never faked.
 # Nothing here downloads anything. Writes OUT/results.json and prints a table.
 set -euo pipefail
@@ -31,9 +31,9 @@ PY
 echo "== training throughput ($ENV_NAME, $STEPS dataset steps)"
 "$py" -m sim_client.cli collect --env "$ENV_NAME" --steps "$STEPS" --seed 0 --out "$OUT/data" --quiet
 for dev in $(printf '%s\n' cpu "$DEVICE" | awk '!seen[$0]++'); do
-  if "$py" -m planner_server.train.cli --help | grep -q -- "--device"; then
+  if "$py" -m planner_server.train_cli --help | grep -q -- "--device"; then
     start=$(date +%s.%N)
-    "$py" -m planner_server.train.cli --env "$ENV_NAME" --data "$OUT/data" --out "$OUT/art_$dev" \
+    "$py" -m planner_server.train_cli --env "$ENV_NAME" --data "$OUT/data" --out "$OUT/art_$dev" \
       --device "$dev" --quiet
     end=$(date +%s.%N)
     "$py" - "$OUT" "$dev" "$start" "$end" <<'PY'
@@ -60,12 +60,12 @@ import torch
 
 torch.set_num_threads(1)
 out, device, env = Path(sys.argv[1]), sys.argv[2], sys.argv[3]
-from planner_server.planner import embedded_artifacts, load_planner
+from planner_server.methods import embedded_artifacts, load_planner
 from sim_client.demos import builtin_demo
-from shared.specs import get_spec
+from sim_client.worlds import get_world
 
 path = [p for p in embedded_artifacts() if p.name == env][0]
-spec = get_spec(env)
+spec = get_world(env).spec
 takes_device = "device" in inspect.signature(load_planner).parameters
 results = []
 for dev in dict.fromkeys(["cpu", device]):

@@ -95,9 +95,9 @@ def wait_replicas(ep, prefix, env, n, timeout=120.0):
 
 
 def demo_and_state(env):
-    from shared.specs import get_spec
+    from sim_client.worlds import get_world
 
-    spec = get_spec(env)
+    spec = get_world(env).spec
     lo, hi = np.asarray(spec.bounds_low), np.asarray(spec.bounds_high)
     t = np.linspace(0.0, 1.0, 3 * spec.horizon)[:, None]
     demo = lo + (hi - lo) * (0.3 + 0.4 * t)

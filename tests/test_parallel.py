@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner_server.service import PlannerService
-from shared.specs import get_spec
+from sim_client.worlds import get_world
 from shared.zenoh_config import free_port, make_config, open_router
 from tests.fakes import FakePlanner, demo_for
 
@@ -27,7 +27,7 @@ def test_worker_processes_give_the_same_episodes_as_one_process():
     svc = PlannerService(s, [FakePlanner("maze2d")], prefix=prefix).start()
     pc = PlannerClient("maze2d", ep, prefix=prefix, wait_s=10)
     try:
-        spec = get_spec("maze2d")
+        spec = get_world("maze2d").spec
         demo = demo_for(spec)
         target = spec.targets[0]
         mid, _ = pc.infer_mask(demo)

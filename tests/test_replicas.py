@@ -25,7 +25,7 @@ import zenoh
 from planner_server.service import PlannerService
 from shared import codec
 from shared.protocol import Keys
-from shared.specs import get_spec
+from sim_client.worlds import get_world
 from shared.zenoh_config import free_port, make_config, open_router
 from sim_client.planner_client import ManifestMismatch, PlannerClient
 from sim_client.recorder import Recorder, read_index
@@ -33,7 +33,7 @@ from sim_client.remote import RemotePlanner
 from tests.fakes import FakePlanner, demo_for
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = get_spec("maze2d")
+SPEC = get_world("maze2d").spec
 DEMO = demo_for(SPEC)
 NONE = zenoh.ConsolidationMode.NONE
 
@@ -280,8 +280,14 @@ def test_server_and_recorder_started_before_their_router(prefix, tmp_path):
     rec = subprocess.Popen([sys.executable, "-m", "sim_client.cli", "record", "--out", str(tmp_path / "rec"),
                             "--connect", ep, "--prefix", prefix, "--resync-s", "0.3", "--no-fsync"],
                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    logs = {srv: [], rec: []}
+    for proc, lines in logs.items():
+        threading.Thread(target=lambda p=proc, l=lines: [l.append(x.decode()) for x in iter(p.stdout.readline, b"")],
+                         daemon=True).start()
+    tried = {srv: r"planner-server: try \d+ to reach .* failed", rec: r"sim-client record: try \d+ to reach .* failed"}
     try:
-        time.sleep(3.0)                          # both are up and trying; no router yet
+        # both are up and have failed at least one try to reach the router, which is not there yet
+        assert wait_until(lambda: all(any(re.search(tried[p], x) for x in logs[p]) for p in logs), 60), logs
         assert srv.poll() is None and rec.poll() is None
         r = open_router(ep)
         try:
@@ -296,9 +302,6 @@ def test_server_and_recorder_started_before_their_router(prefix, tmp_path):
             assert stop(srv) == 0 and stop(rec) == 0
         finally:
             r.close()
-        srv_log, rec_log = srv.stdout.read().decode(), rec.stdout.read().decode()
-        assert re.search(r"planner-server: try \d+ to reach", srv_log), srv_log
-        assert re.search(r"sim-client record: try \d+ to reach", rec_log), rec_log
         assert {(x["kind"], x["name"]) for x in read_index(tmp_path / "rec")} == {("demo", "T1"), ("traj", "T1-0000")}
     finally:
         for p in (srv, rec):
