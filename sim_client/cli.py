@@ -10,7 +10,8 @@ from pathlib import Path
 def _collect(args) -> int:
     from sim_client.data import collect_to_minari
 
-    meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet)
+    meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet,
+                             workers=args.workers)
     print(f"wrote {meta['n_steps']} steps ({meta['n_episodes']} stored chunks) to {args.out} "
           f"in {meta['total_seconds']:.1f} s (simulation {meta['collect_seconds']:.1f} s)")
     return 0
@@ -54,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", required=True, help="dataset folder to create (replaced if it exists)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.add_argument("--workers", type=int, default=1,
+                   help="collect in N processes (worker k: seed + 1000003*k), merged into one dataset")
     c.set_defaults(func=_collect)
 
     s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")

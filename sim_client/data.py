@@ -12,7 +12,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Dict
+from typing import Callable, Dict, Optional
 
 import numpy as np
 
@@ -33,10 +33,12 @@ def _hash_arrays(arrays: Dict[str, np.ndarray]) -> str:
 
 def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.ndarray],
                  obs_builder: Callable[[Dict[str, np.ndarray], slice], dict], chunk: int,
-                 meta: dict, description: str) -> Path:
+                 meta: dict, description: str, segments: Optional[list] = None) -> Path:
     """Store a contiguous stream as a Minari dataset under ``out`` (written to a temp dir, then moved).
 
     ``obs_builder(stream, sl)`` returns the Gymnasium dict observation for rows ``sl`` of the stream.
+    ``segments``: the action ranges ``[start, stop)`` to store (default: all of it), each cut into
+    episodes of ``chunk`` steps on its own (``sim_client.parallel.collect_parallel`` joins parts so).
     Also writes ``out/mstt_dataset.json`` with the metadata and a content hash.
     """
     import gymnasium as gym
@@ -44,10 +46,10 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
     from minari.data_collector import EpisodeBuffer
 
     out = Path(out)
-    n = len(stream["actions"])
+    segments = segments or [(0, len(stream["actions"]))]
+    n = sum(b - a for a, b in segments)
     buffers = []
-    for k, start in enumerate(range(0, n, chunk)):
-        stop = min(start + chunk, n)
+    for k, (start, stop) in enumerate((s, min(s + chunk, b)) for a, b in segments for s in range(a, b, chunk)):
         buffers.append(EpisodeBuffer(
             id=k,
             observations=obs_builder(stream, slice(start, stop + 1)),
@@ -82,18 +84,24 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
     return out
 
 
-def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool = True) -> dict:
+def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool = True, workers: int = 1) -> dict:
     """The ``sim-client collect`` job: the world's collector, stored as a Minari dataset whose
     ``mstt_dataset.json`` also carries the world's spec and training presets (so training needs
     nothing but the dataset). Returns the metadata written (with the collection time)."""
     world = get_world(env)
     world.register()
     t0 = time.perf_counter()
-    stream, meta = world.collect(steps=steps, seed=seed, progress=progress)
+    segments = None
+    if workers > 1:                 # one stream per worker process (sim_client/parallel.py)
+        from sim_client.parallel import collect_parallel
+
+        stream, meta, segments = collect_parallel(env, steps, seed, workers)
+    else:
+        stream, meta = world.collect(steps=steps, seed=seed, progress=progress)
     meta = dict(meta, world=world.name, collect_seconds=round(time.perf_counter() - t0, 3),
                 spec=world.spec.to_dict(), train_presets={k: dict(v) for k, v in world.train_presets.items()})
     write_minari(out, world.dataset_id, world.env_id("Source"), stream, world.obs_builder,
-                 int(meta.get("chunk", 5000)), meta, world.description)
+                 int(meta.get("chunk", 5000)), meta, world.description, segments=segments)
     meta = json.loads((Path(out) / DATASET_META).read_text())
     meta["total_seconds"] = round(time.perf_counter() - t0, 3)
     return meta

@@ -111,3 +111,59 @@ class EpisodePool:
             self._pool.join()
         else:
             self.close()
+
+
+# ---------------------------------------------------------------------------- collection
+
+
+def worker_seeds(seed: int, workers: int) -> list[int]:
+    """Worker k collects with seed ``seed + 1_000_003 * k`` (worker 0 with ``seed`` itself, so one
+    worker collects exactly what ``sim-client collect`` without ``--workers`` does)."""
+    return [int(seed) + 1_000_003 * k for k in range(int(workers))]
+
+
+def _collect_part(job_bytes: bytes) -> bytes:
+    from sim_client.worlds import get_world
+
+    job = codec.decode(job_bytes, limits=_LIMITS)
+    world = get_world(job["env"])
+    world.register()
+    stream, meta = world.collect(steps=job["steps"], seed=job["seed"], progress=False)
+    return codec.encode({"stream": stream, "meta": meta})
+
+
+def collect_parallel(env: str, steps: int, seed: int, workers: int) -> tuple[dict, dict, list]:
+    """Collect ``steps`` steps in ``workers`` processes (``worker_seeds``), one stream each, merged
+    into one stream for ``sim_client.data.write_minari``: the parts follow each other, joined by one
+    placeholder step that no episode contains (``segments`` lists the real action ranges
+    ``[start, stop)``, each chunked into episodes on its own). Returns (stream, meta, segments)."""
+    import numpy as np
+
+    workers = int(workers)
+    sizes = [steps // workers + (1 if k < steps % workers else 0) for k in range(workers)]
+    seeds = worker_seeds(seed, workers)
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        parts = [codec.decode(b, limits=_LIMITS) for b in
+                 pool.map(_collect_part, [codec.encode({"env": env, "steps": n, "seed": s})
+                                          for n, s in zip(sizes, seeds)], chunksize=1)]
+    merged: dict = {}
+    segments, offset = [], 0
+    for k, part in enumerate(parts):
+        st = part["stream"]
+        n = len(st["actions"])
+        segments.append((offset, offset + n))
+        last = k == len(parts) - 1
+        for key, arr in st.items():
+            arr = np.asarray(arr)
+            if len(arr) == n + 1:           # per-state (observations, goals): all of them
+                piece = arr
+            elif len(arr) == n:             # per-step (actions, rewards): one placeholder after the part
+                piece = arr if last else np.concatenate([arr, np.zeros((1,) + arr.shape[1:], arr.dtype)])
+            else:
+                raise ValueError(f"collector stream {key!r} has {len(arr)} rows for {n} steps")
+            merged.setdefault(key, []).append(piece)
+        offset += n + 1
+    stream = {k: np.concatenate(v) for k, v in merged.items()}
+    meta = dict(parts[0]["meta"], seed=int(seed), workers=workers, worker_seeds=seeds, worker_steps=sizes)
+    return stream, meta, segments

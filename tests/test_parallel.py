@@ -77,3 +77,25 @@ def test_planner_server_device_metrics_and_wait_flags():
         return device
 
     assert cli._load_on(new_loader, "A", "cuda") == "cuda"
+
+
+def test_collect_with_workers_merges_the_parts_into_one_dataset(tmp_path):
+    from shared.dataset import load_offline
+    from sim_client.data import collect_to_minari
+    from sim_client.parallel import worker_seeds
+    from sim_client.worlds import get_world
+
+    meta = collect_to_minari("maze2d", tmp_path / "par", steps=3000, seed=5, progress=False, workers=2)
+    assert meta["n_steps"] == 3000 and meta["workers"] == 2 and meta["worker_steps"] == [1500, 1500]
+    data = load_offline(tmp_path / "par")
+    # each worker's part is there as it would be collected alone, and the seam is a dead step
+    parts = [get_world("maze2d").collect(steps=1500, seed=s, progress=False)[0] for s in worker_seeds(5, 2)]
+    assert data.n_steps == 3001 and int(data.valid.sum()) == 3000 and not data.valid[1500]
+    np.testing.assert_allclose(data.observations[:1501], parts[0]["observations"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(data.observations[1501:], parts[1]["observations"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(data.actions[1501:], parts[1]["actions"], rtol=0, atol=1e-6)
+    starts = data.window_starts(32)
+    assert not np.any((starts <= 1500) & (starts + 32 > 1500))         # no window crosses the seam
+    one = collect_to_minari("maze2d", tmp_path / "one", steps=1500, seed=5, progress=False)
+    assert one["content_sha256"] != meta["content_sha256"] and "workers" not in one
+    np.testing.assert_allclose(load_offline(tmp_path / "one").observations, parts[0]["observations"], atol=1e-6)
