@@ -5,6 +5,7 @@
 #   bash benchmarks/bench_gpu.sh                 # DEVICE=cuda, results in runs/bench_gpu/
 #   DEVICE=cpu bash benchmarks/bench_gpu.sh      # the CPU half only
 #   OUT=/tmp/g STEPS=200000 bash benchmarks/bench_gpu.sh
+#   TRAIN=0 DEVICE=cpu bash benchmarks/bench_gpu.sh   # plan figures only (a smoke test on any machine)
 #
 # Needs: the project installed (.venv), a CUDA build of torch for DEVICE=cuda, and the lead's
 # device argument of the loader (`planner_server.methods.load_planner(path, device=...)`) and
@@ -18,6 +19,7 @@ DEVICE="${DEVICE:-cuda}"
 OUT="${OUT:-$here/runs/bench_gpu}"
 STEPS="${STEPS:-100000}"          # dataset size for the training run
 ENV_NAME="${ENV_NAME:-maze2d}"
+TRAIN="${TRAIN:-1}"               # 0: skip the training part
 mkdir -p "$OUT"
 cd "$here"
 
@@ -28,6 +30,7 @@ print(f"python {platform.python_version()}  torch {torch.__version__}  cpus {os.
       f"cuda {torch.cuda.is_available()} {torch.cuda.get_device_name(0) if torch.cuda.is_available() else ''}")
 PY
 
+[ "$TRAIN" = 0 ] || {
 echo "== training throughput ($ENV_NAME, $STEPS dataset steps)"
 "$py" -m sim_client.cli collect --env "$ENV_NAME" --steps "$STEPS" --seed 0 --out "$OUT/data" --quiet
 for dev in $(printf '%s\n' cpu "$DEVICE" | awk '!seen[$0]++'); do
@@ -50,6 +53,7 @@ PY
     echo "  mstt-train has no --device yet: training on $dev skipped"
   fi
 done
+}
 
 echo "== plan latency and throughput (embedded $ENV_NAME artifacts, loaded on each device)"
 "$py" - "$OUT" "$DEVICE" "$ENV_NAME" <<'PY'
