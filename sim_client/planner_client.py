@@ -314,6 +314,10 @@ class PlannerClient:
                 rep.calls.discard(tok)
                 rep.in_flight -= 1
 
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self.counters[name] += 1
+
     def _pick(self, avoid: set) -> _Replica:
         usable = self._usable()
         if not usable:
@@ -342,8 +346,7 @@ class PlannerClient:
         backoff = 0.05
         no_route_deadline = None
         avoid: set = set()
-        with self._lock:
-            self.counters["requests"] += 1
+        self._count("requests")
         while True:
             rep = self._pick(avoid)
             status, data, dt = self._get_once(rep, kind, make_payload(rep), timeout)
@@ -355,7 +358,7 @@ class PlannerClient:
             others = len([r for r in self._usable() if r.rid != rep.rid]) > 0
             if status in ("none", "vanished"):
                 # the replica is gone (or going): another one right away, else wait for one
-                self.counters["vanished" if status == "vanished" else "no_route"] += 1
+                self._count("vanished" if status == "vanished" else "no_route")
                 now = time.monotonic()
                 if no_route_deadline is None:
                     no_route_deadline = now + self.wait_s
@@ -366,7 +369,7 @@ class PlannerClient:
                     rep.suspect_until = time.monotonic() + SUSPECT_S
                 avoid.add(rep.rid)
                 if others:
-                    self.counters["failovers"] += 1
+                    self._count("failovers")
                     log.warning("replica %s gone mid-%s: failing over", rep.rid, kind)
                     continue
                 self.wait_for_planner(max(0.1, no_route_deadline - now))
@@ -378,29 +381,29 @@ class PlannerClient:
                 if on_error is not None and on_error(rep, err):
                     continue
                 if err.code not in RETRYABLE_CODES:
-                    self.counters["errors"] += 1
+                    self._count("errors")
                     raise err
                 reason = err.code
                 if reason == ErrorCode.OVERLOADED.value:
-                    self.counters["overloaded"] += 1
+                    self._count("overloaded")
                     with self._lock:                     # it told us: treat it as loaded for a while
                         rep.load, rep.load_t = max(rep.load, 1e6), time.monotonic()
             else:
                 reason = status
-                self.counters["timeouts"] += 1
+                self._count("timeouts")
             attempt += 1
             if attempt > self.retries:
                 if status == "err":
                     raise ProtocolError.from_bytes(data)
                 raise PlannerTimeout(f"no reply to {kind} for env {self.env!r} after {attempt} tries "
                                      f"(timeout {timeout:.1f} s each)")
-            self.counters["retries"] += 1
+            self._count("retries")
             avoid.add(rep.rid)
             if reason == ErrorCode.SHUTTING_DOWN.value:
                 with self._lock:
                     rep.suspect_until = time.monotonic() + SUSPECT_S
             if others:
-                self.counters["failovers"] += 1
+                self._count("failovers")
                 log.info("%s on replica %s (%s): trying another, try %d of %d", kind, rep.rid, reason,
                          attempt + 1, self.retries + 1)
                 continue
@@ -502,7 +505,7 @@ class PlannerClient:
                 d = inline if inline is not None else (None if known else self._demos[mask_id])
             if d is not None:
                 if inline is None:
-                    self.counters["resent_demo"] += 1
+                    self._count("resent_demo")
                     log.info("replica %s has not seen mask %s: sending the demo inline", rep.rid, mask_id[:12])
                 msg["demo"] = d
             else:

@@ -335,3 +335,24 @@ def test_two_linked_routers_replicas_on_one_clients_on_the_other(prefix, tmp_pat
         assert rp.flush(10.0)
         assert len(recorder.have()) == 2
         assert sum(s.stats("maze2d")["ok"]["plan"] for s in svcs) == 10
+
+
+def test_a_token_vanishing_mid_query_cancels_it_and_fails_over(router, prefix):
+    with ExitStack() as st:
+        slow = replica(st, router, FakePlanner("maze2d", delay_s=2.0), prefix=prefix, server_id="slow")
+        pc = PlannerClient("maze2d", router, prefix=prefix, timeout_s=10, wait_s=5)
+        st.callback(pc.close)
+        mid, _ = pc.infer_mask(DEMO)                       # only "slow" is there: it computes the mask
+        result = {}
+        t = threading.Thread(target=lambda: result.setdefault("out", pc.plan(np.zeros(4), mask_id=mid, seed=4)))
+        t.start()
+        assert wait_until(lambda: slow.envs["maze2d"].in_flight == 1)      # the request is on "slow"
+        replica(st, router, FakePlanner("maze2d"), prefix=prefix, server_id="fast")
+        assert wait_until(lambda: "fast" in pc.live_planners())
+        t0 = time.monotonic()
+        slow.envs["maze2d"].token.undeclare()               # its token goes; the process stays, busy
+        t.join(5)
+        assert not t.is_alive() and time.monotonic() - t0 < 1.5          # not the 2 s "slow" still needs
+        assert same(result["out"], reference(np.zeros(4), 4))
+        assert pc.counters["vanished"] == 1 and pc.counters["failovers"] == 1 and pc.by_replica == {"fast": 1}
+        slow.envs["maze2d"].token = None
