@@ -6,7 +6,9 @@ On-disk format (documented in ``docs/protocol.md`` too; no pickle, no npz)::
       index.jsonl                       one JSON line per file written (append-only):
                                         {"env", "run", "kind", "name", "episode", "demo_id", "sha256",
                                          "file", "bytes", "file_sha256", "n_steps", "seq", "time"}
-      summary.json                      counts per env/run, rewritten on every catch-up and at exit
+      summary.json                      counts per env/run, rewritten on every catch-up and at exit;
+                                        a run's "published"/"missing" refer to the last manifest the
+                                        recorder got from it (a run that has ended is not asked again)
       <env>/<run>/demo/<demo_id>.mpk    one demo of the run (a run has one per target it evaluated)
       <env>/<run>/traj/<episode>.mpk    one trajectory message
       <name>.conflict-<sha12>.mpk       beside them: a different message published under the same name
