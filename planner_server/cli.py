@@ -195,8 +195,6 @@ def main(argv: Optional[list] = None) -> int:
         print(f"planner-server: two planners for the same env in {envs}", file=sys.stderr)
         return 2
 
-    import zenoh
-
     from planner_server.service import PlannerService
     from shared.zenoh_config import open_session
 

@@ -209,12 +209,16 @@ class PlannerClient:
         if status != "ok":
             rep.next_info = time.monotonic() + INFO_RETRY_S
             return
-        info = codec.decode(data, limits=REPLY_LIMITS)
-        if info.get("schema") != SCHEMA_VERSION:
-            raise ProtocolError(ErrorCode.SCHEMA_MISMATCH,
-                                f"planner {rep.rid} speaks schema {info.get('schema')}, this client {SCHEMA_VERSION}")
-        if info.get("env") != self.env:
-            raise ProtocolError(ErrorCode.BAD_VALUE, f"info reply of {rep.rid} is for env {info.get('env')!r}")
+        try:
+            info = codec.decode(data, limits=REPLY_LIMITS)
+            if not isinstance(info, dict) or info.get("schema") != SCHEMA_VERSION or info.get("env") != self.env:
+                raise ValueError(f"schema {info.get('schema') if isinstance(info, dict) else '?'} "
+                                 f"(this client speaks {SCHEMA_VERSION}), env "
+                                 f"{info.get('env') if isinstance(info, dict) else '?'!r}")
+        except Exception as e:                   # never used; said once
+            rep.next_info = float("inf")
+            log.warning("replica %s is not usable for env %s: its info says %s", rep.rid, self.env, e)
+            return
         with self._lock:
             rep.info = info
             rep.manifest_hash = str(info["manifest_hash"])

@@ -33,6 +33,9 @@ from sim_client.planner_client import (  # noqa: F401  (re-exported)
 )
 from sim_client.run_publisher import RunPublisher, default_run_id, demo_id_for  # noqa: F401
 
+__all__ = ["RemotePlanner", "PlannerClient", "RunPublisher", "PlannerUnavailable", "PlannerTimeout",
+           "ManifestMismatch", "default_run_id", "demo_id_for", "open_client_session"]
+
 
 class RemotePlanner:
     def __init__(
