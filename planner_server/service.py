@@ -241,7 +241,7 @@ class _EnvServer:
         self.control_q: "queue.Queue" = queue.Queue()
         self.cache = MaskCache(svc.mask_cache_size)
         self.stats = EnvStats(svc.stats_window)
-        self.lock = threading.Lock() if svc.lock_planner else _NoLock()
+        self.lock = threading.Lock()      # one planner call at a time per env (workers share the planner)
         self.threads: list[threading.Thread] = []
         self.queryables: list = []
         self.token = None
@@ -306,14 +306,6 @@ class _EnvServer:
         return mid, e, False
 
 
-class _NoLock:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
-
-
 # --------------------------------------------------------------------------- the service
 
 
@@ -334,7 +326,6 @@ class PlannerService:
         limits: RequestLimits = DEFAULT_REQUEST_LIMITS,
         server_id: Optional[str] = None,
         max_queue_age_s: float = 30.0,
-        lock_planner: bool = True,
         stats_window: int = 4096,
         version: Optional[str] = None,
         device: str = "cpu",
@@ -356,7 +347,6 @@ class PlannerService:
         self.mask_cache_size = int(mask_cache_size)
         self.limits = limits
         self.max_queue_age_s = float(max_queue_age_s)
-        self.lock_planner = lock_planner
         self.stats_window = int(stats_window)
         self.version = version or server_version()
         self.device = str(device)

@@ -487,7 +487,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Standalone entry (``python -m sim_client.recorder --out DIR``) while sim-client wiring is pending."""
+    """``python -m sim_client.recorder [record] --out DIR``: the same as ``sim-client record`` (for images without the CLI scripts)."""
     p = argparse.ArgumentParser(prog="sim-client")
     sub = p.add_subparsers(dest="cmd", required=True)
     add_parser(sub)
