@@ -86,3 +86,28 @@ def test_in_option_return_discounts_and_scales():
     g = 0.9
     out = in_option_return(r, g)
     assert torch.allclose(out, torch.tensor([(-1 - 0.9) * 0.1, (1 + 0.81) * 0.1]))
+
+
+def _reference_sample(d, cond, noise):
+    """The DDPM posterior loop written plainly through ``eps`` (what ``sample`` must reproduce exactly)."""
+    x = noise[d.n_steps]
+    for i in reversed(range(d.n_steps)):
+        t = torch.full((len(cond),), i, dtype=torch.long)
+        out = d.eps(x, cond, t)
+        ab, ab_prev, beta = d.abar[i], d.abar_prev[i], d.betas[i]
+        x0 = out if d.predict == "x0" else (x - (1 - ab).sqrt() * out) / ab.sqrt()
+        x0 = x0.clamp(-6, 6)
+        mean = (ab_prev.sqrt() * beta / (1 - ab)) * x0 + ((1 - beta).sqrt() * (1 - ab_prev) / (1 - ab)) * x
+        x = mean + (beta * (1 - ab_prev) / (1 - ab)).sqrt() * noise[i] if i > 0 else mean
+    return x
+
+
+@pytest.mark.parametrize("predict", ["x0", "eps"])
+def test_fast_sampler_equals_the_plain_loop_bit_for_bit(predict):
+    torch.manual_seed(0)
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=32, n_layers=3, n_steps=6, predict=predict).eval()
+    cond = torch.randn(5, 4)
+    noise = torch.randn(7, 5, 48, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        ref = _reference_sample(d, cond, noise)
+    assert torch.equal(d.sample(cond, noise=noise), ref)

@@ -63,30 +63,50 @@ class OptionDiffuser(nn.Module):
         out = self.eps(x_t, cond, t)
         return F.mse_loss(out, x0 if self.predict == "x0" else noise)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def sample(self, cond: torch.Tensor, generator: Optional[torch.Generator] = None,
                noise: Optional[torch.Tensor] = None) -> torch.Tensor:
         """One trajectory per row of ``cond`` (B, obs_dim) -> (B, x_dim), normalized units.
 
         ``noise`` (n_steps + 1, B, x_dim), if given, supplies every Gaussian draw (reproducible per row).
+        The arithmetic is the DDPM posterior step; the per-step constants (time embedding, posterior
+        coefficients) come precomputed from :meth:`_schedule` and the network's layers are applied
+        directly, which gives the same numbers as calling ``eps`` with less per-step overhead.
         """
         b = len(cond)
         if noise is None:
             noise = torch.randn(self.n_steps + 1, b, self.x_dim, generator=generator, device=cond.device)
+        sched = self._schedule(cond.device)
+        layers = [(m.weight, m.bias) for m in self.net if isinstance(m, nn.Linear)]
         x = noise[self.n_steps]
         for i in reversed(range(self.n_steps)):
-            t = torch.full((b,), i, dtype=torch.long, device=cond.device)
-            out = self.eps(x, cond, t)
-            ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
-            x0 = out if self.predict == "x0" else (x - (1 - ab).sqrt() * out) / ab.sqrt()
+            temb, sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = sched[i]
+            h = torch.cat([x, cond, temb.expand(b, -1)], -1)
+            for k, (w, bias) in enumerate(layers):
+                h = F.linear(h, w, bias)
+                if k < len(layers) - 1:
+                    h = F.silu(h)
+            x0 = h if self.predict == "x0" else (x - sqrt_1m_ab * h) / sqrt_ab
             x0 = x0.clamp(-6, 6)
-            mean = (ab_prev.sqrt() * beta / (1 - ab)) * x0 + ((1 - beta).sqrt() * (1 - ab_prev) / (1 - ab)) * x
-            if i > 0:
-                var = beta * (1 - ab_prev) / (1 - ab)
-                x = mean + var.sqrt() * noise[i]
-            else:
-                x = mean
+            mean = c_x0 * x0 + c_x * x
+            x = mean + sigma * noise[i] if i > 0 else mean
         return x
+
+    def _schedule(self, device) -> list:
+        """Per denoising step: the time embedding (1, t_emb) and the posterior's scalar coefficients,
+        computed with the same operations as the step itself would (cached per device)."""
+        cache = self.__dict__.setdefault("_sched_cache", {})
+        key = str(device)               # the schedule's buffers are fixed at construction
+        if key not in cache:
+            out = []
+            for i in range(self.n_steps):
+                ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
+                temb = self._temb(torch.full((1,), i, dtype=torch.long, device=device))
+                out.append((temb, ab.sqrt(), (1 - ab).sqrt(), ab_prev.sqrt() * beta / (1 - ab),
+                            (1 - beta).sqrt() * (1 - ab_prev) / (1 - ab), (beta * (1 - ab_prev) / (1 - ab)).sqrt()))
+            cache.clear()
+            cache[key] = out
+        return cache[key]
 
 
 def build_diffuser(cfg, horizon: int, state_dim: int, action_dim: int) -> OptionDiffuser:
