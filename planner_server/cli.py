@@ -107,32 +107,13 @@ def _load_factory(spec: str):
 
 
 def resolve_device(name: str) -> str:
-    """cpu | cuda | auto -> the device artifact planners are loaded on."""
-    if name == "cpu":
-        return "cpu"
-    import torch
-
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if not torch.cuda.is_available():
-        raise SystemExit("planner-server: --device cuda, but torch sees no CUDA device (use --device auto or cpu)")
-    return "cuda"
-
-
-def _load_on(load_planner, path, device: str):
-    """``load_planner(path, device=...)`` where the loader takes a device; CPU loaders otherwise."""
-    import inspect
+    """cpu | cuda | auto -> the device artifact planners are loaded on (a clear exit where it cannot be had)."""
+    from planner_server.devices import DeviceError, resolve_device as resolve
 
     try:
-        takes = "device" in inspect.signature(load_planner).parameters
-    except (TypeError, ValueError):
-        takes = False
-    if takes:
-        return load_planner(path, device=device)
-    if device != "cpu":
-        raise SystemExit(f"planner-server: this planner loader cannot place artifacts on {device!r} yet "
-                         "(it takes no device argument); use --device cpu")
-    return load_planner(path)
+        return resolve(name)
+    except DeviceError as e:
+        raise SystemExit(f"planner-server: --device: {e}") from None
 
 
 def load_planners(args) -> list[tuple[object, str]]:
@@ -164,7 +145,7 @@ def load_planners(args) -> list[tuple[object, str]]:
         device = resolve_device(getattr(args, "device", "cpu"))
         args.resolved_device = device
         for path in paths:
-            found.append((_load_on(load_planner, path, device), str(path)))
+            found.append((load_planner(path, device=device), str(path)))
     return found
 
 

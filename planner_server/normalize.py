@@ -23,6 +23,9 @@ class Normalizer:
     def state_dict(self, prefix: str) -> dict:
         return {f"{prefix}.mean": self.mean.contiguous(), f"{prefix}.std": self.std.contiguous()}
 
+    def to(self, device) -> "Normalizer":
+        return Normalizer(self.mean.to(device), self.std.to(device))
+
     @classmethod
     def from_state(cls, tensors: dict, prefix: str) -> "Normalizer":
         return cls(tensors[f"{prefix}.mean"], tensors[f"{prefix}.std"])
@@ -59,6 +62,9 @@ class TrajCodec:
 
     def state_dict(self, prefix: str) -> dict:
         return {f"{prefix}.mean": self.mean.contiguous(), f"{prefix}.std": self.std.contiguous()}
+
+    def to(self, device) -> "TrajCodec":
+        return TrajCodec(self.mean.to(device), self.std.to(device), self.h, self.s, self.a)
 
     @classmethod
     def from_state(cls, tensors: dict, prefix: str, horizon: int, state_dim: int, action_dim: int) -> "TrajCodec":

@@ -63,20 +63,14 @@ def test_planner_server_device_metrics_and_wait_flags():
     assert a.device == "auto" and a.metrics_port == 0 and a.wait == 5.0
     assert cli.build_parser().parse_args([]).wait is None and cli.build_parser().parse_args([]).device == "cpu"
     assert cli.resolve_device("cpu") == "cpu"
-    seen = []
+    with pytest.raises(SystemExit, match="unknown device 'tpu'"):
+        cli.resolve_device("tpu")
+    import torch
 
-    def old_loader(path):                       # a loader without a device argument
-        seen.append(path)
-        return "planner"
-
-    assert cli._load_on(old_loader, "A", "cpu") == "planner" and seen == ["A"]
-    with pytest.raises(SystemExit, match="device"):
-        cli._load_on(old_loader, "A", "cuda")
-
-    def new_loader(path, plan_overrides=None, device="cpu"):
-        return device
-
-    assert cli._load_on(new_loader, "A", "cuda") == "cuda"
+    if not torch.cuda.is_available():
+        assert cli.resolve_device("auto") == "cpu"
+        with pytest.raises(SystemExit, match="no CUDA device"):
+            cli.resolve_device("cuda")
 
 
 def test_collect_with_workers_merges_the_parts_into_one_dataset(tmp_path):

@@ -211,3 +211,20 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
     assert kr[0] == 0 and kr[1] == pytest.approx((1 - spec.gamma ** 31))   # 31 steps inside the goal
     r = p.plan(s, np.ones(240, bool), seed=2)
     assert np.isfinite(r["q"])
+
+
+def test_planner_device_auto_is_the_cpu_here_and_plans_the_same(tiny_artifacts):
+    import torch
+
+    from planner_server.devices import DeviceError
+    from planner_server.methods import load_planner as load_any
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA machine: the CPU-only expectations do not hold")
+    a, b = load_planner(tiny_artifacts), load_any(tiny_artifacts, device="auto")
+    assert b.info()["device"] == "cpu"
+    mask = a.infer_mask(maze2d_demo("T1"))
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    assert np.array_equal(a.plan(s, mask, seed=4)["observations"], b.plan(s, mask, seed=4)["observations"])
+    with pytest.raises(DeviceError, match="no CUDA device"):
+        load_any(tiny_artifacts, device="cuda")

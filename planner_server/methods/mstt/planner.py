@@ -40,11 +40,13 @@ class Planner:
     def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
                  obs_norm: Normalizer, codec: TrajCodec, critic, data_speed: float,
                  manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None,
-                 code_error: Optional[dict] = None, reward_max: Optional[float] = None):
+                 code_error: Optional[dict] = None, reward_max: Optional[float] = None, device: str = "cpu"):
         self.spec, self.config = spec, config
-        self.tokenizer, self.tok_norm = tokenizer.eval(), tok_norm
-        self.diffuser, self.obs_norm, self.codec = diffuser.eval(), obs_norm, codec
-        self.critic = critic.eval()
+        self.device = torch.device(device)
+        self.tokenizer, self.tok_norm = tokenizer.eval().to(self.device), tok_norm.to(self.device)
+        self.diffuser, self.obs_norm = diffuser.eval().to(self.device), obs_norm.to(self.device)
+        self.codec = codec.to(self.device)
+        self.critic = critic.eval().to(self.device)
         self.data_speed = float(data_speed)
         self.codebook_size = int(tokenizer.codebook_size)
         self.manifest_hash, self.path, self.manifest = manifest_hash, path, manifest or {}
@@ -72,7 +74,8 @@ class Planner:
                 "n_candidates": self.config.plan.n_candidates, "max_rounds": self.config.plan.max_rounds,
                 "execution": self.config.plan.execution, "replan_every": self.config.plan.replan_every,
                 "data_speed": self.data_speed, "code_error_quantile": self.config.plan.code_error_quantile,
-                "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version")}
+                "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version"),
+                "device": str(self.device)}
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -94,8 +97,8 @@ class Planner:
         return np.concatenate(out)
 
     def demo_tokens(self, demo: np.ndarray) -> np.ndarray:
-        win = torch.from_numpy(self.demo_windows(demo)).float()
-        return self.tokenizer.tokens(self.tok_norm(win)).numpy()
+        win = torch.from_numpy(self.demo_windows(demo)).float().to(self.device)
+        return self.tokenizer.tokens(self.tok_norm(win)).cpu().numpy()
 
     def infer_mask(self, demo: np.ndarray) -> np.ndarray:
         """Every H-window of the demo is encoded; the tokens seen are feasible, all others not."""
@@ -105,13 +108,14 @@ class Planner:
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
-        """Sampler noise (steps+1, B*n, x_dim): per-request seeded so results do not depend on batching."""
+        """Sampler noise (steps+1, B*n, x_dim): per-request seeded so results do not depend on batching
+        (drawn on the CPU, so a seed gives the same candidates on every device)."""
         shape = (self.diffuser.n_steps + 1, n, self.diffuser.x_dim)
         parts = []
         for sd in seeds:
             g = torch.Generator().manual_seed(int(sd)) if sd is not None else self._rng
             parts.append(torch.randn(shape, generator=g))
-        return torch.cat(parts, 1)
+        return torch.cat(parts, 1).to(self.device)
 
     @torch.no_grad()
     def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
@@ -128,7 +132,8 @@ class Planner:
         """``critic.known_reward``: Q from the heads' output and the candidates' own states (B, H, S),
         by the rule training uses (``known_reward_terms``)."""
         a, b = self.spec.skill_slice
-        rew = torch.from_numpy(np.asarray(self.spec.reward(obs[..., a:b].numpy()), dtype=np.float32))
+        rew = torch.from_numpy(np.asarray(self.spec.reward(obs[..., a:b].cpu().numpy()), dtype=np.float32))
+        rew = rew.to(self.device)
         absorb = self.reward_max if self.config.critic.absorb_best_reward else None
         known, absorbed, tail = known_reward_terms(rew, self.spec.gamma, absorb)
         return compose_q(heads, known, absorbed, tail)
@@ -136,8 +141,9 @@ class Planner:
     @torch.no_grad()
     def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
         t0 = time.perf_counter()
-        states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim)
-        masks_t = torch.as_tensor(np.asarray(masks, dtype=bool)).reshape(len(states), self.codebook_size)
+        dev = self.device
+        states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim).to(dev)
+        masks_t = torch.as_tensor(np.asarray(masks, dtype=bool)).reshape(len(states), self.codebook_size).to(dev)
         bsz = len(states)
         n = int(n_candidates or self.config.plan.n_candidates)
         seeds = list(seeds) if seeds is not None else [None] * bsz
@@ -153,7 +159,7 @@ class Planner:
         for rnd in range(self.config.plan.max_rounds):
             if not pending:
                 break
-            rows = torch.tensor(pending)
+            rows = torch.tensor(pending, device=dev)
             rseeds = [None if seeds[i] is None else int(seeds[i]) * 1000 + rnd for i in pending]
             noise = self._noise(rseeds, n)
             cond = s_n[rows].repeat_interleave(n, 0)
@@ -200,7 +206,8 @@ class Planner:
         out = []
         for i in range(bsz):
             obs, act, tok, q, why = best[i]
-            out.append({"observations": obs.numpy().astype(np.float32), "actions": act.numpy().astype(np.float32),
+            out.append({"observations": obs.cpu().numpy().astype(np.float32),
+                        "actions": act.cpu().numpy().astype(np.float32),
                         "token": tok, "q": q, "n_feasible": n_feasible[i], "fallback": why,
                         "diagnostics": {"rounds": rounds[i], "n_sampled": n_sampled[i],
                                         "rejection_rate": 1 - n_feasible[i] / max(1, n_sampled[i]),
@@ -219,8 +226,9 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
     from planner_server.methods.mstt.components import load_components
     from shared.specs import WorldSpec
 
-    if device != "cpu":
-        raise art.ArtifactError(f"MSTT's planner runs on the CPU only for now (asked for {device!r})")
+    from planner_server.devices import resolve_device
+
+    device = resolve_device(device)
     path = Path(path)
     manifest = art.verify(path)
     cfg_all = art.load_config(path)
@@ -233,4 +241,5 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
     c = load_components(cfg, spec, tensors, critic_option_dim=int(cfg_all["critic_option_dim"]), where=str(path))
     return Planner(spec, cfg, c.tokenizer, c.tok_norm, c.diffuser, c.obs_norm, c.codec, c.critic,
                    data_speed=float(cfg_all["data_speed"]), manifest_hash=art.manifest_hash(path), path=path,
-                   manifest=manifest, code_error=cfg_all.get("code_error"), reward_max=cfg_all.get("reward_max"))
+                   manifest=manifest, code_error=cfg_all.get("code_error"), reward_max=cfg_all.get("reward_max"),
+                   device=device)
