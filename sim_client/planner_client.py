@@ -103,7 +103,7 @@ class _Replica:
 class PlannerClient:
     def __init__(
         self,
-        env: str = "maze2d",
+        env: str,
         connect: Optional[Sequence[str] | str] = None,
         *,
         session: Optional[zenoh.Session] = None,

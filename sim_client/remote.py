@@ -40,7 +40,7 @@ __all__ = ["RemotePlanner", "PlannerClient", "RunPublisher", "PlannerUnavailable
 class RemotePlanner:
     def __init__(
         self,
-        env: str = "maze2d",
+        env: str,
         connect: Optional[Sequence[str] | str] = None,
         *,
         session: Optional[zenoh.Session] = None,
