@@ -20,7 +20,8 @@ def _collect(args) -> int:
         return 0
     from sim_client.data import collect_to_minari
 
-    meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet)
+    meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet,
+                             workers=args.workers)
     print(f"wrote {meta['n_steps']} steps ({meta['n_episodes']} stored chunks) to {args.out} "
           f"in {meta['total_seconds']:.1f} s (simulation {meta['collect_seconds']:.1f} s)")
     return 0
@@ -68,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="instead: action-labelled episodes of the world's scripted expert in --variant (BC_ta, DARA)")
     c.add_argument("--variant", help="with --expert: the target world, e.g. T1")
     c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes (default 20)")
+    c.add_argument("--workers", type=int, default=1,
+                   help="collect in N processes (worker k: seed + 1000003*k), merged into one dataset")
     c.set_defaults(func=_collect)
 
     s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")
