@@ -137,7 +137,9 @@ def collect_expert_to_minari(env: str, variant: str, out: Path, episodes: int, s
     meta = {"world": world.name, "variant": variant, "seed": seed, "controller": "scripted-expert",
             "episodes": episodes, "steps_per_episode": int(len(eps[0]["actions"])) if eps else 0,
             "collect_seconds": round(time.perf_counter() - t0, 3), "spec": world.spec.to_dict()}
-    write_minari_episodes(out, f"{world.dataset_id.rsplit('-v', 1)[0]}-{variant.lower()}-expert-v0",
+    base = world.dataset_id.rsplit("-v", 1)[0]
+    base = base[: -len("-source")] if base.endswith("-source") else base      # mstt/maze2d-t1-expert-v0
+    write_minari_episodes(out, f"{base}-{variant.lower()}-expert-v0",
                           world.env_id(variant), eps, world.obs_builder, meta,
                           f"Scripted expert in the {world.name} {variant} world (action-labelled target data).")
     meta = json.loads((Path(out) / DATASET_META).read_text())

@@ -51,6 +51,7 @@ def test_expert_data_reaches_the_goal_on_the_open_route(expert_dir):
 
     d = load_offline(expert_dir)
     assert d.meta["variant"] == "T2" and d.meta["episodes"] == 2 and d.n_steps >= 2 * SPEC.episode_len
+    assert d.meta["dataset_id"] == "mstt/maze2d-t2-expert-v0"
     assert (~d.valid).sum() == 1                       # the boundary between the two episodes
     pos = d.observations[:, :2]
     assert np.linalg.norm(pos[-1] - np.asarray(SPEC.goal)) < SPEC.goal_radius
