@@ -123,7 +123,7 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    out = Path(out)
+    out = Path(out).resolve()          # Minari resolves its own paths: a relative one would nest
     n = len(stream["actions"])
     buffers = []
     for k, start in enumerate(range(0, n, chunk)):
