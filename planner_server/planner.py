@@ -93,9 +93,15 @@ class Planner:
             raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
         if not np.isfinite(demo).all():
             raise ValueError("demo holds non-finite numbers")
-        if len(demo) < h:
-            raise ValueError(f"demo has {len(demo)} points, shorter than the horizon H={h}")
-        versions = [resample_polyline(demo, self.data_speed * f) for f in self.config.plan.demo_speeds] or [demo]
+        speeds = self.config.plan.demo_speeds
+        # Resampled demos may have any number of points (two corners make a path); a demo used as
+        # given must hold at least one H-window itself.
+        if len(demo) < (2 if speeds else h):
+            raise ValueError(f"demo has {len(demo)} points; it needs at least "
+                             + ("2 (it is resampled by arc length)" if speeds else f"H={h} (plan.demo_speeds is [])"))
+        if speeds and not np.linalg.norm(np.diff(demo, axis=0), axis=1).sum() > 0:
+            raise ValueError("demo has no length: all its points coincide")
+        versions = [resample_polyline(demo, self.data_speed * f) for f in speeds] or [demo]
         out = []
         for d in versions:
             if len(d) < h:   # a short path at this speed: pad with its last point so one window exists

@@ -49,7 +49,7 @@ class ErrorCode(str, Enum):
     BAD_SHAPE = "bad_shape"              # an array of the wrong shape (or a ragged list)
     BAD_DTYPE = "bad_dtype"              # an array of a dtype outside the whitelist or the field's kind
     NOT_FINITE = "not_finite"            # NaN or infinity in state or demo
-    DEMO_TOO_SHORT = "demo_too_short"    # fewer than H demo steps
+    DEMO_TOO_SHORT = "demo_too_short"    # fewer than 2 demo points
     UNKNOWN_MASK = "unknown_mask"        # mask_id not in this server's cache: send the demo again
     SCHEMA_MISMATCH = "schema_mismatch"  # the request names a schema version this server does not speak
     OVERLOADED = "overloaded"            # queue full (or the request waited too long): retry later
@@ -225,7 +225,7 @@ class Dims:
 
 @dataclass(frozen=True)
 class MaskRequest:
-    demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= H, finite
+    demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
 
 
 @dataclass(frozen=True)
@@ -330,8 +330,8 @@ def _parse_demo(value: Any, dims: Dims, limits: RequestLimits) -> np.ndarray:
     T = demo.shape[0]
     if T > limits.max_demo_len:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"demo has {T} steps (limit {limits.max_demo_len})")
-    if T < dims.horizon:
-        raise ProtocolError(ErrorCode.DEMO_TOO_SHORT, f"demo has {T} steps, at least H={dims.horizon} are needed")
+    if T < 2:       # a path needs two points; the planner resamples it (its own checks follow)
+        raise ProtocolError(ErrorCode.DEMO_TOO_SHORT, f"demo has {T} point(s), at least 2 are needed")
     return demo
 
 

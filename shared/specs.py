@@ -9,7 +9,7 @@ Shapes used everywhere (the "data interface" between task code and method code):
 - ``skill obs``   (skill_dim,)  ``state[skill_slice]``: the observation-only part skills and demos use
 - ``action``      (action_dim,) in [-1, 1]
 - an option       H steps: observations (H, state_dim), actions (H, action_dim)
-- a demo          (T, skill_dim), T >= H
+- a demo          (T, skill_dim), T >= 2 (resampled by arc length by the planner)
 """
 from __future__ import annotations
 

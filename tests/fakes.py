@@ -3,7 +3,7 @@
 It implements exactly the interface the service codes against:
 
 - ``spec``, ``codebook_size``, ``manifest_hash``, ``info()``
-- ``infer_mask(demo)``: a bool (L,) mask derived from the demo's content; ValueError if T < H
+- ``infer_mask(demo)``: a bool (L,) mask derived from the demo's content; ValueError if T < 2
 - ``plan_batch(states, masks, seeds=None, n_candidates=None)``: one dict per row, each row a
   pure function of (state, mask, seed, n_candidates) so batching never changes an answer
 - ``plan(state, mask, seed=None, n_candidates=None)``
@@ -53,9 +53,9 @@ class FakePlanner:
         demo = np.asarray(demo, dtype=np.float64)
         if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
             raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {demo.shape}")
-        H = self.spec.horizon
-        if demo.shape[0] < H:
-            raise ValueError(f"demo has {demo.shape[0]} steps, needs at least H={H}")
+        if demo.shape[0] < 2:
+            raise ValueError(f"demo has {demo.shape[0]} point(s), needs at least 2")
+        H = min(self.spec.horizon, demo.shape[0])
         with self._lock:
             self.mask_calls += 1
         h = hashlib.sha256(np.ascontiguousarray(demo.astype("<f8")).tobytes()).digest()

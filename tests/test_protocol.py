@@ -97,7 +97,7 @@ PLAN_CASES = {
     "state overflows float32": enc({"state": [1e300, 0.0, 0.0, 0.0], "mask_id": "m"}),
     "demo nan": enc({"state": STATE, "demo": np.where(np.arange(80).reshape(40, 2) == 7, np.nan, 1.0)}),
     "demo wrong width": enc({"state": STATE, "demo": np.zeros((40, 3))}),
-    "demo too short": enc({"state": STATE, "demo": np.zeros((31, 2))}),
+    "demo too short": enc({"state": STATE, "demo": np.zeros((1, 2))}),
     "demo and mask": enc({"state": STATE, "demo": DEMO, "mask_id": "m"}),
     "mask id not str": enc({"state": STATE, "mask_id": 12}),
     "seed negative": enc({"state": STATE, "mask_id": "m", "seed": -1}),
@@ -130,7 +130,7 @@ def test_bad_plan_requests_raise_the_right_code(name):
 def test_mask_requests():
     assert parse_mask_request(enc({"demo": DEMO}), DIMS).demo.shape == (40, 2)
     for payload, code in [(enc({}), "missing_field"), (enc({"demo": DEMO, "state": STATE}), "unknown_field"),
-                          (enc({"demo": DEMO[:5]}), "demo_too_short"), (enc({"demo": DEMO[:, :1]}), "bad_shape")]:
+                          (enc({"demo": DEMO[:1]}), "demo_too_short"), (enc({"demo": DEMO[:, :1]}), "bad_shape")]:
         with pytest.raises(ProtocolError) as ei:
             parse_mask_request(payload, DIMS)
         assert ei.value.code == code

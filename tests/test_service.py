@@ -167,7 +167,7 @@ def _cases():
         "array dtype outside whitelist": (codec.encode({"state": {"__nd__": "float16", "shape": [4], "data": b"\0" * 8},
                                                         "mask_id": "x"}), "bad_dtype"),
         "non-finite": (e({"state": np.array([0, np.nan, 0, 0], np.float32), "mask_id": "x"}), "not_finite"),
-        "demo shorter than H": (e({"state": st, "demo": DEMO[:10]}), "demo_too_short"),
+        "demo of one point": (e({"state": st, "demo": DEMO[:1]}), "demo_too_short"),
         "unknown mask id": (e({"state": st, "mask_id": "0" * 32}), "unknown_mask"),
         "over the size limit": (e({"state": st, "mask_id": "x", "request_id": "y" * 10, "pad": b"\0" * 70_000}),
                                 "too_large"),
@@ -179,7 +179,7 @@ def _cases():
         "mask undecodable": (b"\x93", "undecodable"),
         "mask missing demo": (e({}), "missing_field"),
         "mask non-finite": (e({"demo": np.full((40, 2), np.inf)}), "not_finite"),
-        "mask short": (e({"demo": DEMO[:3]}), "demo_too_short"),
+        "mask short": (e({"demo": DEMO[:1]}), "demo_too_short"),
         "mask wrong shape": (e({"demo": np.zeros((40, 5))}), "bad_shape"),
     }
     return plan, mask

@@ -66,8 +66,16 @@ def test_mask_inference_and_errors(tiny_artifacts):
     demo = maze2d_demo("T1")
     mask = p.infer_mask(demo)
     assert mask.dtype == bool and mask.shape == (240,) and 0 < mask.sum() < 240
-    with pytest.raises(ValueError, match="shorter than the horizon"):
-        p.infer_mask(demo[:10])
+    # any demo of two or more points is accepted when it is resampled (corners only, here)
+    corners = p.infer_mask(np.array([[1.0, 1.0], [1.0, 4.0], [4.0, 4.0]]))
+    assert corners.any() and (corners & mask).any()
+    with pytest.raises(ValueError, match="at least 2"):
+        p.infer_mask(demo[:1])
+    with pytest.raises(ValueError, match="no length"):
+        p.infer_mask(np.repeat(demo[:1], 5, 0))
+    as_given = load_planner(tiny_artifacts, plan_overrides={"demo_speeds": []})
+    with pytest.raises(ValueError, match="at least H=32"):
+        as_given.infer_mask(demo[:10])
     with pytest.raises(ValueError, match=r"must be \(T, 2\)"):
         p.infer_mask(np.zeros((50, 3)))
 
