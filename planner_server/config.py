@@ -84,6 +84,11 @@ class CriticConfig:
     # Q = (rewards of the option's own states, computed from them with the task's reward function)
     # + what the heads learn (the end state's reward and the masked value beyond). Off by default.
     known_reward: bool = False
+    # Route masks (the shape of a demo's mask): this share of the samples whose data path reaches the
+    # best reward within ``route_max`` steps gets the tokens of that path (from a little before the
+    # sample's option to the arrival) plus the stay codes there (``plan.stay_radius``). 0 = off.
+    route_masks: float = 0.0
+    route_max: int = 400
 
     def validate(self):
         _check(self.mask_kind in ("stretch", "bernoulli", "mixed"),
@@ -92,6 +97,7 @@ class CriticConfig:
         _check(0 < self.tau <= 1, "critic.tau must be in (0, 1]")
         _check(0 < self.stretch_min <= self.stretch_max, "critic.stretch_min <= stretch_max, both > 0")
         _check(0 <= self.holdout < 0.5, "critic.holdout must be in [0, 0.5)")
+        _check(0 <= self.route_masks <= 1 and self.route_max >= 1, "critic.route_masks in [0, 1], route_max >= 1")
         _check(self.dead_end in ("terminal_reward", "min_return"), "critic.dead_end: terminal_reward or min_return")
 
 
@@ -108,6 +114,11 @@ class PlanConfig:
     # > 0: a candidate is feasible only if it also lies within this quantile of the dataset windows'
     # distances to their own code's decoded trajectory (a token names it well); 0 = the token alone
     code_error_quantile: float = 0.0
+    # A demo that ends at a point implies staying there: the mask also admits the "stay" tokens of
+    # the demo's end point, i.e. the token of a window resting there and every code whose decoded
+    # trajectory lies within ``stay_radius`` of it (0 = the world's goal radius, a spec field).
+    stay_tokens: bool = False
+    stay_radius: float = 0.0
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -118,6 +129,7 @@ class PlanConfig:
         _check(all(0.05 <= float(v) <= 20 for v in self.demo_speeds), "plan.demo_speeds must lie in [0.05, 20]")
         _check(self.code_error_quantile == 0 or 0.5 <= self.code_error_quantile <= 0.999,
                "plan.code_error_quantile must be 0 (off) or in [0.5, 0.999]")
+        _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
 
 
 @dataclass

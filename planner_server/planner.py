@@ -19,7 +19,7 @@ import torch
 from planner_server import artifacts as art
 from planner_server.config import MSTTConfig
 from planner_server.models.critic import compose_q, in_option_return, option_features
-from planner_server.models.tokenizer import code_distance
+from planner_server.models.tokenizer import code_distance, stay_codes
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -113,10 +113,23 @@ class Planner:
         win = torch.from_numpy(self.demo_windows(demo)).float()
         return self.tokenizer.tokens(self.tok_norm(win)).numpy()
 
+    def stay_tokens(self, point: np.ndarray) -> np.ndarray:
+        """Tokens that stay at ``point`` (skill_dim,): the token of a window resting there, and every
+        code whose decoded trajectory lies within ``plan.stay_radius`` of it (the world's goal radius
+        when 0). A demo ends where the task wants the agent to stay."""
+        p = torch.as_tensor(np.asarray(point, dtype=np.float32))[None]
+        r = self.config.plan.stay_radius or self.spec.goal_radius
+        codes = stay_codes(self.tok_norm.inverse(self._code_traj), p, r)[0]
+        codes[self.tokenizer.rest_tokens(self.tok_norm(p))[0]] = True
+        return np.nonzero(codes.numpy())[0]
+
     def infer_mask(self, demo: np.ndarray) -> np.ndarray:
-        """Every H-window of the demo is encoded; the tokens seen are feasible, all others not."""
+        """Every H-window of the demo is encoded; the tokens seen are feasible, all others not
+        (with ``plan.stay_tokens``, also the tokens that stay at the demo's end point)."""
         mask = np.zeros(self.codebook_size, dtype=bool)
         mask[self.demo_tokens(demo)] = True
+        if self.config.plan.stay_tokens:
+            mask[self.stay_tokens(np.asarray(demo, dtype=np.float64)[-1])] = True
         return mask
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)

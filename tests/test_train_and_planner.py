@@ -218,3 +218,36 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
     assert kr[0] == 0 and kr[1] == pytest.approx((1 - spec.gamma ** 31))   # 31 steps inside the goal
     r = p.plan(s, np.ones(240, bool), seed=2)
     assert np.isfinite(r["q"])
+
+
+def test_stay_tokens_admit_resting_at_the_demo_end(tiny_artifacts):
+    p = load_planner(tiny_artifacts)
+    demo = maze2d_demo("T1")
+    stay = p.stay_tokens(demo[-1])
+    rest = torch.from_numpy(np.repeat(demo[-1:], p.spec.horizon, 0)[None]).float()
+    assert int(p.tokenizer.tokens(p.tok_norm(rest))[0]) in set(stay.tolist())
+    # every stay code other than the resting window's lies within the radius of the end point
+    traj = p.tok_norm.inverse(p._code_traj).numpy()
+    far = np.linalg.norm(traj - demo[-1], axis=-1).max(1)
+    assert set(np.nonzero(far <= p.spec.goal_radius)[0].tolist()) <= set(stay.tolist())
+    with_stay = load_planner(tiny_artifacts, plan_overrides={"stay_tokens": True})
+    m0, m1 = p.infer_mask(demo), with_stay.infer_mask(demo)
+    assert (m1 >= m0).all() and m1[stay].all() and set(np.nonzero(m1 & ~m0)[0]) <= set(stay.tolist())
+
+
+def test_route_masks_hold_the_path_to_the_best_reward():
+    from planner_server.config import CriticConfig
+    from planner_server.train.critic import MaskSampler
+
+    tokens = torch.arange(100) % 50                  # window k has token k % 50
+    arrival = torch.zeros(100, dtype=torch.bool)
+    arrival[60] = True
+    stay = torch.zeros(1, 50, dtype=torch.bool)
+    stay[0, 7] = True
+    cfg = CriticConfig(mask_kind="bernoulli", route_masks=1.0, route_max=30, stretch_min=4, mask_extra=0.0)
+    s = MaskSampler(tokens, 50, cfg, horizon=4, arrival=arrival, arrival_stay=stay)
+    m = s(torch.tensor([40, 45, 10, 61]))
+    for row, pos in ((0, 40), (1, 45)):              # arrival within 30 windows: the path to window 60
+        on = set(torch.nonzero(m[row]).flatten().tolist())
+        assert {t % 50 for t in range(pos, 61)} | {7} <= on and len(on) <= 61 - pos + 4 + 1
+    assert m[2].sum() > 10 and m[3].sum() > 10        # too far / no later arrival: Bernoulli masks

@@ -111,6 +111,13 @@ def code_distance(windows: torch.Tensor, tokens: torch.Tensor, code_traj: torch.
     return ((windows - code_traj[tokens]) ** 2).mean((-1, -2))
 
 
+def stay_codes(code_traj_raw: torch.Tensor, points: torch.Tensor, radius: float) -> torch.Tensor:
+    """(L, H, d) decoded code trajectories in raw skill units and (B, d) points -> (B, L) bool: the
+    codes whose whole trajectory lies within ``radius`` of the point (the "stay" codes there)."""
+    far = torch.linalg.norm(code_traj_raw[None] - points[:, None, None, :], dim=-1).amax(-1)   # (B, L)
+    return far <= radius
+
+
 class SkillTokenizer(nn.Module):
     """VQ-VAE over (B, H, d) normalized observation windows."""
 
@@ -150,6 +157,11 @@ class SkillTokenizer(nn.Module):
         rec_loss = F.mse_loss(recon, windows)
         return {"loss": rec_loss + q.aux_loss, "recon_loss": rec_loss, "aux_loss": q.aux_loss,
                 "tokens": q.tokens, "recon": recon}
+
+    @torch.no_grad()
+    def rest_tokens(self, points_n: torch.Tensor) -> torch.Tensor:
+        """(B, d) normalized points -> (B,) token of a window resting at each point for H steps."""
+        return self.tokens(points_n[:, None, :].expand(-1, self.horizon, -1).contiguous())
 
     @torch.no_grad()
     def code_trajectories(self) -> torch.Tensor:

@@ -105,7 +105,7 @@ def run(args) -> dict:
         t0 = time.perf_counter()
         tokens = encode_all(tok, win, tok_norm)
         critic, st = train_critic(win, tokens, tok.codebook_size, obs_norm, cfg.critic, spec.gamma, cfg.seed,
-                                  work, args.resume, show)
+                                  work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec))
         option_dim = critic.q1.net[0].in_features - spec.state_dim - cfg.critic.mask_emb
         save_file(_prefixed("model", critic.state_dict()), str(work / "stage_critic.safetensors"))
         timings["critic_s"] = round(time.perf_counter() - t0, 1)
@@ -127,6 +127,20 @@ def run(args) -> dict:
                "tokenizer": {k: stats["tokenizer"].get(k) for k in ("codebook_used", "perplexity", "recon_mse")},
                "critic": {k: stats["critic"].get(k) for k in ("holdout_masked_bellman_loss", "final_train_loss")}}
     return summary
+
+
+def stay_function(tok, tok_norm, cfg: MSTTConfig, spec):
+    """(B, skill_dim) raw points -> (B, L) bool: the planner's stay codes (``Planner.stay_tokens``)."""
+    from planner_server.models.tokenizer import stay_codes
+
+    traj = tok_norm.inverse(tok.code_trajectories())
+    radius = cfg.plan.stay_radius or spec.goal_radius
+
+    def fn(points):
+        codes = stay_codes(traj, points, radius)
+        codes[torch.arange(len(points)), tok.rest_tokens(tok_norm(points))] = True
+        return codes
+    return fn
 
 
 def build_parser() -> argparse.ArgumentParser:

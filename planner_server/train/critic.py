@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 import torch.nn.functional as F
@@ -122,19 +122,61 @@ class MaskSampler:
     - ``mixed``: half and half.
     """
 
-    def __init__(self, tokens: torch.Tensor, codebook_size: int, cfg: CriticConfig, horizon: int):
+    def __init__(self, tokens: torch.Tensor, codebook_size: int, cfg: CriticConfig, horizon: int,
+                 arrival: Optional[torch.Tensor] = None, arrival_stay: Optional[torch.Tensor] = None):
         self.tokens, self.L, self.cfg, self.h = tokens, codebook_size, cfg, horizon
+        self.next_arr = None
+        if arrival is not None and cfg.route_masks > 0 and bool(arrival.any()):
+            # for every window position, the next position whose window ends in the best-reward
+            # region (M = none), and the stay codes at that arrival point (one row per arrival)
+            m_total = len(tokens)
+            idx = torch.where(arrival, torch.arange(m_total), torch.full((m_total,), m_total))
+            self.next_arr = torch.flip(torch.cummin(torch.flip(idx, [0]), 0).values, [0])
+            self.row_of = torch.full((m_total + 1,), -1, dtype=torch.long)
+            self.row_of[torch.nonzero(arrival).flatten()] = torch.arange(int(arrival.sum()))
+            self.arrival_stay = arrival_stay
 
     def __call__(self, pos: torch.Tensor) -> torch.Tensor:
         b = len(pos)
         kind = self.cfg.mask_kind
         if kind == "bernoulli":
-            return (torch.rand(b, self.L) < 0.5).float()
-        m = self._stretch(pos)
-        if kind == "mixed":
-            bern = (torch.rand(b, self.L) < 0.5).float()
-            pick = (torch.rand(b, 1) < 0.5).float()
-            m = pick * bern + (1 - pick) * m
+            m = (torch.rand(b, self.L) < 0.5).float()
+        else:
+            m = self._stretch(pos)
+            if kind == "mixed":
+                bern = (torch.rand(b, self.L) < 0.5).float()
+                pick = (torch.rand(b, 1) < 0.5).float()
+                m = pick * bern + (1 - pick) * m
+        if self.next_arr is not None:
+            m = self._route(pos, m)
+        return m
+
+    def _route(self, pos: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """Route masks, the shape of a demo's: the tokens of the data's own path from (a little before)
+        the sample's option to the next time the data reaches the best reward, plus the stay codes at
+        that point when given, plus a few random tokens; for ``route_masks`` of the samples whose path
+        arrives within ``route_max`` steps (the others keep their mask)."""
+        c, b, m_total = self.cfg, len(pos), len(self.tokens)
+        nxt = self.next_arr[pos]
+        ok = (nxt < m_total) & (nxt - pos <= c.route_max) & (torch.rand(b) < c.route_masks)
+        if not ok.any():
+            return m
+        rows = torch.nonzero(ok).flatten()
+        p, e = pos[rows], nxt[rows]
+        back = (torch.rand(len(rows)) * c.stretch_min).long()
+        lo = (p - back).clamp(min=0)
+        n = e - lo + 1
+        span = int(n.max())
+        idx = lo[:, None] + torch.arange(span)[None]
+        valid = torch.arange(span)[None] < n[:, None]
+        tok = self.tokens[idx.clamp(max=m_total - 1)]
+        r = torch.zeros(len(rows), self.L)
+        r.scatter_(1, torch.where(valid, tok, tok[:, :1]), 1.0)
+        if self.arrival_stay is not None:
+            r = torch.maximum(r, self.arrival_stay[self.row_of[e]].float())
+        r = torch.maximum(r, (torch.rand(len(rows), self.L) < c.mask_extra).float())
+        m = m.clone()
+        m[rows] = r
         return m
 
     def _stretch(self, pos: torch.Tensor) -> torch.Tensor:
@@ -182,7 +224,9 @@ def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask:
 
 def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_norm: Normalizer, cfg: CriticConfig,
                  gamma: float, seed: int = 0, log_dir: Optional[Path] = None, resume: bool = False,
-                 show_progress: bool = True):
+                 show_progress: bool = True, stay_fn: Optional[Callable[[torch.Tensor], torch.Tensor]] = None):
+    """``stay_fn`` (B, skill_dim) raw points -> (B, L) bool stay codes, for route masks
+    (``cfg.route_masks``): they then admit staying where the route arrives, as a demo's mask does."""
     torch.manual_seed(seed)
     tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress,
                        dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward,
@@ -196,7 +240,18 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
     opt = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
     ckpt = Checkpointer(log_dir, "critic", every=max(1, cfg.steps // 5))
     start = ckpt.load({"critic": critic, "target": target}, opt) if resume else 0
-    sampler = MaskSampler(tokens, codebook_size, cfg, win.horizon)
+    arrival = arrival_stay = None
+    if cfg.route_masks > 0:
+        a, b = win.spec.skill_slice
+        end_pos = win.obs[win.starts + win.horizon, a:b]
+        rew = torch.from_numpy(win.spec.reward(end_pos.numpy())).float()
+        arrival = rew >= rew.max()
+        if float(rew.max()) <= float(rew.min()):
+            arrival = torch.zeros_like(arrival)
+        if stay_fn is not None and bool(arrival.any()):
+            pts = end_pos[arrival]
+            arrival_stay = torch.cat([stay_fn(pts[i:i + 2048]) for i in range(0, len(pts), 2048)])
+    sampler = MaskSampler(tokens, codebook_size, cfg, win.horizon, arrival, arrival_stay)
     gamma_h = gamma ** win.horizon
     log = StepLogger(log_dir / "critic_log.csv" if log_dir else None, ["loss", "q_mean", "target_mean",
                                                                         "no_feasible_frac", "holdout_loss"])
