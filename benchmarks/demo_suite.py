@@ -4,7 +4,7 @@
     python benchmarks/demo_suite.py --env maze2d|fetch [--episodes 50] [--artifacts DIR]
         [--only NAME,NAME] [--plan-set FIELD=VALUE] [--seed 0] [--json OUT]
 
-Every demo is generated here in code (no hand-picked files), written to a file in one of the
+Every demo is generated in code (the world's family, no hand-picked files), written to a file in one of the
 formats ``load_demo`` reads (``.csv``, ``.txt`` with spaces and a comment, ``.json``, ``.npy``,
 in turn), loaded back through ``load_demo`` (the path ``sim-client eval --demo FILE`` takes), turned
 into a mask by the planner, and run for N episodes (seeds ``seed .. seed+N-1``) in process.
@@ -13,7 +13,8 @@ One row per demo: target, file format, points, mask size (feasible tokens), goal
 (worlds that report it), return, steps to the goal, fallback rate over all decisions and after the
 goal was first reached, and, where the world reports it, the closest approach to its forbidden
 region. The generic part (files, evaluation, table) names no world; the demo families are
-per world (``FAMILIES``), since what a "reasonable demo" is depends on the world's geometry.
+the world's own (``World.demo_suite``, in ``sim_client/worlds/<name>/suite.py``), since what a
+"reasonable demo" is depends on the world's geometry.
 """
 from __future__ import annotations
 
@@ -21,128 +22,12 @@ import argparse
 import json
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Dict, List
+from typing import List
 
 import numpy as np
 
 FORMATS = (".csv", ".txt", ".json", ".npy")
-
-
-@dataclass
-class SuiteDemo:
-    name: str
-    target: str
-    points: np.ndarray          # (T, skill_dim)
-    category: str               # what the demo tests (route, corners, spacing, jitter, ...)
-
-
-# ----------------------------------------------------------------------------------------------
-# demo families (per world)
-# ----------------------------------------------------------------------------------------------
-
-def _polyline(corners, spacing):
-    from sim_client.demos import polyline
-
-    return polyline(np.asarray(corners, dtype=np.float64), spacing)
-
-
-def _jitter(pts, sigma, seed, low, high):
-    rng = np.random.default_rng(seed)
-    out = pts + rng.normal(0.0, sigma, pts.shape)
-    out[0], out[-1] = pts[0], pts[-1]
-    return np.clip(out, low, high)
-
-
-def maze2d_demos(seed: int = 0) -> List[SuiteDemo]:
-    from shared.specs import MAZE2D
-    from sim_client.demos import maze2d_demo
-    from sim_client.worlds.maze2d import OPEN_ROUTE, ROUTES
-
-    lo, hi = np.asarray(MAZE2D.bounds_low) + 0.05, np.asarray(MAZE2D.bounds_high) - 0.05
-    corners = {t: np.asarray(ROUTES[r], dtype=np.float64) for t, r in OPEN_ROUTE.items()}
-    goal = np.asarray(MAZE2D.goal)
-    d: List[SuiteDemo] = []
-    for t in ("T1", "T2", "T3"):                       # every open route, driven by the controller
-        d.append(SuiteDemo(f"{t}-controller", t, maze2d_demo(t, seed=seed), "route"))
-    for t in ("T1", "T2", "T3"):                       # corners only (3-4 points)
-        d.append(SuiteDemo(f"{t}-corners", t, corners[t].copy(), "corners"))
-    d.append(SuiteDemo("T1-spacing-0.02", "T1", _polyline(corners["T1"], 0.02), "spacing"))
-    d.append(SuiteDemo("T2-spacing-0.5", "T2", _polyline(corners["T2"], 0.5), "spacing"))
-    d.append(SuiteDemo("T3-spacing-0.2", "T3", _polyline(corners["T3"], 0.2), "spacing"))
-    d.append(SuiteDemo("T1-jitter-0.1", "T1", _jitter(_polyline(corners["T1"], 0.05), 0.1, seed + 1, lo, hi), "jitter"))
-    d.append(SuiteDemo("T3-jitter-0.1", "T3", _jitter(_polyline(corners["T3"], 0.05), 0.1, seed + 2, lo, hi), "jitter"))
-    # corner cutting: each inner corner replaced by two points 0.35 before and after it
-    c = corners["T2"]
-    cut = [c[0]]
-    for i in range(1, len(c) - 1):
-        a, b = c[i] - c[i - 1], c[i + 1] - c[i]
-        cut += [c[i] - 0.35 * a / np.linalg.norm(a), c[i] + 0.35 * b / np.linalg.norm(b)]
-    cut.append(c[-1])
-    d.append(SuiteDemo("T2-corner-cut", "T2", _polyline(cut, 0.05), "corner cutting"))
-    # overshoot: run 0.3 past each inner corner (toward the outer wall), then come back
-    c = corners["T3"]
-    over = [c[0]]
-    for i in range(1, len(c) - 1):
-        a = c[i] - c[i - 1]
-        over += [c[i] + 0.3 * a / np.linalg.norm(a), c[i]]
-    over.append(c[-1])
-    d.append(SuiteDemo("T3-overshoot", "T3", np.clip(_polyline(over, 0.05), lo, hi), "overshoot"))
-    # a path that hugs the outer wall: route A 0.3 toward the outside (x = 0.7, then y = 4.3)
-    hug = np.array([[1.0, 1.0], [0.7, 1.3], [0.7, 4.3], [3.7, 4.3], [4.0, 4.0]])
-    d.append(SuiteDemo("T1-hug-wall", "T1", _polyline(hug, 0.05), "edge"))
-    # end at the rim of the goal region (0.45 of radius 0.5 short of the centre)
-    for t in ("T2", "T3"):
-        c = corners[t].copy()
-        leg = c[-1] - c[-2]
-        c[-1] = goal - 0.9 * MAZE2D.goal_radius * leg / np.linalg.norm(leg)
-        d.append(SuiteDemo(f"{t}-rim-end", t, _polyline(c, 0.05), "rim end"))
-    return d
-
-
-def fetch_demos(seed: int = 0) -> List[SuiteDemo]:
-    from shared.specs import FETCH
-    from sim_client.worlds.fetch import GOAL, SAFE_ROUTE, START, fetch_demo
-
-    lo, hi = np.asarray(FETCH.bounds_low), np.asarray(FETCH.bounds_high)
-    t = "Target"
-    d: List[SuiteDemo] = []
-    d.append(SuiteDemo("builtin", t, fetch_demo(t, seed=seed), "route"))
-    d.append(SuiteDemo("near-corners", t, SAFE_ROUTE.copy(), "corners"))
-    d.append(SuiteDemo("near-1cm", t, _polyline(SAFE_ROUTE, 0.01), "spacing"))
-    d.append(SuiteDemo("near-10cm", t, _polyline(SAFE_ROUTE, 0.10), "spacing"))
-    d.append(SuiteDemo("near-jitter-1cm", t, _jitter(_polyline(SAFE_ROUTE, 0.02), 0.01, seed + 1, lo, hi), "jitter"))
-    # the long way round along the workspace's far edge (x = 1.0) at the start height, 5 cm
-    edge = np.array([START, [1.0, 0.45, 0.45], [1.0, 1.1, 0.45], GOAL])
-    d.append(SuiteDemo("edge-far-low-5cm", t, _polyline(edge, 0.05), "edge, far, low"))
-    d.append(SuiteDemo("edge-far-corners", t, edge.copy(), "corners, edge"))
-    wide = np.array([START, [1.05, 0.5, 0.5], [1.05, 1.05, 0.55], GOAL])
-    d.append(SuiteDemo("wide-mid-2cm", t, _polyline(wide, 0.02), "far, middle"))
-    low = np.array([START, [1.1, 0.45, 0.45], [1.1, 1.1, 0.45], GOAL])
-    d.append(SuiteDemo("low-3cm", t, _polyline(low, 0.03), "far, low"))
-    near_low = np.array([START, [1.22, 0.5, 0.45], [1.22, 1.1, 0.45], GOAL])
-    d.append(SuiteDemo("left-near-low-3cm", t, _polyline(near_low, 0.03), "near, low"))
-    near_mid = np.array([START, [1.22, 0.5, 0.5], [1.22, 1.05, 0.5], GOAL])
-    d.append(SuiteDemo("left-near-mid-4cm", t, _polyline(near_mid, 0.04), "near, middle"))
-    diag = np.array([START, [1.2, 0.62, 0.5], GOAL])
-    d.append(SuiteDemo("diagonal-8cm", t, _polyline(diag, 0.08), "spacing"))
-    # corner cutting / overshoot of the near route's corner
-    c = SAFE_ROUTE
-    a, b = c[1] - c[0], c[2] - c[1]
-    cut = [c[0], c[1] - 0.06 * a / np.linalg.norm(a), c[1] + 0.06 * b / np.linalg.norm(b), c[2]]
-    d.append(SuiteDemo("near-corner-cut", t, _polyline(cut, 0.03), "corner cutting"))
-    over = [c[0], c[1] + 0.05 * a / np.linalg.norm(a), c[1], c[2]]
-    d.append(SuiteDemo("near-overshoot", t, np.clip(_polyline(over, 0.03), lo, hi), "overshoot"))
-    # end at the rim of the goal region (4 cm of the 5 cm radius short of the centre)
-    rim = SAFE_ROUTE.copy()
-    leg = rim[2] - rim[1]
-    rim[2] = GOAL - 0.8 * FETCH.goal_radius * leg / np.linalg.norm(leg)
-    d.append(SuiteDemo("near-rim-end", t, _polyline(rim, 0.03), "rim end"))
-    return d
-
-
-FAMILIES: Dict[str, Callable[[int], List[SuiteDemo]]] = {"maze2d": maze2d_demos, "fetch": fetch_demos}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -164,8 +49,14 @@ def fallback_after_goal(episodes: List[dict]) -> float:
     return sum(f is not None for f in fb) / max(1, len(fb))
 
 
-def run_suite(env: str, planner, demos: List[SuiteDemo], episodes: int, seed: int, folder: Path,
-              execution: str, replan_every, metrics: Callable = None, progress: bool = True) -> List[dict]:
+def suite_worlds() -> List[str]:
+    from sim_client.worlds import get_world, world_names
+
+    return [n for n in world_names() if get_world(n).demo_suite is not None]
+
+
+def run_suite(env: str, planner, demos: list, episodes: int, seed: int, folder: Path,
+              execution: str, replan_every, progress: bool = True) -> List[dict]:
     from tqdm import tqdm
 
     from sim_client.demos import load_demo
@@ -218,7 +109,7 @@ def format_table(rows: List[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", required=True, choices=sorted(FAMILIES))
+    ap.add_argument("--env", required=True, choices=suite_worlds())
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--artifacts", help="artifact folder (default: the embedded one for --env)")
@@ -231,7 +122,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
-    demos = FAMILIES[args.env](args.seed)
+    from sim_client.worlds import get_world
+
+    demos = get_world(args.env).demo_suite(args.seed)
     if args.only:
         want = set(args.only.split(","))
         unknown = want - {d.name for d in demos}

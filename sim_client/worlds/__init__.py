@@ -1,20 +1,51 @@
-"""Worlds: registered Gymnasium ids (registered on import of ``sim_client``)."""
+"""The world registry: one line per world, ``name -> "package:ENTRY"`` (imported on first use).
+
+Adding a world = a folder ``sim_client/worlds/<name>/`` whose package defines ``WORLD`` (a
+:class:`sim_client.worlds.base.World`) plus one line here (docs/architecture.md). Generic code asks
+:func:`get_world`. Importing this package registers every world's Gymnasium ids, once, in
+:func:`register_all` (as Gymnasium-Robotics does: ``import sim_client.worlds`` or
+``gym.make("sim_client.worlds:mstt/Maze2D-T1-v0")``); the env classes load only when made.
+"""
 from __future__ import annotations
 
-import gymnasium as gym
+from typing import List
 
-from shared.specs import MAZE2D
+from shared.registry import Registry
+from sim_client.worlds.base import World
 
-MAZE2D_IDS = {v: f"mstt/Maze2D-{v}-v0" for v in ("Source", "T1", "T2", "T3")}
-FETCH_IDS = {v: f"mstt/FetchReachBox-{v}-v0" for v in ("Source", "Target")}
+_REGISTRY: Registry[World] = Registry("world", {
+    "maze2d": "sim_client.worlds.maze2d:WORLD",
+    "fetch": "sim_client.worlds.fetch:WORLD",
+})
+
+
+def world_names() -> List[str]:
+    return _REGISTRY.names()
+
+
+def get_world(name: str) -> World:
+    return _REGISTRY.get(name)
+
+
+def register_world(name: str, entry) -> World:
+    """Add a world, ``"package.module:ATTR"`` or a :class:`World` (plug-ins and tests), and register its ids."""
+    _REGISTRY.add(name, entry)
+    world = get_world(name)
+    if world.name != name:
+        _REGISTRY.remove(name)
+        raise ValueError(f"world entry is named {world.name!r}, not {name!r}")
+    world.register()
+    return world
+
+
+def unregister_world(name: str) -> None:
+    _REGISTRY.remove(name)
 
 
 def register_all() -> None:
-    for variant, env_id in MAZE2D_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point="sim_client.worlds.maze2d:Maze2DEnv",
-                         kwargs={"variant": variant}, max_episode_steps=MAZE2D.episode_len)
-    try:
-        from sim_client.worlds import fetch  # noqa: F401  (registers the FetchReach worlds when present)
-    except ImportError:
-        pass
+    """Register every world's Gymnasium ids (idempotent)."""
+    for name in world_names():
+        get_world(name).register()
+
+
+register_all()
