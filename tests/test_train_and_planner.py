@@ -210,13 +210,15 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
     work = tiny_artifacts.with_name(tiny_artifacts.name + ".work")
     out = tmp_path / "kr"
     assert train_main(["--data", str(maze_data_dir), "--out", str(out), "--work", str(tmp_path / "kr.work"), "--tiny",
-                       "--quiet", "--set", "critic.known_reward=true"]) == 0
+                       "--quiet", "--set", "critic.known_reward=true", "--set", "critic.absorb_best_reward=false"]) == 0
     p = load_planner(out)
     assert p.config.critic.known_reward
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     obs = torch.from_numpy(np.stack([np.tile(s, (32, 1)), np.tile([4.0, 4.0, 0, 0], (32, 1))]).astype(np.float32))
     kr = p.compose_q(torch.zeros(2), obs)      # heads 0: the known in-option return alone
     assert kr[0] == 0 and kr[1] == pytest.approx((1 - spec.gamma ** 31))   # 31 steps inside the goal
+    p.config.critic.absorb_best_reward, p.reward_max = True, 1.0            # the maze preset's rule:
+    assert p.compose_q(torch.zeros(2), obs)[1] == pytest.approx(1.0)        # staying is worth r_max forever
     r = p.plan(s, np.ones(240, bool), seed=2)
     assert np.isfinite(r["q"])
 

@@ -117,7 +117,8 @@ class PlanConfig:
     # A demo that ends at a point implies staying there: the mask also admits the "stay" tokens of
     # the demo's end point, i.e. the token of a window resting there and every code whose decoded
     # trajectory lies within ``stay_radius`` of it (0 = the world's goal radius, a spec field).
-    stay_tokens: bool = False
+    # On by measurement (docs/method.md, "Demo robustness"); a radius of 1.5x the goal's was worse.
+    stay_tokens: bool = True
     stay_radius: float = 0.0
 
     def validate(self):

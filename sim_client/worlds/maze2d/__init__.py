@@ -45,6 +45,9 @@ WORLD = World(
     floors=FLOORS,
     plot_target=lazy("sim_client.worlds.maze2d.plots:plot_target"),
     show_data=lazy("sim_client.worlds.maze2d.plots:show_data"),
-    train_presets={"mstt": {}},
+    # known reward with absorption: with stay tokens in the mask (the planner's default) an option
+    # that ends in the goal may stay there, and Q counts the option's own rewards exactly
+    # (docs/method.md, "Demo robustness": return 172/144/129 -> 206/204/163 over 100 episodes).
+    train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True}},
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
 )
