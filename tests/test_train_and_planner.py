@@ -224,7 +224,7 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
 
 
 def test_stay_tokens_admit_resting_at_the_demo_end(tiny_artifacts):
-    p = load_planner(tiny_artifacts)
+    p = load_planner(tiny_artifacts, plan_overrides={"stay_tokens": False})
     demo = maze2d_demo("T1")
     stay = p.stay_tokens(demo[-1])
     rest = torch.from_numpy(np.repeat(demo[-1:], p.spec.horizon, 0)[None]).float()
@@ -254,3 +254,20 @@ def test_route_masks_hold_the_path_to_the_best_reward():
         on = set(torch.nonzero(m[row]).flatten().tolist())
         assert {t % 50 for t in range(pos, 61)} | {7} <= on and len(on) <= 61 - pos + 4 + 1
     assert m[2].sum() > 10 and m[3].sum() > 10        # too far / no later arrival: Bernoulli masks
+
+
+def test_planner_device_auto_is_the_cpu_here_and_plans_the_same(tiny_artifacts):
+    import torch
+
+    from planner_server.devices import DeviceError
+    from planner_server.methods import load_planner as load_any
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA machine: the CPU-only expectations do not hold")
+    a, b = load_planner(tiny_artifacts), load_any(tiny_artifacts, device="auto")
+    assert b.info()["device"] == "cpu"
+    mask = a.infer_mask(maze2d_demo("T1"))
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    assert np.array_equal(a.plan(s, mask, seed=4)["observations"], b.plan(s, mask, seed=4)["observations"])
+    with pytest.raises(DeviceError, match="no CUDA device"):
+        load_any(tiny_artifacts, device="cuda")
