@@ -50,7 +50,7 @@ class ErrorCode(str, Enum):
     BAD_SHAPE = "bad_shape"              # an array of the wrong shape (or a ragged list)
     BAD_DTYPE = "bad_dtype"              # an array of a dtype outside the whitelist or the field's kind
     NOT_FINITE = "not_finite"            # NaN or infinity in state or demo
-    DEMO_TOO_SHORT = "demo_too_short"    # fewer than H demo steps
+    DEMO_TOO_SHORT = "demo_too_short"    # fewer than 2 demo points
     UNKNOWN_MASK = "unknown_mask"        # mask_id not in this server's cache: send the demo again
     SCHEMA_MISMATCH = "schema_mismatch"  # the request names a schema version this server does not speak
     OVERLOADED = "overloaded"            # queue full (or the request waited too long): retry later
@@ -237,17 +237,15 @@ class Dims:
     state_dim: int
     skill_dim: int
     horizon: int
-    min_demo: int = 0            # the fewest demo steps a request may carry (0: the horizon)
 
     @classmethod
-    def from_spec(cls, spec, min_demo: Optional[int] = None) -> "Dims":
-        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
-                   min_demo=int(min_demo or 0))
+    def from_spec(cls, spec) -> "Dims":
+        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon))
 
 
 @dataclass(frozen=True)
 class MaskRequest:
-    demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= H, finite
+    demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
 
 
 @dataclass(frozen=True)
@@ -352,10 +350,8 @@ def _parse_demo(value: Any, dims: Dims, limits: RequestLimits) -> np.ndarray:
     T = demo.shape[0]
     if T > limits.max_demo_len:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"demo has {T} steps (limit {limits.max_demo_len})")
-    need = dims.min_demo or dims.horizon
-    if T < need:
-        raise ProtocolError(ErrorCode.DEMO_TOO_SHORT, f"demo has {T} steps, at least {need} are needed"
-                            + (f" (H={dims.horizon})" if need == dims.horizon else ""))
+    if T < 2:       # a path needs two points; the planner resamples it (its own checks follow)
+        raise ProtocolError(ErrorCode.DEMO_TOO_SHORT, f"demo has {T} point(s), at least 2 are needed")
     return demo
 
 

@@ -62,6 +62,7 @@ def _write_pieces(out: Path, dataset_id: str, env_id: str, pieces, obs_builder, 
     import minari
     from minari.data_collector import EpisodeBuffer
 
+    out = Path(out).resolve()          # Minari resolves its own paths: a relative one would nest
     buffers = []
     for k, (stream, start, stop) in enumerate(pieces):
         buffers.append(EpisodeBuffer(

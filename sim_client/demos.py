@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,23 @@ def polyline(corners, spacing: float) -> np.ndarray:
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
         pts.extend(a + (b - a) * (i / n) for i in range(1, n + 1))
     return np.asarray(pts)
+
+
+@dataclass(frozen=True)
+class SuiteDemo:
+    """One demo of a world's robustness family (``World.demo_suite``; ``benchmarks/demo_suite.py``)."""
+    name: str
+    target: str
+    points: np.ndarray          # (T, skill_dim)
+    category: str               # what it tests: route, corners, spacing, jitter, edge, rim end, ...
+
+
+def jittered(points, sigma: float, seed: int, low, high) -> np.ndarray:
+    """Gaussian noise of ``sigma`` on every point but the first and last, clipped to [low, high]."""
+    pts = np.asarray(points, dtype=np.float64)
+    out = pts + np.random.default_rng(seed).normal(0.0, sigma, pts.shape)
+    out[0], out[-1] = pts[0], pts[-1]
+    return np.clip(out, low, high)
 
 
 def builtin_demo(env: str, target: str, seed: int = 0) -> np.ndarray:

@@ -47,6 +47,7 @@ class World:
     train_presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # method -> {"section.field": value}
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
+    demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)
 
     @property
     def name(self) -> str:

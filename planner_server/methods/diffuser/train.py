@@ -237,7 +237,6 @@ class DiffuserPlanner:
         # a plan covers the whole episode: the diffused horizon, then its last (goal) state held
         self.plan_len = max(cfg.horizon, spec.episode_len)
         self.spec = spec.__class__(**{**spec.__dict__, "horizon": self.plan_len})
-        self.min_demo_len = 2          # the demo is not used; the service's demo check needs no horizon
         self.method, self.manifest_hash, self.manifest, self.path = method, manifest_hash, manifest, path
         a, b = spec.skill_slice
         goal = torch.zeros(spec.state_dim)

@@ -19,7 +19,7 @@ import torch
 from planner_server import artifacts as art
 from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
-from planner_server.methods.mstt.models.tokenizer import code_distance
+from planner_server.methods.mstt.models.tokenizer import code_distance, stay_codes
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -86,9 +86,15 @@ class Planner:
             raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
         if not np.isfinite(demo).all():
             raise ValueError("demo holds non-finite numbers")
-        if len(demo) < h:
-            raise ValueError(f"demo has {len(demo)} points, shorter than the horizon H={h}")
-        versions = [resample_polyline(demo, self.data_speed * f) for f in self.config.plan.demo_speeds] or [demo]
+        speeds = self.config.plan.demo_speeds
+        # Resampled demos may have any number of points (two corners make a path); a demo used as
+        # given must hold at least one H-window itself.
+        if len(demo) < (2 if speeds else h):
+            raise ValueError(f"demo has {len(demo)} points; it needs at least "
+                             + ("2 (it is resampled by arc length)" if speeds else f"H={h} (plan.demo_speeds is [])"))
+        if speeds and not np.linalg.norm(np.diff(demo, axis=0), axis=1).sum() > 0:
+            raise ValueError("demo has no length: all its points coincide")
+        versions = [resample_polyline(demo, self.data_speed * f) for f in speeds] or [demo]
         out = []
         for d in versions:
             if len(d) < h:   # a short path at this speed: pad with its last point so one window exists
@@ -100,10 +106,23 @@ class Planner:
         win = torch.from_numpy(self.demo_windows(demo)).float().to(self.device)
         return self.tokenizer.tokens(self.tok_norm(win)).cpu().numpy()
 
+    def stay_tokens(self, point: np.ndarray) -> np.ndarray:
+        """Tokens that stay at ``point`` (skill_dim,): the token of a window resting there, and every
+        code whose decoded trajectory lies within ``plan.stay_radius`` of it (the world's goal radius
+        when 0). A demo ends where the task wants the agent to stay."""
+        p = torch.as_tensor(np.asarray(point, dtype=np.float32), device=self.device)[None]
+        r = self.config.plan.stay_radius or self.spec.goal_radius
+        codes = stay_codes(self.tok_norm.inverse(self._code_traj), p, r)[0]
+        codes[self.tokenizer.rest_tokens(self.tok_norm(p))[0]] = True
+        return np.nonzero(codes.cpu().numpy())[0]
+
     def infer_mask(self, demo: np.ndarray) -> np.ndarray:
-        """Every H-window of the demo is encoded; the tokens seen are feasible, all others not."""
+        """Every H-window of the demo is encoded; the tokens seen are feasible, all others not
+        (with ``plan.stay_tokens``, also the tokens that stay at the demo's end point)."""
         mask = np.zeros(self.codebook_size, dtype=bool)
         mask[self.demo_tokens(demo)] = True
+        if self.config.plan.stay_tokens:
+            mask[self.stay_tokens(np.asarray(demo, dtype=np.float64)[-1])] = True
         return mask
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)

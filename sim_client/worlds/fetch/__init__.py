@@ -75,4 +75,5 @@ WORLD = World(
     show_data=lazy("sim_client.worlds.fetch.plots:show_data"),
     train_presets={"mstt": MSTT_PRESET},
     expert=lazy("sim_client.worlds.fetch.expert:expert_episodes"),
+    demo_suite=lazy("sim_client.worlds.fetch.suite:suite_demos"),
 )
