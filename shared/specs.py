@@ -33,6 +33,10 @@ class WorldSpec:
     max_step: float                       # physical max displacement per step (skill units)
     gamma: float = 0.99
     targets: Tuple[str, ...] = field(default_factory=tuple)
+    # image worlds: a state is a frame of this shape (uint8 pixels), flattened to state_dim
+    obs_shape: Tuple[int, ...] = field(default_factory=tuple)
+    # discrete actions: an action row is a one-hot vector over action_dim choices (argmax is applied)
+    discrete_actions: bool = False
 
     @property
     def skill_dim(self) -> int:

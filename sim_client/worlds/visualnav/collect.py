@@ -1,0 +1,86 @@
+"""Offline data for VisualNav: the grid-A* shortest-path follower toward random goals, with action
+noise, in the Source world (the stand-in for Habitat's shortest-path planner in the paper's
+appendix B). No resets: a new random goal each time one is reached (or after ``stuck_steps``).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Dict, Tuple
+
+import numpy as np
+
+from sim_client.worlds.visualnav import layout as L
+
+
+@dataclass
+class CollectConfig:
+    steps: int = 5000
+    seed: int = 0
+    p_random: float = 0.15       # probability of replacing the follower's action by a uniform random one
+    goal_tol: float = 0.35       # a random goal counts as reached within this distance
+    stuck_steps: int = 120       # give up on a goal after this many steps
+    chunk: int = 1000            # steps per stored Minari episode (contiguous chunks)
+
+
+def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides) -> Tuple[Dict[str, np.ndarray], dict]:
+    """Returns the stream (``observations`` (N+1, 12288) uint8, ``actions`` (N, 3) one-hot,
+    ``rewards`` (N,), ``positions`` (N+1, 2), ``headings`` (N+1,)) and its metadata."""
+    from tqdm import tqdm
+
+    from sim_client.worlds.visualnav.env import VisualNavEnv, one_hot
+
+    cfg = CollectConfig(steps=steps, seed=seed, **overrides)
+    rng = np.random.default_rng(cfg.seed)
+    grid = L.Grid("Source")
+    goals_pool = grid.free_points()
+    env = VisualNavEnv("Source", max_episode_steps=10 ** 9)
+    obs, info = env.reset(seed=cfg.seed)
+    n = cfg.steps
+    observations = np.empty((n + 1, obs["observation"].size), np.uint8)
+    actions = np.zeros((n, 3), np.float32)
+    positions = np.empty((n + 1, 2))
+    headings = np.empty(n + 1)
+    observations[0], positions[0], headings[0] = obs["observation"], info["pos"], info["dir"]
+
+    def new_goal(pos):
+        while True:
+            g = goals_pool[rng.integers(len(goals_pool))]
+            if np.linalg.norm(g - pos) > 1.5:
+                path = L.astar(grid, pos, g)
+                if path is not None:
+                    return g, L.Follower(path)
+
+    goal, follower = new_goal(positions[0])
+    since, n_goals = 0, 0
+    bar = tqdm(total=n, desc="collect visualnav", unit="step", disable=not progress, mininterval=0.5)
+    for t in range(n):
+        x, z, d = env.pose()
+        a = follower.act((x, z), d)
+        if rng.random() < cfg.p_random:
+            a = int(rng.integers(3))
+        obs, _, _, _, info = env.step(a)
+        actions[t] = one_hot(a)
+        observations[t + 1], positions[t + 1], headings[t + 1] = obs["observation"], info["pos"], info["dir"]
+        since += 1
+        if np.linalg.norm(info["pos"] - goal) < cfg.goal_tol or since > cfg.stuck_steps:
+            n_goals += int(since <= cfg.stuck_steps)
+            goal, follower = new_goal(info["pos"])
+            since = 0
+        if t % 250 == 249:
+            bar.update(250)
+    bar.update(n - bar.n)
+    bar.close()
+    env.close()
+    rewards = (np.linalg.norm(positions[1:] - np.asarray(L.GOAL), axis=1) <= L.GOAL_RADIUS).astype(np.float64)
+    stream = {"observations": observations, "actions": actions, "rewards": rewards,
+              "positions": positions, "headings": headings}
+    meta = {"world": "visualnav", "variant": "Source", "seed": seed, "controller": "grid-astar-turn-then-forward",
+            "controller_settings": asdict(cfg), "chunk": cfg.chunk, "goals_reached": n_goals,
+            "reward_steps": int(rewards.sum()),
+            # poses for plots and diagnostics only (the method never reads them)
+            "poses": np.round(np.c_[positions, headings], 4).tolist()}
+    return stream, meta
+
+
+def obs_builder(stream, sl) -> dict:
+    return {"observation": np.ascontiguousarray(stream["observations"][sl], dtype=np.uint8)}

@@ -1,0 +1,132 @@
+"""The VisualNav Gymnasium env on MiniWorld: first-person 64x64 RGB, three discrete actions.
+
+Headless rendering goes through pyglet's EGL mode, which must be switched on before pyglet opens
+anything, so this module sets ``pyglet.options["headless"]`` before it imports miniworld (set
+``MSTT_PYGLET_WINDOW=1`` to get a normal window instead).
+
+Spaces (so the generic runner and the Minari writer need no special case):
+
+- observation: ``{"observation": Box(0, 255, (64*64*3,), uint8)}`` — the frame, row-major
+  (64, 64, 3) flattened; nothing else. Position and heading are in ``info`` only (``pos`` (x, z),
+  ``dir`` radians, ``room``), for evaluation and plots.
+- action: ``Box(-1, 1, (3,))``, read as the argmax over (turn_left, turn_right, move_forward) — a
+  one-hot vector is exactly one discrete action; a plain int 0/1/2 is accepted too.
+
+Reward: 1 at the step the agent first comes within ``GOAL_RADIUS`` of the goal (the episode then
+terminates), else 0; truncated at 500 steps. ``info["success"]`` says whether the goal is reached.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+import pyglet
+
+if not os.environ.get("MSTT_PYGLET_WINDOW"):
+    pyglet.options["headless"] = True
+
+import gymnasium as gym  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+from miniworld.entity import Box as MWBox  # noqa: E402
+from miniworld.miniworld import MiniWorldEnv  # noqa: E402
+from miniworld.params import DEFAULT_PARAMS  # noqa: E402
+
+from sim_client.worlds.visualnav import layout as L  # noqa: E402
+
+IMG = 64
+OBS_DIM = IMG * IMG * 3
+
+
+def make_params():
+    p = DEFAULT_PARAMS.no_random()
+    p.set("forward_step", L.FORWARD_STEP)
+    p.set("forward_drift", 0.0)
+    p.set("turn_step", L.TURN_DEG)
+    return p
+
+
+def action_id(action) -> int:
+    """Action vector (argmax) or int -> MiniWorld action id 0 (left), 1 (right), 2 (forward)."""
+    a = np.asarray(action)
+    if a.ndim == 0:
+        k = int(a)
+        if k not in (0, 1, 2):
+            raise ValueError(f"VisualNav action must be 0, 1 or 2, got {k}")
+        return k
+    if a.shape != (3,):
+        raise ValueError(f"VisualNav action vector must have shape (3,), got {a.shape}")
+    return int(np.argmax(a))
+
+
+def one_hot(k: int) -> np.ndarray:
+    v = np.zeros(3, np.float32)
+    v[k] = 1.0
+    return v
+
+
+class VisualNavEnv(MiniWorldEnv):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, variant: str = "Source", max_episode_steps: int = L.EPISODE_LEN,
+                 start=None, start_dir=None, render_mode=None):
+        L.boxes(variant)             # validates the variant
+        self.variant = variant
+        self.start = tuple(start) if start is not None else L.START
+        self.start_dir = float(start_dir) if start_dir is not None else L.START_DIR
+        super().__init__(max_episode_steps=max_episode_steps, obs_width=IMG, obs_height=IMG,
+                         window_width=256, window_height=256, params=make_params(),
+                         domain_rand=False, render_mode=render_mode)
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.observation_space = spaces.Dict(
+            {"observation": spaces.Box(0, 255, (OBS_DIM,), np.uint8)})
+
+    # MiniWorld builds the world in reset() through this hook
+    def _gen_world(self):
+        rooms = {}
+        for name, ((x0, x1, z0, z1), wall, floor) in L.ROOMS.items():
+            rooms[name] = self.add_rect_room(min_x=x0, max_x=x1, min_z=z0, max_z=z1,
+                                             wall_tex=wall, floor_tex=floor, ceil_tex="ceiling_tiles")
+        for a, b, axis, lo, hi in L.DOORS:
+            kw = {"min_z": lo, "max_z": hi} if axis == "z" else {"min_x": lo, "max_x": hi}
+            self.connect_rooms(rooms[a], rooms[b], max_y=2.2, **kw)
+        for bx in L.boxes(self.variant):
+            self.place_entity(MWBox(color=bx.color, size=list(bx.size)),
+                              pos=np.array([bx.pos[0], 0.0, bx.pos[1]]), dir=0.0)
+        self.agent.radius = L.AGENT_RADIUS      # MiniWorld's Agent ignores the bot_radius param
+        self.place_agent(pos=np.array([self.start[0], 0.0, self.start[1]]), dir=self.start_dir)
+
+    def pose(self):
+        return float(self.agent.pos[0]), float(self.agent.pos[2]), float(self.agent.dir)
+
+    def _info(self, success: bool) -> dict:
+        x, z, d = self.pose()
+        return {"pos": np.array([x, z]), "dir": d, "room": L.room_of(x, z), "success": success}
+
+    def _goal_dist(self) -> float:
+        x, z, _ = self.pose()
+        return math.hypot(x - L.GOAL[0], z - L.GOAL[1])
+
+    def reset(self, *, seed=None, options=None):
+        frame, _ = super().reset(seed=seed, options=options)
+        return {"observation": frame.reshape(-1)}, self._info(self._goal_dist() <= L.GOAL_RADIUS)
+
+    def step(self, action):
+        frame, _, _, trunc, _ = super().step(action_id(action))
+        success = self._goal_dist() <= L.GOAL_RADIUS
+        return ({"observation": frame.reshape(-1)}, float(success), bool(success), bool(trunc and not success),
+                self._info(success))
+
+    def frame(self) -> np.ndarray:
+        """The current (64, 64, 3) uint8 view."""
+        return self.render_obs()
+
+
+def register() -> None:
+    from sim_client.worlds.visualnav import ENV_IDS
+
+    for variant, env_id in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="sim_client.worlds.visualnav.env:VisualNavEnv",
+                         kwargs={"variant": variant}, max_episode_steps=L.EPISODE_LEN)
