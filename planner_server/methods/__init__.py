@@ -8,6 +8,7 @@ from planner_server.methods.base import Method
 
 _ENTRIES: Dict[str, str] = {
     "mstt": "planner_server.methods.mstt:METHOD",
+    "mstt_visual": "planner_server.methods.mstt_visual:METHOD",
 }
 _LOADED: Dict[str, Method] = {}
 

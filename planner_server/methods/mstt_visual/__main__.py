@@ -1,0 +1,5 @@
+import sys
+
+from planner_server.methods.mstt_visual.cli import main
+
+sys.exit(main())

@@ -1,0 +1,179 @@
+"""The pixel planner: satisfies the planner contract of ``planner_server/methods/base.py``.
+
+- ``infer_mask(demo)``: demo frames (T, 12288) or (T, 64, 64, 3) -> latents -> every H-window's
+  token is feasible (section 4.3).
+- ``plan_batch``: per state, the frame's latent; the option generator proposes ``n_candidates``
+  dataset options, drawn by the request's seed from the ``pool`` options starting nearest in latent
+  space; the mask filters them by token; the masked critic (the masked backup's fixed point on the
+  option graph for this mask, solved once per mask and cached) picks the best.
+- A plan's ``observations`` are the option's **latents** (H, latent_dim) — the encoded frames the
+  option is expected to see — not pixels; ``info()["option_obs_dim"]`` says so. ``actions`` are
+  one-hot rows (H, 3).
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+from typing import List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from planner_server import artifacts as art
+from planner_server.methods.mstt_visual.models import FrameEncoder, masked_values
+from planner_server.methods.mstt_visual.train import VisualConfig
+from planner_server.models.tokenizer import SkillTokenizer
+from shared.specs import WorldSpec
+
+METHOD_NAME = "mstt_visual"
+COMPONENTS = ("encoder", "tokenizer", "critic")
+
+
+class VisualPlanner:
+    def __init__(self, spec: WorldSpec, cfg: VisualConfig, encoder: FrameEncoder, mean: np.ndarray, std: np.ndarray,
+                 tokenizer: SkillTokenizer, tables: dict, manifest_hash: str = "", manifest: Optional[dict] = None,
+                 path: Optional[Path] = None, mask_cache: int = 64):
+        self.spec, self.config = spec, cfg
+        self.encoder, self.tokenizer = encoder.eval(), tokenizer.eval()
+        self.mean, self.std = mean.astype(np.float32), std.astype(np.float32)
+        self.z = tables["z"].astype(np.float32)
+        self.starts = tables["starts"]
+        self.tokens = tables["tokens"]
+        self.actions = tables["actions"]
+        self.ret = tables["ret"]
+        self.terminal = tables["terminal"].astype(bool)
+        self.succ = tables["succ"]
+        self.z_start = self.z[self.starts]
+        self.codebook_size = int(tokenizer.codebook_size)
+        self.manifest_hash, self.manifest, self.path = manifest_hash, manifest or {}, path
+        self._values: "OrderedDict[bytes, np.ndarray]" = OrderedDict()
+        self._cache = mask_cache
+        self.gamma_h = cfg.gamma ** cfg.horizon
+
+    # ------------------------------------------------------------------ contract
+    def info(self) -> dict:
+        p = self.config.plan
+        return {"env": self.spec.name, "method": METHOD_NAME, "needs_mask": True, "horizon": self.spec.horizon,
+                "state_dim": self.spec.state_dim, "action_dim": self.spec.action_dim,
+                "skill_slice": list(self.spec.skill_slice), "codebook_size": self.codebook_size,
+                "manifest_hash": self.manifest_hash, "execution": "open_loop", "replan_every": p.replan_every,
+                "n_candidates": p.n_candidates, "max_rounds": p.max_rounds,
+                "option_obs_dim": int(self.z.shape[1]), "option_obs": "latent",
+                "discrete_actions": True, "dataset_id": self.manifest.get("dataset_id")}
+
+    def latents(self, frames) -> np.ndarray:
+        a = np.asarray(frames)
+        if a.dtype != np.uint8:
+            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+        a = a.reshape(len(a), -1)
+        if a.shape[1] != self.spec.state_dim:
+            raise ValueError(f"frames must have {self.spec.state_dim} pixels each, got {a.shape[1]}")
+        with torch.no_grad():
+            z = self.encoder(torch.as_tensor(a)).numpy()
+        return (z - self.mean) / self.std
+
+    def demo_tokens(self, demo) -> np.ndarray:
+        H = self.spec.horizon
+        z = self.latents(demo)
+        if len(z) < H:
+            raise ValueError(f"demo has {len(z)} frames, at least H={H} are needed")
+        w = np.stack([z[k:k + H] for k in range(len(z) - H + 1)])
+        return self.tokenizer.tokens(torch.as_tensor(w)).numpy()
+
+    def infer_mask(self, demo) -> np.ndarray:
+        m = np.zeros(self.codebook_size, bool)
+        m[self.demo_tokens(demo)] = True
+        return m
+
+    def values(self, mask: np.ndarray) -> np.ndarray:
+        """Q_m of every dataset option (cached per mask)."""
+        key = np.packbits(mask.astype(bool)).tobytes()
+        if key in self._values:
+            self._values.move_to_end(key)
+            return self._values[key]
+        v = masked_values(self.succ, self.tokens, self.ret, self.terminal, mask.astype(bool), self.gamma_h)
+        self._values[key] = v
+        if len(self._values) > self._cache:
+            self._values.popitem(last=False)
+        return v
+
+    def plan_batch(self, states, masks, seeds: Optional[Sequence[Optional[int]]] = None,
+                   n_candidates: Optional[int] = None) -> List[dict]:
+        states = np.asarray(states)
+        masks = np.asarray(masks, dtype=bool)
+        if masks.ndim == 1:
+            masks = np.broadcast_to(masks, (len(states), self.codebook_size))
+        p = self.config.plan
+        n = int(n_candidates or p.n_candidates)
+        z = self.latents(states)
+        d = ((z[:, None, :] - self.z_start[None]) ** 2).sum(-1)          # (B, n_options)
+        order = np.argsort(d, axis=1)
+        seeds = list(seeds) if seeds is not None else [None] * len(states)
+        outs = []
+        for b in range(len(states)):
+            rng = np.random.default_rng(seeds[b])
+            mask = masks[b]
+            q_all = self.values(mask)
+            feas_all = mask[self.tokens]
+            pool = max(p.pool, n)
+            fallback, chosen, n_feas, cand = None, None, 0, None
+            for _ in range(1 + p.max_rounds):
+                near = order[b, :min(pool, order.shape[1])]
+                cand = near if len(near) <= n else np.sort(rng.choice(near, n, replace=False))
+                feas = cand[feas_all[cand]]
+                n_feas = len(feas)
+                if n_feas:
+                    q = q_all[feas]
+                    best = feas[q >= q.max() - 1e-12]
+                    chosen = best[np.argmin(d[b, best])]            # ties: the nearest start
+                    break
+                pool *= 4
+            if chosen is None:
+                if mask.any():
+                    fallback = "nearest_feasible_start"
+                    f = np.nonzero(feas_all)[0]
+                    chosen = f[np.argmin(d[b, f])]
+                else:
+                    fallback = "empty_mask"
+                    chosen = cand[np.argmax(q_all[cand])]
+            t = int(self.starts[chosen])
+            H = self.spec.horizon
+            acts = np.zeros((H, self.spec.action_dim), np.float32)
+            acts[np.arange(H), self.actions[chosen]] = 1.0
+            outs.append({"observations": self.z[t + 1:t + H + 1].astype(np.float32), "actions": acts,
+                         "token": int(self.tokens[chosen]), "q": float(q_all[chosen]), "n_feasible": int(n_feas),
+                         "fallback": fallback,
+                         "diagnostics": {"n_sampled": int(len(cand)), "option_index": int(chosen),
+                                         "start_distance": float(np.sqrt(d[b, chosen]))}})
+        return outs
+
+    def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
+        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
+
+
+def load(path, plan_overrides: Optional[dict] = None) -> VisualPlanner:
+    path = Path(path)
+    manifest = art.verify(path, required=COMPONENTS)
+    cfg_all = art.load_config(path)
+    if cfg_all.get("method") != METHOD_NAME:
+        raise art.ArtifactError(f"{path}: config.json is not a {METHOD_NAME} artifact (method={cfg_all.get('method')!r})")
+    cfg = VisualConfig.from_dict(cfg_all["config"])
+    for k, v in (plan_overrides or {}).items():
+        cfg.set(f"plan.{k}", v)
+    spec = WorldSpec.from_dict(cfg_all["spec"])
+    et, tt, ct = (art.load_tensors(path, n) for n in ("encoder", "tokenizer", "critic"))
+
+    def sub(t, prefix):
+        return {k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")}
+
+    try:
+        enc = FrameEncoder(cfg.encoder.latent_dim, cfg.encoder.width)
+        enc.load_state_dict(sub(et, "model"))
+        tok = SkillTokenizer(cfg.horizon, cfg.encoder.latent_dim, hidden=cfg.tokenizer.hidden, quantizer="vq",
+                             codebook_size=cfg.tokenizer.codebook_size, latent_dim=cfg.tokenizer.latent_dim)
+        tok.load_state_dict(sub(tt, "model"))
+    except (RuntimeError, KeyError) as e:
+        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
+    tables = {k: v.numpy() for k, v in ct.items()}
+    return VisualPlanner(spec, cfg, enc, et["norm.mean"].numpy(), et["norm.std"].numpy(), tok, tables,
+                         manifest_hash=art.manifest_hash(path), manifest=manifest, path=path)

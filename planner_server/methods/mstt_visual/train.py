@@ -1,0 +1,223 @@
+"""Training MSTT on pixels: frame encoder -> skill tokenizer on H-frame windows -> option graph and
+masked critic tables. Everything is learned from the frames, actions and rewards of the dataset;
+no position is read.
+
+Stages and their outputs (tensors for safetensors):
+
+1. ``encoder``: the CNN (``models.FrameEncoder``) trained on reconstruction + inverse dynamics;
+   the dataset's latents z (N+1, d), normalized by their mean/std.
+2. ``tokenizer``: an EMA-VQ ``SkillTokenizer`` over windows of H consecutive latents.
+3. ``critic``: every dataset window is an option (its H actions, its latents, its token, its
+   discounted reward). Its successors are the ``bank`` options starting nearest (in latent space)
+   to where it ends — the continuation the data shows is always one of them. The masked critic of
+   a mask is the fixed point of the masked backup on this graph (``models.masked_values``), solved
+   exactly when a mask is first used; the tables it needs are stored.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Dict, Optional
+
+import numpy as np
+import torch
+
+from planner_server.methods.mstt_visual.models import FrameEncoder, encode_frames, knn
+from planner_server.models.tokenizer import SkillTokenizer
+
+
+@dataclass
+class EncoderConfig:
+    latent_dim: int = 16
+    width: int = 32
+    steps: int = 1500
+    batch: int = 128
+    lr: float = 1e-3
+    w_inverse: float = 0.5
+
+
+@dataclass
+class TokenizerConfig:
+    codebook_size: int = 128
+    latent_dim: int = 8
+    hidden: int = 256
+    steps: int = 2000
+    batch: int = 256
+    lr: float = 1e-3
+
+
+@dataclass
+class PlanConfig:
+    n_candidates: int = 32        # options proposed per decision (drawn by the seed from the 2N nearest)
+    pool: int = 64                # the nearest dataset options the candidates are drawn from
+    bank: int = 16                # successors per option in the critic's graph
+    replan_every: int = 4         # steps executed per decision (H = 8)
+    max_rounds: int = 2           # widen the pool x4 per round when no candidate is feasible
+
+
+@dataclass
+class VisualConfig:
+    horizon: int = 8
+    gamma: float = 0.99
+    seed: int = 0
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "VisualConfig":
+        d = dict(d)
+        return cls(encoder=EncoderConfig(**d.pop("encoder", {})), tokenizer=TokenizerConfig(**d.pop("tokenizer", {})),
+                   plan=PlanConfig(**d.pop("plan", {})), **d)
+
+    def set(self, key: str, value) -> None:
+        """``section.field`` (or a top-level field) = value, with a clear error for unknown names."""
+        part, _, name = key.partition(".")
+        obj = getattr(self, part, None) if name else self
+        name = name or part
+        if obj is None or not hasattr(obj, name):
+            raise ValueError(f"unknown setting {key!r}")
+        cur = getattr(obj, name)
+        setattr(obj, name, type(cur)(value))
+
+
+def tiny_config() -> VisualConfig:
+    c = VisualConfig()
+    c.encoder.steps, c.encoder.batch = 60, 32
+    c.tokenizer.steps, c.tokenizer.codebook_size = 100, 16
+    return c
+
+
+def _bar(total, desc, show):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", disable=not show, mininterval=1.0)
+
+
+def train_encoder(frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, cfg: EncoderConfig, seed: int,
+                  progress: bool = True) -> tuple:
+    """frames (N+1, 12288) uint8, actions (N,) int, valid (N,) -> (encoder, stats)."""
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    enc = FrameEncoder(cfg.latent_dim, cfg.width)
+    opt = torch.optim.Adam(enc.parameters(), lr=cfg.lr)
+    idx = np.nonzero(valid)[0]
+    fr = torch.as_tensor(frames)
+    act = torch.as_tensor(actions, dtype=torch.long)
+    bar = _bar(cfg.steps, "encoder", progress)
+    stats = {}
+    for step in range(cfg.steps):
+        b = torch.as_tensor(idx)[torch.randint(len(idx), (cfg.batch,), generator=g)]
+        out = enc.losses(fr[b], fr[b + 1], act[b], cfg.w_inverse)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            stats = {k: round(float(v), 5) for k, v in out.items()}
+            bar.set_postfix(recon=stats["recon"], inv_acc=stats["inverse_acc"])
+        bar.update(1)
+    bar.close()
+    return enc, stats
+
+
+def window_index(valid: np.ndarray, horizon: int) -> np.ndarray:
+    """Starts t whose H steps are valid (so latents t..t+H exist and chain)."""
+    ok = valid.astype(np.int64)
+    c = np.concatenate([[0], np.cumsum(ok)])
+    t = np.arange(0, len(valid) - horizon + 1)
+    return t[(c[t + horizon] - c[t]) == horizon]
+
+
+def train_tokenizer(z: np.ndarray, starts: np.ndarray, horizon: int, cfg: TokenizerConfig, seed: int,
+                    progress: bool = True) -> tuple:
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    tok = SkillTokenizer(horizon, z.shape[1], hidden=cfg.hidden, quantizer="vq",
+                         codebook_size=cfg.codebook_size, latent_dim=cfg.latent_dim)
+    opt = torch.optim.Adam(tok.parameters(), lr=cfg.lr)
+    zt = torch.as_tensor(z)
+    ar = torch.arange(horizon)
+    st = torch.as_tensor(starts)
+    bar = _bar(cfg.steps, "tokenizer", progress)
+    stats = {}
+    for step in range(cfg.steps):
+        b = st[torch.randint(len(st), (cfg.batch,), generator=g)]
+        out = tok(zt[b[:, None] + ar])
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            stats = {"recon_loss": round(float(out["recon_loss"]), 5)}
+            bar.set_postfix(**stats)
+        bar.update(1)
+    bar.close()
+    tokens = tok.tokens(zt[st[:, None] + ar]).numpy()
+    used = np.bincount(tokens, minlength=tok.codebook_size)
+    p = used / used.sum()
+    stats.update(codes_used=int((used > 0).sum()), perplexity=round(float(np.exp(-(p[p > 0] * np.log(p[p > 0])).sum())), 2))
+    return tok, tokens, stats
+
+
+def option_tables(z: np.ndarray, actions: np.ndarray, rewards: np.ndarray, starts: np.ndarray, tokens: np.ndarray,
+                  horizon: int, gamma: float, bank: int) -> Dict[str, np.ndarray]:
+    """Per option (dataset window): start index, token, H action ids, discounted reward until the
+    first rewarded step (terminal there: the task ends at the goal), successors (bank nearest starts
+    to the end latent; the option that really follows comes first when it exists)."""
+    H = horizon
+    r = rewards[starts[:, None] + np.arange(H)]                       # (n, H)
+    hit = r > 0
+    terminal = hit.any(1)
+    first = np.where(terminal, hit.argmax(1), H)
+    ret = np.where(terminal, gamma ** first, 0.0)
+    succ = knn(z[starts + H], z[starts], bank)
+    pos = {int(t): i for i, t in enumerate(starts)}
+    true_next = np.array([pos.get(int(t) + H, -1) for t in starts])
+    has = true_next >= 0
+    # put the real continuation first (replacing the farthest neighbour when it is not among them)
+    for i in np.nonzero(has)[0]:
+        row = succ[i]
+        if true_next[i] in row:
+            row = np.r_[true_next[i], row[row != true_next[i]]]
+        else:
+            row = np.r_[true_next[i], row[:-1]]
+        succ[i] = row
+    return {"starts": starts.astype(np.int64), "tokens": tokens.astype(np.int64),
+            "actions": actions[starts[:, None] + np.arange(H)].astype(np.int64),
+            "ret": ret.astype(np.float64), "terminal": terminal, "succ": succ.astype(np.int64)}
+
+
+def train_all(frames: np.ndarray, actions_onehot: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
+              cfg: VisualConfig, progress: bool = True, log: Optional[Callable[[str], None]] = None) -> dict:
+    """The whole pipeline on arrays; returns tensors per component, stats and timings."""
+    log = log or (lambda s: None)
+    frames = np.ascontiguousarray(frames, dtype=np.uint8)
+    acts = np.asarray(actions_onehot).argmax(1)
+    timings, stats = {}, {}
+    t0 = time.perf_counter()
+    enc, stats["encoder"] = train_encoder(frames, acts, valid, cfg.encoder, cfg.seed, progress)
+    z_raw = encode_frames(enc, frames)
+    mean, std = z_raw.mean(0), z_raw.std(0) + 1e-6
+    z = (z_raw - mean) / std
+    timings["encoder_s"] = round(time.perf_counter() - t0, 2)
+    log(f"encoder: {stats['encoder']} in {timings['encoder_s']} s")
+    t0 = time.perf_counter()
+    starts = window_index(valid, cfg.horizon)
+    tok, tokens, stats["tokenizer"] = train_tokenizer(z, starts, cfg.horizon, cfg.tokenizer, cfg.seed, progress)
+    timings["tokenizer_s"] = round(time.perf_counter() - t0, 2)
+    log(f"tokenizer: {stats['tokenizer']} in {timings['tokenizer_s']} s")
+    t0 = time.perf_counter()
+    tab = option_tables(z, acts, np.asarray(rewards), starts, tokens, cfg.horizon, cfg.gamma, cfg.plan.bank)
+    timings["critic_s"] = round(time.perf_counter() - t0, 2)
+    stats["critic"] = {"n_options": int(len(starts)), "terminal_options": int(tab["terminal"].sum())}
+    log(f"critic tables: {stats['critic']} in {timings['critic_s']} s")
+    tensors = {
+        "encoder": {**{f"model.{k}": v for k, v in enc.state_dict().items()},
+                    "norm.mean": torch.as_tensor(mean), "norm.std": torch.as_tensor(std)},
+        "tokenizer": {f"model.{k}": v for k, v in tok.state_dict().items()},
+        "critic": {"z": torch.as_tensor(z.astype(np.float32)),
+                   **{k: torch.as_tensor(v) for k, v in tab.items()}},
+    }
+    return {"tensors": tensors, "stats": stats, "timings": timings}
