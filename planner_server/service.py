@@ -241,6 +241,7 @@ class _EnvServer:
             batching={"max_batch": svc.max_batch, "max_wait_ms": svc.max_wait_s * 1e3, "workers": svc.workers,
                       "queue_limit": svc.queue_limit, "mask_cache": svc.mask_cache_size},
         )
+        self.obs_dim = int(pinfo.get("option_obs_dim") or self.spec.state_dim)
         self.info_bytes = codec.encode(self.info)   # fails fast if planner.info() is not encodable
 
     # ---------------------------------------------------------------- masks
@@ -609,7 +610,8 @@ class PlannerService:
                 try:
                     timing = {"queue_ms": queue_ms, "compute_ms": compute_ms, "batch_size": len(rows),
                               "server_ms": (time.perf_counter() - r.item.t) * 1e3}
-                    msg = plan_reply(out, mask_id=r.mask_id, request_id=r.request_id, timing=timing, spec=es.spec)
+                    msg = plan_reply(out, mask_id=r.mask_id, request_id=r.request_id, timing=timing, spec=es.spec,
+                                     obs_dim=es.obs_dim)
                     try:
                         payload = codec.encode(msg)
                     except codec.CodecError as ce:      # diagnostics are best effort

@@ -5,7 +5,7 @@ themselves. A numpy array travels as a map with exactly three keys::
 
     {"__nd__": "<dtype name>", "shape": [d0, d1, ...], "data": <bin>}
 
-where the dtype name is one of ``float32``, ``float64``, ``int32``, ``int64``, ``bool`` and
+where the dtype name is one of ``float32``, ``float64``, ``int32``, ``int64``, ``uint8``, ``bool`` and
 ``data`` holds the elements in C order, little-endian, one byte per ``bool`` (0 or 1).
 Any msgpack client can build or read such a map; see ``docs/protocol.md``.
 
@@ -38,6 +38,7 @@ WIRE_DTYPES: dict[str, np.dtype] = {
     "float64": np.dtype("<f8"),
     "int32": np.dtype("<i4"),
     "int64": np.dtype("<i8"),
+    "uint8": np.dtype("|u1"),         # image pixels (frames of image worlds)
     "bool": np.dtype("|b1"),
 }
 _NATIVE = {name: np.dtype(name) for name in WIRE_DTYPES}
@@ -88,6 +89,8 @@ def _wire_name(dtype: np.dtype) -> str:
         return "float32" if dtype.itemsize == 4 else "float64"
     if dtype.kind == "i" and dtype.itemsize in (4, 8):
         return "int32" if dtype.itemsize == 4 else "int64"
+    if dtype.kind == "u" and dtype.itemsize == 1:
+        return "uint8"
     raise CodecError("bad_dtype", f"dtype {dtype} is not allowed on the wire "
                                   f"(allowed: {', '.join(WIRE_DTYPES)})")
 

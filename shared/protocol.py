@@ -193,14 +193,14 @@ class Keys:
 class RequestLimits:
     """What the server accepts; also reported in the info handshake."""
 
-    max_payload_bytes: int = 1 << 20
+    max_payload_bytes: int = 8 << 20       # admits a 500-frame 64x64x3 uint8 demo (6.1 MB)
     max_demo_len: int = 20_000
     max_candidates: int = 4096
     max_request_id_len: int = 128
 
     def codec_limits(self) -> CodecLimits:
         return CodecLimits(max_bytes=self.max_payload_bytes,
-                           max_elements=max(self.max_demo_len * 64, 1 << 16))
+                           max_elements=max(self.max_demo_len * 64, self.max_payload_bytes, 1 << 16))
 
     def to_dict(self) -> dict:
         return {"max_payload_bytes": self.max_payload_bytes, "max_demo_len": self.max_demo_len,
@@ -283,8 +283,11 @@ def as_float_array(value: Any, name: str, shape: tuple, *, keep_float64: bool) -
     """Turn a wire value (typed array or nested list of numbers) into a finite float array.
 
     ``shape`` entries of ``None`` are free. Typed arrays must be float32/float64; lists of
-    numbers become float64 (or float32 when ``keep_float64`` is False).
+    numbers become float64 (or float32 when ``keep_float64`` is False). A uint8 array (the pixels
+    of an image world) becomes float32 (exact).
     """
+    if isinstance(value, np.ndarray) and value.dtype == np.uint8:
+        value = value.astype(np.float32)
     if isinstance(value, np.ndarray):
         if value.dtype.kind != "f":
             raise ProtocolError(ErrorCode.BAD_DTYPE, f"{name!r} must be a float32 or float64 array, got {value.dtype}")
@@ -451,15 +454,19 @@ def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) 
     }
 
 
-def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None) -> dict:
-    """Turn one ``Planner.plan_batch`` row into the wire reply (checks shapes against ``spec``)."""
+def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,
+               obs_dim: Optional[int] = None) -> dict:
+    """Turn one ``Planner.plan_batch`` row into the wire reply (checks shapes against ``spec``;
+    ``obs_dim``: the width of an option's observations when the planner's info says
+    ``option_obs_dim``, e.g. latents of an image world; default ``spec.state_dim``)."""
     obs = np.asarray(out["observations"], dtype=np.float32)
     act = np.asarray(out["actions"], dtype=np.float32)
     if spec is not None:
         H = int(spec.horizon)
-        if obs.shape != (H, spec.state_dim) or act.shape != (H, spec.action_dim):
+        width = int(obs_dim or spec.state_dim)
+        if obs.shape != (H, width) or act.shape != (H, spec.action_dim):
             raise ValueError(f"planner returned observations {obs.shape} / actions {act.shape}, "
-                             f"expected ({H}, {spec.state_dim}) / ({H}, {spec.action_dim})")
+                             f"expected ({H}, {width}) / ({H}, {spec.action_dim})")
     q = float(out["q"])
     fallback = out.get("fallback")
     return {

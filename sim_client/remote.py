@@ -336,7 +336,7 @@ class RemotePlanner:
     def infer_mask(self, demo) -> tuple[str, list[int]]:
         """Send a demo (T, skill_dim); returns (mask_id, feasible token ids)."""
         demo = np.ascontiguousarray(demo)
-        if demo.dtype.kind != "f":
+        if demo.dtype.kind != "f" and demo.dtype != np.uint8:     # uint8: image frames travel as pixels
             demo = demo.astype(np.float64)
         self.wait_for_planner()
         data, _ = self._request(self.keys.mask(self.env), codec.encode({"demo": demo}))
@@ -386,7 +386,8 @@ class RemotePlanner:
             break
         rep = codec.decode(data, limits=REPLY_LIMITS)
         info = self._info
-        check_plan_reply(rep, Dims(info["state_dim"], info["skill_dim"], info["horizon"]) if info else None,
+        obs_dim = (info.get("option_obs_dim") or info["state_dim"]) if info else None   # latents of an image world
+        check_plan_reply(rep, Dims(obs_dim, info["skill_dim"], info["horizon"]) if info else None,
                          info["action_dim"] if info else None)
         if demo is not None:
             self._remember(rep["mask_id"], demo)

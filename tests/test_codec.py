@@ -44,7 +44,7 @@ def test_bool_bytes_other_than_0_1_become_true():
     assert decode(raw).tolist() == [False, True, True]
 
 
-@pytest.mark.parametrize("arr", [np.zeros(2, np.float16), np.zeros(2, np.uint8), np.zeros(2, np.complex64),
+@pytest.mark.parametrize("arr", [np.zeros(2, np.float16), np.zeros(2, np.uint16), np.zeros(2, np.complex64),
                                  np.array(["a"]), np.array([object()], dtype=object), np.zeros(2, np.int16)])
 def test_encode_rejects_dtypes_outside_the_whitelist(arr):
     with pytest.raises(CodecError) as ei:
@@ -124,3 +124,9 @@ def test_wire_format_is_readable_with_plain_msgpack():
     raw = msgpack.unpackb(encode(np.array([[1.0, 2.0]], np.float32)), raw=False)
     assert raw["__nd__"] == "float32" and raw["shape"] == [1, 2]
     assert np.frombuffer(raw["data"], "<f4").tolist() == [1.0, 2.0]
+
+
+def test_uint8_pixels_round_trip():
+    frames = np.random.default_rng(0).integers(0, 256, (5, 64 * 64 * 3), dtype=np.uint8)
+    back = decode(encode({"demo": frames}))["demo"]
+    assert back.dtype == np.uint8 and np.array_equal(back, frames)

@@ -105,7 +105,7 @@ PLAN_CASES = {
     "n_candidates zero": enc({"state": STATE, "mask_id": "m", "n_candidates": 0}),
     "request_id list": enc({"state": STATE, "mask_id": "m", "request_id": [1]}),
     "schema other": enc({"state": STATE, "mask_id": "m", "schema": 99}),
-    "too large": b"\xc0" * ((1 << 20) + 1),
+    "too large": b"\xc0" * (RequestLimits().max_payload_bytes + 1),
 }
 PLAN_CODES = {
     "undecodable": "undecodable", "not a map": "undecodable", "empty": "undecodable",

@@ -116,7 +116,7 @@ def train_encoder(frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, cf
         out["loss"].backward()
         opt.step()
         if step % 50 == 0 or step == cfg.steps - 1:
-            stats = {k: round(float(v), 5) for k, v in out.items()}
+            stats = {k: round(float(v.detach()), 5) for k, v in out.items()}
             bar.set_postfix(recon=stats["recon"], inv_acc=stats["inverse_acc"])
         bar.update(1)
     bar.close()

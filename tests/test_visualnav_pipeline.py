@@ -1,0 +1,116 @@
+"""MSTT on pixels: a tiny collect -> train -> plan pipeline on VisualNav, the masked critic on a
+hand-made option graph, and one plan over Zenoh with an image demo (uint8 on the wire)."""
+from __future__ import annotations
+
+import uuid
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sim_client.worlds.visualnav.env")   # headless EGL before miniworld loads
+pytest.importorskip("torch")
+
+from planner_server.methods.mstt_visual.models import masked_values  # noqa: E402
+
+
+def test_masked_values_on_a_hand_made_graph():
+    # options 0 -> 1 -> 2 (2 reaches the goal) and 0 -> 3 (a dead end); tokens = option ids
+    succ = np.array([[1, 3], [2, 2], [2, 2], [3, 3]])
+    tokens = np.arange(4)
+    ret = np.array([0.0, 0.0, 1.0, 0.0])
+    terminal = np.array([False, False, True, False])
+    g = 0.9
+    all_open = masked_values(succ, tokens, ret, terminal, np.ones(4, bool), g)
+    assert np.allclose(all_open, [g * g, g, 1.0, 0.0])
+    no_1 = masked_values(succ, tokens, ret, terminal, np.array([True, False, True, True]), g)
+    assert np.allclose(no_1, [0.0, g, 1.0, 0.0])     # option 0 can no longer continue through 1
+
+
+@pytest.fixture(scope="module")
+def tiny_visual(tmp_path_factory):
+    from planner_server.methods.mstt_visual.cli import load_dataset, main
+    from sim_client.data import write_minari
+    from sim_client.worlds.visualnav import DATASET_ID, ENV_IDS, WORLD
+
+    WORLD.register()
+    root = tmp_path_factory.mktemp("visualnav")
+    stream, meta = WORLD.collect(steps=400, seed=0, progress=False)
+    data_dir = write_minari(root / "data", DATASET_ID, ENV_IDS["Source"], stream, WORLD.obs_builder, 200, meta, "t")
+    spec, data = load_dataset(data_dir)
+    assert spec.name == "visualnav" and np.allclose(data.rewards, stream["rewards"])
+    out = root / "art"
+    assert main(["--data", str(data_dir), "--out", str(out), "--tiny", "--quiet",
+                 "--set", "encoder.steps=20", "--set", "tokenizer.steps=40"]) == 0
+    from planner_server.methods import get_method
+
+    return get_method("mstt_visual").load(out), out
+
+
+def test_planner_contract_on_pixels(tiny_visual):
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    planner, _ = tiny_visual
+    info = planner.info()
+    for k in ("env", "method", "needs_mask", "horizon", "state_dim", "action_dim", "skill_slice", "codebook_size",
+              "manifest_hash", "execution", "replan_every"):
+        assert k in info
+    assert info["state_dim"] == 64 * 64 * 3 and info["action_dim"] == 3 and info["horizon"] == 8
+    frames, _ = record_demo("Target")
+    mask = planner.infer_mask(frames)
+    assert mask.shape == (planner.codebook_size,) and 1 <= mask.sum() <= len(frames) - 7
+    assert np.array_equal(mask, planner.infer_mask(frames.reshape(len(frames), -1)))   # both layouts
+    states = frames[[0, 20, 40]].reshape(3, -1)
+    outs = planner.plan_batch(states, np.stack([mask] * 3), seeds=[1, 2, 3])
+    for s, seed, o in zip(states, [1, 2, 3], outs):
+        assert o["observations"].shape == (8, info["option_obs_dim"]) and o["actions"].shape == (8, 3)
+        assert np.array_equal(o["actions"].sum(1), np.ones(8))                 # one-hot rows
+        assert o["fallback"] is not None or mask[o["token"]]                    # feasible unless reported
+        again = planner.plan(s, mask, seed=seed)
+        assert again["token"] == o["token"] and np.array_equal(again["actions"], o["actions"])
+    empty = planner.plan(states[0], np.zeros(planner.codebook_size, bool), seed=0)
+    assert empty["fallback"] == "empty_mask"
+
+
+def test_tiny_evaluation_runs(tiny_visual):
+    from sim_client.worlds.visualnav.demo import record_demo
+    from sim_client.worlds.visualnav.evaluate import InProcess, evaluate
+
+    _, path = tiny_visual
+    frames, demo_path = record_demo("Target")
+    summ, eps = evaluate(InProcess(str(path)), "Target", 2, frames, demo_path, replan_every=8, progress=False)
+    assert summ["episodes"] == 2 and 0.0 <= summ["goal_rate"] <= 1.0
+    assert all(len(e["positions"]) == e["steps"] + 1 or not e["goal"] for e in eps)
+    assert summ["path_cost_mean"] >= 0.0 and summ["plan_ms_p50"] > 0
+
+
+def test_one_plan_over_zenoh_with_an_image_demo(tiny_visual):
+    zenoh = pytest.importorskip("zenoh")
+    from planner_server.service import PlannerService
+    from shared.zenoh_config import free_port, make_config, open_router
+    from sim_client.remote import RemotePlanner
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    planner, _ = tiny_visual
+    frames, _ = record_demo("Target")
+    flat = frames.reshape(len(frames), -1)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    prefix = f"t{uuid.uuid4().hex[:8]}"
+    router = open_router(ep)
+    s = zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5))
+    svc = PlannerService(s, [planner], prefix=prefix).start()
+    try:
+        with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
+            assert rp.info()["option_obs_dim"] == planner.info()["option_obs_dim"]
+            mask_id, feasible = rp.infer_mask(flat)                    # uint8 frames on the wire
+            local = planner.infer_mask(frames)
+            assert sorted(feasible) == sorted(np.nonzero(local)[0].tolist())
+            out = rp.plan(flat[10], mask_id=mask_id, seed=5)
+            ref = planner.plan(flat[10], local, seed=5)
+            assert out["token"] == ref["token"] and np.array_equal(out["actions"], ref["actions"])
+            long_demo = np.concatenate([flat] * (500 // len(flat) + 1))[:500]   # the server admits 500 frames
+            mid, _ = rp.infer_mask(long_demo)
+            assert isinstance(mid, str) and mid != mask_id
+    finally:
+        svc.close()
+        s.close()
+        router.close()
