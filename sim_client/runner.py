@@ -12,48 +12,33 @@ from typing import Callable, Optional
 import gymnasium as gym
 import numpy as np
 
-from shared.specs import WorldSpec, get_spec
-
-import sim_client  # noqa: F401  (registers the world ids)
+from sim_client.worlds import get_world
 
 
-def env_id(env: str, target: str) -> str:
-    if env == "maze2d":
-        return f"mstt/Maze2D-{target}-v0"
-    if env == "fetch":
-        return f"mstt/FetchReachBox-{target}-v0"
-    raise ValueError(f"unknown env {env!r}")
+def make_world(env: str, variant: str) -> gym.Env:
+    """The registered Gymnasium env of a world's variant ("Source" or a target)."""
+    world = get_world(env)
+    world.register()
+    return gym.make(world.env_id(variant))
 
 
-def make_tracker(env: str) -> Callable:
-    """A low-level law that follows an option's states: ``f(state, plan, h) -> action``."""
-    if env == "maze2d":
-        def track(state, plan, h, kp: float = 10.0, kd: float = 1.0):
-            obs, act = plan["observations"], plan["actions"]
-            nxt = obs[min(h + 1, len(obs) - 1)]
-            if h + 1 >= len(obs):   # past the last planned state: extrapolate one step
-                nxt = obs[-1].copy()
-                nxt[:2] = obs[-1][:2] + obs[-1][2:] * 0.01
-            a = act[h] + kp * (nxt[:2] - state[:2]) + kd * (nxt[2:] - state[2:]) * 0.1
-            return np.clip(a, -1.0, 1.0)
-        return track
-    from sim_client.worlds import fetch as fetch_world
-
-    if not hasattr(fetch_world, "tracking_action"):
-        raise ValueError("execution 'track' is not available for fetch; use --execution open_loop")
-    return fetch_world.tracking_action
-
-
-def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "track",
+def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "open_loop",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
                 replan_every: Optional[int] = None) -> dict:
     """Run one episode; each option is executed for ``replan_every`` steps (default: all H)."""
-    spec: WorldSpec = get_spec(env)
+    entry = get_world(env)
+    spec = entry.spec
     own = world is None
-    world = world or gym.make(env_id(env, target))
-    track = make_tracker(env) if execution == "track" else None
+    world = world or make_world(env, target)
+    if execution == "track":
+        if entry.tracker is None:
+            raise ValueError(f"execution 'track' is not available for {env}; use --execution open_loop")
+        track = entry.tracker
+    else:
+        track = None
     obs, info = world.reset(seed=seed)
     states, actions, rewards = [obs["observation"].copy()], [], []
+    infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
     steps_per_option = min(spec.horizon, replan_every or spec.horizon)
     cost, failed, first = 0.0, False, None
@@ -80,6 +65,8 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
             states.append(obs["observation"].copy())
             actions.append(np.asarray(a, dtype=np.float32))
             rewards.append(float(r))
+            for key in entry.info_keys:
+                infos[key].append(np.asarray(info[key]).copy())
             cost += float(info.get("cost", 0.0))
             failed = failed or bool(info.get("failed", False))
             if info.get("success") and first is None:
@@ -93,10 +80,11 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         "seed": seed, "target": target,
         "return": float(np.sum(rewards)), "steps": int(first if first is not None else t),
         "goal": first is not None, "cost": cost, "failed": failed,
-        "states": np.asarray(states, dtype=np.float32), "actions": np.asarray(actions, dtype=np.float32),
+        # pixel states stay uint8 (a 500-step episode of 64x64x3 frames is 6 MB, 25 MB as float32)
+        "states": np.asarray(states, dtype=np.uint8 if states[0].dtype == np.uint8 else np.float32), "actions": np.asarray(actions, dtype=np.float32),
         "rewards": np.asarray(rewards, dtype=np.float32), "options": options, "tokens": tokens,
         "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas, "plan_t": plan_t,
-        "n_sampled": n_samp,
+        "n_sampled": n_samp, "info": {k: np.asarray(v) for k, v in infos.items()},
     }
     if publish is not None:
         publish(rec)

@@ -28,19 +28,18 @@ def test_masked_values_on_a_hand_made_graph():
 
 @pytest.fixture(scope="module")
 def tiny_visual(tmp_path_factory):
-    from planner_server.methods.mstt_visual.cli import load_dataset, main
-    from sim_client.data import write_minari
-    from sim_client.worlds.visualnav import DATASET_ID, ENV_IDS, WORLD
+    from planner_server.methods.mstt_visual.cli import load_dataset
+    from planner_server.train_cli import main as train_main
+    from sim_client.cli import main as sim_main
 
-    WORLD.register()
     root = tmp_path_factory.mktemp("visualnav")
-    stream, meta = WORLD.collect(steps=400, seed=0, progress=False)
-    data_dir = write_minari(root / "data", DATASET_ID, ENV_IDS["Source"], stream, WORLD.obs_builder, 200, meta, "t")
+    data_dir = root / "data"
+    assert sim_main(["collect", "--env", "visualnav", "--steps", "400", "--out", str(data_dir), "--quiet"]) == 0
     spec, data = load_dataset(data_dir)
-    assert spec.name == "visualnav" and np.allclose(data.rewards, stream["rewards"])
+    assert spec.name == "visualnav" and spec.obs_shape == (64, 64, 3) and len(data.rewards) == 400
     out = root / "art"
-    assert main(["--data", str(data_dir), "--out", str(out), "--tiny", "--quiet",
-                 "--set", "encoder.steps=20", "--set", "tokenizer.steps=40"]) == 0
+    assert train_main(["--method", "mstt_visual", "--data", str(data_dir), "--out", str(out), "--tiny", "--quiet",
+                       "--set", "encoder.steps=20", "--set", "tokenizer.steps=40"]) == 0
     from planner_server.methods import get_method
 
     return get_method("mstt_visual").load(out), out
@@ -71,16 +70,16 @@ def test_planner_contract_on_pixels(tiny_visual):
     assert empty["fallback"] == "empty_mask"
 
 
-def test_tiny_evaluation_runs(tiny_visual):
-    from sim_client.worlds.visualnav.demo import record_demo
-    from sim_client.worlds.visualnav.evaluate import InProcess, evaluate
+def test_tiny_evaluation_through_the_generic_eval(tiny_visual, tmp_path):
+    from sim_client.evaluate import InProcess, evaluate, format_table
 
     _, path = tiny_visual
-    frames, demo_path = record_demo("Target")
-    summ, eps = evaluate(InProcess(str(path)), "Target", 2, frames, demo_path, replan_every=8, progress=False)
-    assert summ["episodes"] == 2 and 0.0 <= summ["goal_rate"] <= 1.0
-    assert all(len(e["positions"]) == e["steps"] + 1 or not e["goal"] for e in eps)
-    assert summ["path_cost_mean"] >= 0.0 and summ["plan_ms_p50"] > 0
+    res = evaluate("visualnav", ["Target"], 2, InProcess(str(path), "visualnav"), replan_every=8,
+                   png_dir=tmp_path, progress=False)
+    r = res["Target"]
+    assert r["episodes"] == 2 and 0.0 <= r["goal_rate"] <= 1.0 and r["path_cost_mean"] >= 0.0
+    assert (tmp_path / "visualnav_Target.png").stat().st_size > 1000
+    assert "Cost" in format_table("visualnav", res, method="mstt_visual")
 
 
 def test_one_plan_over_zenoh_with_an_image_demo(tiny_visual):

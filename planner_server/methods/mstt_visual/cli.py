@@ -17,23 +17,27 @@ def add_train_arguments(p) -> None:
                    help="override a setting, e.g. tokenizer.codebook_size=64")
 
 
-def train_from_data(args, spec, data) -> dict:
+def train_from_data(args, spec, data, world_preset=None) -> dict:
+    """``Method.train``: ``args`` as ``mstt-train`` parses them (``out``, ``data``, ``tiny``, ``seed``,
+    ``threads``, ``quiet`` and ``overrides`` = {"section.field": value} or ``set`` items)."""
     import torch
 
     from planner_server import artifacts as art
     from planner_server.methods.mstt_visual.planner import METHOD_NAME
     from planner_server.methods.mstt_visual.train import VisualConfig, tiny_config, train_all
+    from shared.overrides import parse_overrides
 
     torch.set_num_threads(max(1, int(getattr(args, "threads", 1) or 1)))
     cfg = tiny_config() if getattr(args, "tiny", False) else VisualConfig()
     cfg.seed = int(getattr(args, "seed", 0) or 0)
     cfg.horizon = spec.horizon
     cfg.gamma = spec.gamma
-    for item in getattr(args, "set", None) or []:
-        key, sep, val = item.partition("=")
-        if not sep:
-            raise ValueError(f"--set wants SECTION.FIELD=VALUE, got {item!r}")
-        cfg.set(key, json.loads(val))
+    overrides = dict(world_preset or {})
+    overrides.update(getattr(args, "overrides", None) or parse_overrides(getattr(args, "set", None)))
+    for key, val in overrides.items():
+        cfg.set(key, val)
+    if not hasattr(data, "rewards"):
+        data.rewards = dataset_rewards(args.data, data)
     if not spec.obs_shape:
         raise ValueError(f"{METHOD_NAME} needs an image world (WorldSpec.obs_shape), {spec.name} has none")
     show = not getattr(args, "quiet", False)
@@ -61,11 +65,11 @@ def load_dataset(path):
     if "spec" not in data.meta:
         raise ValueError(f"{path}: the dataset's mstt_dataset.json carries no WorldSpec ('spec')")
     spec = WorldSpec.from_dict(data.meta["spec"])
-    data.rewards = _rewards(path, data)
+    data.rewards = dataset_rewards(path, data)
     return spec, data
 
 
-def _rewards(path, data) -> np.ndarray:
+def dataset_rewards(path, data) -> np.ndarray:
     """Rewards of the contiguous stream (load_offline keeps observations and actions only)."""
     import os
 
@@ -97,7 +101,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         spec, data = load_dataset(args.data)
-        res = train_from_data(args, spec, data)
+        res = train_from_data(args, spec, data, data.meta.get("train_presets", {}).get("mstt_visual"))
     except (ValueError, FileNotFoundError) as e:
         print(f"mstt_visual: error: {e}", file=sys.stderr)
         return 2

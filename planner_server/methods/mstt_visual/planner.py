@@ -22,7 +22,7 @@ import torch
 from planner_server import artifacts as art
 from planner_server.methods.mstt_visual.models import FrameEncoder, masked_values
 from planner_server.methods.mstt_visual.train import VisualConfig
-from planner_server.models.tokenizer import SkillTokenizer
+from planner_server.methods.mstt.models.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
 from shared.specs import WorldSpec
 
 METHOD_NAME = "mstt_visual"

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from planner_server.methods.mstt_visual.models import FrameEncoder, encode_frames, knn
-from planner_server.models.tokenizer import SkillTokenizer
+from planner_server.methods.mstt.models.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
 
 
 @dataclass
@@ -150,7 +150,7 @@ def train_tokenizer(z: np.ndarray, starts: np.ndarray, horizon: int, cfg: Tokeni
         out["loss"].backward()
         opt.step()
         if step % 50 == 0 or step == cfg.steps - 1:
-            stats = {"recon_loss": round(float(out["recon_loss"]), 5)}
+            stats = {"recon_loss": round(float(out["recon_loss"].detach()), 5)}
             bar.set_postfix(**stats)
         bar.update(1)
     bar.close()

@@ -12,7 +12,7 @@ Importing this package does not import MiniWorld (``env.py`` does, with headless
 from __future__ import annotations
 
 from shared.specs import WorldSpec
-from sim_client.worlds.base import Column, World
+from sim_client.worlds.base import Column, World, register_ids
 from sim_client.worlds.visualnav import layout as L
 
 ENV_IDS = {v: f"mstt/VisualNav-{v}-v0" for v in ("Source", "Target")}
@@ -38,19 +38,19 @@ SPEC = WorldSpec(
 )
 
 PAPER = {   # Table 3 (Habitat ReplicaCAD): Cost = mean deviation from the demonstrated trajectory
-    "Diffuser": {"Target": {"Cost": "2.4±3.7", "Goal": "10%"}},
-    "Diffuser_t": {"Target": {"Cost": "2.2±1.9", "Goal": "16%"}},
-    "ID": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},
-    "MSTT": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},
+    "diffuser": {"Target": {"Cost": "2.4±3.7", "Goal": "10%"}},
+    "diffuser_t": {"Target": {"Cost": "2.2±1.9", "Goal": "16%"}},
+    "id": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},
+    "mstt": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},
+    "mstt_visual": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},   # MSTT's row
 }
 
 TRAIN_PRESETS = {"mstt_visual": {}}
 
 
 def register() -> None:
-    from sim_client.worlds.visualnav.env import register as _register
-
-    _register()
+    """Gymnasium ids only: MiniWorld (and its EGL context) loads when an env is made."""
+    register_ids(ENV_IDS, "sim_client.worlds.visualnav.env:VisualNavEnv", L.EPISODE_LEN)
 
 
 def _collect(steps: int = 5000, seed: int = 0, progress: bool = True):
@@ -67,6 +67,13 @@ def _obs_builder(stream, sl):
     return obs_builder(stream, sl)
 
 
+def _demo_route(target: str = "Target"):
+    """(T, 2) positions the built-in demo's frames were seen from (Cost is measured against them)."""
+    from sim_client.worlds.visualnav.demo import demo_route
+
+    return demo_route(target)
+
+
 def _demo(target: str = "Target", seed: int = 0):
     """(T, 64*64*3) uint8 frames along the open route (``demo.record_demo`` gives (T, 64, 64, 3))."""
     from sim_client.worlds.visualnav.demo import record_demo
@@ -75,25 +82,48 @@ def _demo(target: str = "Target", seed: int = 0):
     return frames.reshape(len(frames), -1)
 
 
+def _load_demo(path):
+    from sim_client.worlds.visualnav.demo import load_demo
+
+    frames = load_demo(path)
+    return frames.reshape(len(frames), -1)
+
+
+def _save_demo(path, demo):
+    from sim_client.worlds.visualnav.demo import save_demo
+
+    return save_demo(path, demo)
+
+
+def episode_positions(ep):
+    return ep["info"]["pos"] if "info" in ep and "pos" in ep["info"] else ep["positions"]
+
+
 def _metrics(episodes) -> dict:
+    """Cost: per episode, the mean distance of every position occupied to the built-in demo's route."""
     import numpy as np
 
-    costs = [e["path_cost"] for e in episodes if "path_cost" in e]
-    if not costs:
-        return {}
-    return {"path_cost_mean": float(np.mean(costs)), "path_cost_std": float(np.std(costs))}
+    targets = {e.get("target", "Target") for e in episodes}
+    routes = {t: _demo_route(t if t in SPEC.targets else "Target") for t in targets}
+    costs = np.array([L.point_to_polyline(episode_positions(e), routes[e.get("target", "Target")]).mean()
+                      for e in episodes])
+    for e, c in zip(episodes, costs):
+        e["path_cost"] = float(c)
+    return {"path_cost_mean": float(costs.mean()), "path_cost_std": float(costs.std())}
 
 
-def _plot_target(target, demo, episodes, out_png):
-    from sim_client.worlds.visualnav.demo import record_demo
+def _plot_target(target, demo, episodes, out_png, n_paths: int = 20):
     from sim_client.worlds.visualnav.plots import plot_target
 
-    _, demo_path = record_demo(target)
-    return plot_target(target, demo_path, episodes, out_png)
+    return plot_target(target, _demo_route(target), episodes, out_png, n_paths=n_paths)
 
 
 def _show_data(observations, out_png):
-    raise ValueError("visualnav: draw the data from its poses with sim_client.worlds.visualnav.plots.show_data")
+    from sim_client.worlds.visualnav.demo import filmstrip
+
+    obs = observations[:: max(1, len(observations) // 60)][:60]
+    filmstrip(obs, out_png, per_row=10)
+    return {"frames_shown": int(len(obs)), "every": int(max(1, len(observations) // 60))}
 
 
 WORLD = World(
@@ -112,4 +142,7 @@ WORLD = World(
     plot_target=_plot_target,
     show_data=_show_data,
     train_presets=TRAIN_PRESETS,
+    load_demo=_load_demo,
+    save_demo=_save_demo,
+    info_keys=("pos",),
 )

@@ -37,6 +37,16 @@ def record_demo(target: str = "Target", seed: int = 0) -> Tuple[np.ndarray, np.n
     return np.stack(frames).astype(np.uint8), np.asarray(pos)
 
 
+_ROUTES = {}
+
+
+def demo_route(target: str = "Target") -> np.ndarray:
+    """The positions of the built-in demo (cached: the demo is deterministic)."""
+    if target not in _ROUTES:
+        _ROUTES[target] = record_demo(target)[1]
+    return _ROUTES[target]
+
+
 def check_frames(frames: np.ndarray, where: str = "demo") -> np.ndarray:
     a = np.asarray(frames)
     if a.ndim == 2 and a.shape[1] == int(np.prod(IMG_SHAPE)):

@@ -122,11 +122,3 @@ class VisualNavEnv(MiniWorldEnv):
         """The current (64, 64, 3) uint8 view."""
         return self.render_obs()
 
-
-def register() -> None:
-    from sim_client.worlds.visualnav import ENV_IDS
-
-    for variant, env_id in ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point="sim_client.worlds.visualnav.env:VisualNavEnv",
-                         kwargs={"variant": variant}, max_episode_steps=L.EPISODE_LEN)

@@ -43,7 +43,7 @@ def plot_target(target: str, demo_path: Optional[np.ndarray], episodes: Sequence
     fig, ax = plt.subplots(figsize=(5.2, 5.2))
     draw_floor(ax, target)
     for ep in list(episodes)[:n_paths]:
-        p = np.asarray(ep["positions"])
+        p = np.asarray(ep["info"]["pos"] if "info" in ep else ep["positions"])
         ax.plot(p[:, 0], p[:, 1], "-", lw=1.0, alpha=0.6, color="#2980b9" if ep.get("goal") else "#e67e22", zorder=2)
     if demo_path is not None:
         ax.plot(demo_path[:, 0], demo_path[:, 1], "--", lw=2.2, color="#111111", zorder=3, label="demo route")
