@@ -24,6 +24,8 @@ def test_masked_values_on_a_hand_made_graph():
     assert np.allclose(all_open, [g * g, g, 1.0, 0.0])
     no_1 = masked_values(succ, tokens, ret, terminal, np.array([True, False, True, True]), g)
     assert np.allclose(no_1, [0.0, g, 1.0, 0.0])     # option 0 can no longer continue through 1
+    cut = masked_values(np.array([[-1, 3], [2, -1], [2, 2], [3, 3]]), tokens, ret, terminal, np.ones(4, bool), g)
+    assert np.allclose(cut, [0.0, g, 1.0, 0.0])      # -1: no successor in that slot (0 -> 1 dropped)
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +115,26 @@ def test_one_plan_over_zenoh_with_an_image_demo(tiny_visual):
         svc.close()
         s.close()
         router.close()
+
+
+def test_id_baseline_follows_demo_frames(tiny_visual, tmp_path):
+    from planner_server.methods import load_planner
+    from planner_server.train_cli import main as train_main
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    _, mstt_art = tiny_visual
+    data_dir = mstt_art.parent / "data"
+    out = tmp_path / "id"
+    assert train_main(["--method", "id_visual", "--data", str(data_dir), "--out", str(out), "--tiny", "--quiet",
+                       "--set", "encoder.steps=10"]) == 0
+    planner = load_planner(out)
+    assert planner.info()["method"] == "id_visual" and planner.info()["replan_every"] == 1
+    frames, _ = record_demo("Target")
+    m = planner.infer_mask(frames)
+    assert m.sum() == 1
+    o = planner.plan(frames[5].reshape(-1), m)
+    assert o["actions"].shape == (8, 3) and np.array_equal(o["actions"].sum(1), np.ones(8))
+    assert 0 <= o["diagnostics"]["demo_index"] < len(frames)
+    other = np.roll(m, 1)
+    with pytest.raises(ValueError):
+        planner.plan(frames[5].reshape(-1), other)

@@ -17,6 +17,7 @@ from shared.registry import Registry
 _REGISTRY: Registry[Method] = Registry("method", {
     "mstt": "planner_server.methods.mstt:METHOD",
     "mstt_visual": "planner_server.methods.mstt_visual:METHOD",
+    "id_visual": "planner_server.methods.id_visual:METHOD",
 })
 
 EMBEDDED = Path(__file__).resolve().parent.parent / "embedded"

@@ -40,15 +40,32 @@ class FrameEncoder(nn.Module):
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         return self.head(self.conv(self.prep(frames)))
 
-    def losses(self, f0: torch.Tensor, f1: torch.Tensor, actions: torch.Tensor, w_inv: float = 0.5) -> dict:
-        """Reconstruction of both frames at ``recon`` px plus inverse dynamics (f0, f1) -> action."""
-        z = self(torch.cat([f0, f1]))
-        z0, z1 = z.chunk(2)
-        target = F.adaptive_avg_pool2d(self.prep(torch.cat([f0, f1])), self.recon).flatten(1)
+    def losses(self, f0: torch.Tensor, f1: torch.Tensor, actions: torch.Tensor, w_inv: float = 0.5,
+               fk: Optional[torch.Tensor] = None, w_time: float = 0.0, tau: float = 0.1) -> dict:
+        """Reconstruction of the frames at ``recon`` px, inverse dynamics (f0, f1) -> action, and
+        (``w_time`` > 0) a temporal InfoNCE term: ``fk``, a frame a few steps after f0, must be
+        nearer to f0 than the other frames of the batch are — the data's time stands in for place,
+        so the latent learns *where* (no position is read)."""
+        frames = [f0, f1] + ([fk] if fk is not None and w_time > 0 else [])
+        z = self(torch.cat(frames))
+        parts = z.split(len(f0))
+        z0, z1 = parts[0], parts[1]
+        target = F.adaptive_avg_pool2d(self.prep(torch.cat(frames)), self.recon).flatten(1)
         rec = F.mse_loss(self.decoder(z), target)
-        inv = F.cross_entropy(self.inverse(torch.cat([z0, z1], 1)), actions)
-        acc = (self.inverse(torch.cat([z0, z1], 1)).argmax(1) == actions).float().mean()
-        return {"loss": rec + w_inv * inv, "recon": rec, "inverse": inv, "inverse_acc": acc}
+        logits = self.inverse(torch.cat([z0, z1], 1))
+        inv = F.cross_entropy(logits, actions)
+        acc = (logits.argmax(1) == actions).float().mean()
+        out = {"recon": rec, "inverse": inv, "inverse_acc": acc}
+        loss = rec + w_inv * inv
+        if len(parts) == 3:
+            a, b = F.normalize(z0, dim=1), F.normalize(parts[2], dim=1)
+            sim = a @ b.t() / tau
+            labels = torch.arange(len(a))
+            nce = 0.5 * (F.cross_entropy(sim, labels) + F.cross_entropy(sim.t(), labels))
+            loss = loss + w_time * nce
+            out["time_nce"] = nce
+        out["loss"] = loss
+        return out
 
 
 @torch.no_grad()
@@ -78,12 +95,13 @@ def masked_values(succ: np.ndarray, tokens: np.ndarray, ret: np.ndarray, termina
     """The masked Bellman backup (paper Eq. 1-2) solved on the dataset's option graph.
 
     Option i earns ``ret[i]`` (its discounted in-option reward) and ends where the options
-    ``succ[i]`` (K nearest starts) begin; under mask ``m`` only successors whose token the mask admits
+    ``succ[i]`` (K nearest starts, -1 = no successor in that slot) begin; under mask ``m`` only successors whose token the mask admits
     may follow: ``Q_m(i) = ret_i + gamma^H max_{j in succ(i), m[tok_j]} Q_m(j)``; with no admitted
     successor, or after a terminal option, nothing follows (``dead_end`` value, 0 by default).
     Returns (n_options,) values.
     """
-    feas = mask[tokens][succ]                      # (N, K) successor admitted
+    feas = (succ >= 0) & mask[tokens][np.maximum(succ, 0)]   # (N, K) successor kept and admitted (-1: none)
+    succ = np.maximum(succ, 0)
     any_feas = feas.any(1)
     cont = (~terminal) & any_feas
     dead = np.zeros(len(ret)) if dead_end is None else dead_end

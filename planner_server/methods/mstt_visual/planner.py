@@ -44,6 +44,7 @@ class VisualPlanner:
         self.terminal = tables["terminal"].astype(bool)
         self.succ = tables["succ"]
         self.z_start = self.z[self.starts]
+        self.step_scale = float(tables["step_scale"][0]) if "step_scale" in tables else 0.0
         self.codebook_size = int(tokenizer.codebook_size)
         self.manifest_hash, self.manifest, self.path = manifest_hash, manifest or {}, path
         self._values: "OrderedDict[bytes, np.ndarray]" = OrderedDict()
@@ -115,7 +116,10 @@ class VisualPlanner:
             mask = masks[b]
             q_all = self.values(mask)
             feas_all = mask[self.tokens]
-            pool = max(p.pool, n)
+            # the pool: options starting where this state is (within pool_radius steps of driving),
+            # at most ``pool``, at least ``min_pool``
+            close = int(np.searchsorted(d[b, order[b]], (p.pool_radius * self.step_scale) ** 2))
+            pool = int(np.clip(close, p.min_pool, max(p.pool, n)))
             fallback, chosen, n_feas, cand = None, None, 0, None
             for _ in range(1 + p.max_rounds):
                 near = order[b, :min(pool, order.shape[1])]
@@ -124,8 +128,14 @@ class VisualPlanner:
                 n_feas = len(feas)
                 if n_feas:
                     q = q_all[feas]
-                    best = feas[q >= q.max() - 1e-12]
-                    chosen = best[np.argmin(d[b, best])]            # ties: the nearest start
+                    if p.temperature > 0 and q.max() > 0:
+                        # softmax over Q relative to the best: near-best options share the choice, so a
+                        # state where the best option does not move the agent (a wall) is left by another
+                        w = np.exp((q / q.max() - 1.0) / p.temperature)
+                        chosen = feas[rng.choice(len(feas), p=w / w.sum())]
+                    else:
+                        best = feas[q >= q.max() - 1e-12]
+                        chosen = best[np.argmin(d[b, best])]        # ties: the nearest start
                     break
                 pool *= 4
             if chosen is None:

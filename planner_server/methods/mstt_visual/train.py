@@ -34,14 +34,16 @@ class EncoderConfig:
     batch: int = 128
     lr: float = 1e-3
     w_inverse: float = 0.5
+    w_time: float = 0.5           # temporal InfoNCE (frames 1..time_window steps apart are positives)
+    time_window: int = 4
 
 
 @dataclass
 class TokenizerConfig:
-    codebook_size: int = 128
-    latent_dim: int = 8
+    codebook_size: int = 64       # measured: 64 beats 240 here (docs/visualnav.md)
+    latent_dim: int = 16
     hidden: int = 256
-    steps: int = 2000
+    steps: int = 4000
     batch: int = 256
     lr: float = 1e-3
 
@@ -51,6 +53,10 @@ class PlanConfig:
     n_candidates: int = 32        # options proposed per decision (drawn by the seed from the 2N nearest)
     pool: int = 64                # the nearest dataset options the candidates are drawn from
     bank: int = 16                # successors per option in the critic's graph
+    succ_radius: float = 3.0      # ... kept when their start lies within this many steps of driving (latent)
+    pool_radius: float = 3.0      # candidates start within this many steps of driving of the state
+    min_pool: int = 24            # ... or else the nearest min_pool options
+    temperature: float = 0.0      # 0: argmax Q; > 0: softmax over Q / max Q among the feasible
     replan_every: int = 4         # steps executed per decision (H = 8)
     max_rounds: int = 2           # widen the pool x4 per round when no candidate is feasible
 
@@ -105,13 +111,24 @@ def train_encoder(frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, cf
     enc = FrameEncoder(cfg.latent_dim, cfg.width)
     opt = torch.optim.Adam(enc.parameters(), lr=cfg.lr)
     idx = np.nonzero(valid)[0]
+    # positives for the temporal term: k in 1..time_window steps later along valid steps only
+    k_max = max(1, cfg.time_window)
+    ok = valid.astype(np.int64)
+    c = np.concatenate([[0], np.cumsum(ok)])
+    reach = np.zeros(len(valid), np.int64)           # how many valid steps follow t contiguously (capped)
+    for k in range(1, k_max + 1):
+        t = np.arange(len(valid))
+        good = (t + k <= len(valid)) & ((c[np.minimum(t + k, len(valid))] - c[t]) == k)
+        reach[good] = k
     fr = torch.as_tensor(frames)
     act = torch.as_tensor(actions, dtype=torch.long)
+    reach_t = torch.as_tensor(reach)
     bar = _bar(cfg.steps, "encoder", progress)
     stats = {}
     for step in range(cfg.steps):
         b = torch.as_tensor(idx)[torch.randint(len(idx), (cfg.batch,), generator=g)]
-        out = enc.losses(fr[b], fr[b + 1], act[b], cfg.w_inverse)
+        kk = 1 + (torch.rand(len(b), generator=g) * reach_t[b]).long()       # 1..reach steps later
+        out = enc.losses(fr[b], fr[b + 1], act[b], cfg.w_inverse, fk=fr[b + kk], w_time=cfg.w_time)
         opt.zero_grad()
         out["loss"].backward()
         opt.step()
@@ -162,7 +179,7 @@ def train_tokenizer(z: np.ndarray, starts: np.ndarray, horizon: int, cfg: Tokeni
 
 
 def option_tables(z: np.ndarray, actions: np.ndarray, rewards: np.ndarray, starts: np.ndarray, tokens: np.ndarray,
-                  horizon: int, gamma: float, bank: int) -> Dict[str, np.ndarray]:
+                  horizon: int, gamma: float, bank: int, succ_radius: float = 3.0) -> Dict[str, np.ndarray]:
     """Per option (dataset window): start index, token, H action ids, discounted reward until the
     first rewarded step (terminal there: the task ends at the goal), successors (bank nearest starts
     to the end latent; the option that really follows comes first when it exists)."""
@@ -173,6 +190,9 @@ def option_tables(z: np.ndarray, actions: np.ndarray, rewards: np.ndarray, start
     first = np.where(terminal, hit.argmax(1), H)
     ret = np.where(terminal, gamma ** first, 0.0)
     succ = knn(z[starts + H], z[starts], bank)
+    # the latent distance one step of driving moves (median): the scale of "the same state"
+    step = float(np.median(np.linalg.norm(z[starts + 1] - z[starts], axis=1)))
+    succ_d = np.linalg.norm(z[starts][succ] - z[starts + H][:, None, :], axis=-1)
     pos = {int(t): i for i, t in enumerate(starts)}
     true_next = np.array([pos.get(int(t) + H, -1) for t in starts])
     has = true_next >= 0
@@ -184,9 +204,16 @@ def option_tables(z: np.ndarray, actions: np.ndarray, rewards: np.ndarray, start
         else:
             row = np.r_[true_next[i], row[:-1]]
         succ[i] = row
+    succ_d = np.linalg.norm(z[starts][succ] - z[starts + H][:, None, :], axis=-1)
+    # successors farther than ``radius`` steps of driving are not the same state: dropped from the graph
+    # (marked -1), except the true continuation
+    far = succ_d > succ_radius * step
+    far[has, 0] = False
+    succ = np.where(far, -1, succ)
     return {"starts": starts.astype(np.int64), "tokens": tokens.astype(np.int64),
             "actions": actions[starts[:, None] + np.arange(H)].astype(np.int64),
-            "ret": ret.astype(np.float64), "terminal": terminal, "succ": succ.astype(np.int64)}
+            "ret": ret.astype(np.float64), "terminal": terminal, "succ": succ.astype(np.int64),
+            "step_scale": np.array([step])}
 
 
 def train_all(frames: np.ndarray, actions_onehot: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
@@ -209,7 +236,8 @@ def train_all(frames: np.ndarray, actions_onehot: np.ndarray, rewards: np.ndarra
     timings["tokenizer_s"] = round(time.perf_counter() - t0, 2)
     log(f"tokenizer: {stats['tokenizer']} in {timings['tokenizer_s']} s")
     t0 = time.perf_counter()
-    tab = option_tables(z, acts, np.asarray(rewards), starts, tokens, cfg.horizon, cfg.gamma, cfg.plan.bank)
+    tab = option_tables(z, acts, np.asarray(rewards), starts, tokens, cfg.horizon, cfg.gamma, cfg.plan.bank,
+                        cfg.plan.succ_radius)
     timings["critic_s"] = round(time.perf_counter() - t0, 2)
     stats["critic"] = {"n_options": int(len(starts)), "terminal_options": int(tab["terminal"].sum())}
     log(f"critic tables: {stats['critic']} in {timings['critic_s']} s")

@@ -37,12 +37,14 @@ START_DIR = -math.pi / 4     # looking along (+x, +z): between the two doorways 
 GOAL = (7.5, 7.5)
 ACTIONS = ("turn_left", "turn_right", "move_forward")   # MiniWorld's action ids 0, 1, 2
 
-# rooms: name -> (min_x, max_x, min_z, max_z), wall / floor textures (distinct per room)
+# rooms: name -> (min_x, max_x, min_z, max_z), wall / floor textures: every room has its own wall
+# colour and floor colour (red brick / dark asphalt, brown planks / checker, tan / green, blue / light
+# wood), so that even a view of a wall close up says which room the agent is in
 ROOMS: Dict[str, Tuple[Tuple[float, float, float, float], str, str]] = {
     "A": ((0.0, 4.0, 0.0, 4.0), "brick_wall", "asphalt"),
     "B": ((0.0, 4.0, 5.0, 9.0), "wood_planks", "floor_tiles_bw"),
-    "C": ((5.0, 9.0, 5.0, 9.0), "marble", "grass"),
-    "D": ((5.0, 9.0, 0.0, 4.0), "cinder_blocks", "concrete_tiles"),
+    "C": ((5.0, 9.0, 5.0, 9.0), "cardboard", "grass"),
+    "D": ((5.0, 9.0, 0.0, 4.0), "water", "wood"),
 }
 # doors: (room a, room b, axis of the opening, lo, hi): "z" = opening spans z (rooms side by side in x)
 DOORS: Tuple[Tuple[str, str, str, float, float], ...] = (

@@ -1,0 +1,31 @@
+"""ID baseline of Table 3: an inverse-dynamics model fitted on the source data, following the demo
+frames by nearest-frame matching (Radosavovic et al., 2021, as the paper uses it).
+
+Training: the same CNN frame encoder as ``mstt_visual`` (reconstruction + inverse dynamics), whose
+inverse head ``g(z_t, z_{t+1}) -> action`` is the model. Planning, at every step: the demo frame
+nearest to the current one (latent distance) is where the agent is on the demo; the action is
+``g(z_now, z_demo[j + lookahead])``.
+
+The planner contract passes masks, not demos, to ``plan``; this method keeps each demo it is given
+(its latents) in one of ``codebook_size`` slots and its "mask" is the one-hot of that slot, so it
+is served like any other method (the mask id names the demo).
+"""
+from __future__ import annotations
+
+from planner_server.methods.base import Method
+
+
+def _train(args, spec, data, world_preset=None):
+    from planner_server.methods.id_visual.planner import train
+
+    return train(args, spec, data, world_preset)
+
+
+def _load(path, plan_overrides=None, device: str = "cpu"):
+    from planner_server.methods.id_visual.planner import load
+
+    return load(path, plan_overrides)
+
+
+METHOD = Method(name="id_visual", train=_train, load=_load, needs_mask=True,
+                description="inverse dynamics on source data, following demo frames by nearest-frame matching")

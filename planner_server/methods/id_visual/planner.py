@@ -1,0 +1,124 @@
+"""Training and planning of the ID baseline (see the package docstring)."""
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+from typing import List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from planner_server import artifacts as art
+from planner_server.methods.mstt_visual.models import FrameEncoder
+from planner_server.methods.mstt_visual.train import EncoderConfig, train_encoder
+from shared.specs import WorldSpec
+
+METHOD_NAME = "id_visual"
+COMPONENTS = ("encoder",)
+SLOTS = 64
+
+
+def train(args, spec, data, world_preset=None) -> dict:
+    from shared.overrides import parse_overrides
+
+    torch.set_num_threads(max(1, int(getattr(args, "threads", 1) or 1)))
+    enc_cfg = EncoderConfig()
+    if getattr(args, "tiny", False):
+        enc_cfg.steps, enc_cfg.batch = 60, 32
+    over = dict(world_preset or {})
+    over.update(getattr(args, "overrides", None) or parse_overrides(getattr(args, "set", None)))
+    plan = {"lookahead": 2}
+    for key, val in over.items():
+        part, _, name = key.partition(".")
+        if part == "encoder" and hasattr(enc_cfg, name):
+            setattr(enc_cfg, name, type(getattr(enc_cfg, name))(val))
+        elif part == "plan" and name in plan:
+            plan[name] = int(val)
+        else:
+            raise ValueError(f"unknown setting {key!r} for {METHOD_NAME} (encoder.* or plan.lookahead)")
+    seed = int(getattr(args, "seed", 0) or 0)
+    t0 = time.perf_counter()
+    frames = np.ascontiguousarray(data.observations, dtype=np.uint8)
+    enc, stats = train_encoder(frames, np.asarray(data.actions).argmax(1), data.valid, enc_cfg, seed,
+                               progress=not getattr(args, "quiet", False))
+    secs = round(time.perf_counter() - t0, 2)
+    config = {"method": METHOD_NAME, "spec": spec.to_dict(), "encoder": vars(enc_cfg), "plan": plan,
+              "stats": {"encoder": stats}, "timings": {"encoder_s": secs}}
+    path = art.write_artifacts(Path(args.out), config, {"encoder": {f"model.{k}": v for k, v in enc.state_dict().items()}},
+                               manifest_extra={"dataset_id": data.meta.get("dataset_id"), "seed": seed,
+                                               "method": METHOD_NAME})
+    return {"out": str(path), "timings": {"encoder_s": secs}, "stats": stats}
+
+
+class IDPlanner:
+    def __init__(self, spec: WorldSpec, enc: FrameEncoder, lookahead: int, manifest_hash: str = "",
+                 manifest: Optional[dict] = None):
+        self.spec, self.encoder, self.lookahead = spec, enc.eval(), int(lookahead)
+        self.codebook_size = SLOTS
+        self.manifest_hash, self.manifest = manifest_hash, manifest or {}
+        self.demos: dict = {}
+
+    def info(self) -> dict:
+        return {"env": self.spec.name, "method": METHOD_NAME, "needs_mask": True, "horizon": self.spec.horizon,
+                "state_dim": self.spec.state_dim, "action_dim": self.spec.action_dim,
+                "skill_slice": list(self.spec.skill_slice), "codebook_size": SLOTS,
+                "manifest_hash": self.manifest_hash, "execution": "open_loop", "replan_every": 1,
+                "option_obs_dim": int(self.encoder.latent_dim), "option_obs": "latent", "lookahead": self.lookahead,
+                "mask": "one-hot slot of the demo this planner keeps"}
+
+    def _z(self, frames) -> np.ndarray:
+        a = np.asarray(frames)
+        if a.dtype != np.uint8:
+            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+        with torch.no_grad():
+            return self.encoder(torch.as_tensor(a.reshape(len(a), -1))).numpy()
+
+    def infer_mask(self, demo) -> np.ndarray:
+        a = np.asarray(demo)
+        if a.dtype != np.uint8:
+            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+        slot = int.from_bytes(hashlib.sha256(a.tobytes()).digest()[:4], "little") % SLOTS
+        self.demos[slot] = self._z(a)
+        m = np.zeros(SLOTS, bool)
+        m[slot] = True
+        return m
+
+    def plan_batch(self, states, masks, seeds: Optional[Sequence] = None, n_candidates: Optional[int] = None) -> List[dict]:
+        masks = np.asarray(masks, bool)
+        z = self._z(states)
+        H = self.spec.horizon
+        outs = []
+        for b in range(len(z)):
+            slots = np.nonzero(masks[b])[0]
+            if len(slots) != 1 or int(slots[0]) not in self.demos:
+                raise ValueError("id_visual: the mask must name one demo this planner was given (send the demo again)")
+            dz = self.demos[int(slots[0])]
+            j = int(np.argmin(((dz - z[b]) ** 2).sum(1)))
+            tgt = dz[min(j + self.lookahead, len(dz) - 1)]
+            with torch.no_grad():
+                logits = self.encoder.inverse(torch.as_tensor(np.concatenate([z[b], tgt])[None])).numpy()[0]
+            a = int(np.argmax(logits))
+            acts = np.zeros((H, self.spec.action_dim), np.float32)
+            acts[:, a] = 1.0
+            outs.append({"observations": np.repeat(tgt[None].astype(np.float32), H, 0), "actions": acts,
+                         "token": j, "q": float(logits[a]), "n_feasible": 1, "fallback": None,
+                         "diagnostics": {"demo_index": j}})
+        return outs
+
+    def plan(self, state, mask, seed=None, n_candidates=None) -> dict:
+        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
+
+
+def load(path, plan_overrides: Optional[dict] = None) -> IDPlanner:
+    path = Path(path)
+    manifest = art.verify(path, required=COMPONENTS)
+    cfg = art.load_config(path)
+    if cfg.get("method") != METHOD_NAME:
+        raise art.ArtifactError(f"{path}: not an {METHOD_NAME} artifact (method={cfg.get('method')!r})")
+    ec = EncoderConfig(**cfg["encoder"])
+    enc = FrameEncoder(ec.latent_dim, ec.width)
+    t = art.load_tensors(path, "encoder")
+    enc.load_state_dict({k[len("model."):]: v for k, v in t.items() if k.startswith("model.")})
+    look = int((plan_overrides or {}).get("lookahead", cfg["plan"]["lookahead"]))
+    return IDPlanner(WorldSpec.from_dict(cfg["spec"]), enc, look, manifest_hash=art.manifest_hash(path), manifest=manifest)
