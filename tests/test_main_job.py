@@ -45,3 +45,13 @@ def test_main_job_through_zenoh_matches_in_process(tmp_path):
     fi = json.loads(out.read_text())["fetch"]["Target"]
     for k in ("goal_rate", "return_mean", "steps_mean", "cost_mean", "failure_rate"):
         assert fi[k] == zf[k], k
+    # VisualNav (image states and an image demo on the wire), when its embedded artifacts are shipped
+    vz = tmp_path / "zenoh" / "eval_visualnav.json"
+    if any(p.name == "visualnav" for p in embedded_artifacts()):
+        zv = json.loads(vz.read_text())["visualnav"]["Target"]
+        out = tmp_path / "inproc_visualnav.json"
+        assert sim_main(["eval", "--env", "visualnav", "--episodes", "1", "--in-process", "--json", str(out),
+                         "--png-dir", "", "--quiet"]) == 0
+        vi = json.loads(out.read_text())["visualnav"]["Target"]
+        for k in ("goal_rate", "steps_mean", "path_cost_mean"):
+            assert vi[k] == zv[k], k
