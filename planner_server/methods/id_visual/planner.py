@@ -28,7 +28,7 @@ def train(args, spec, data, world_preset=None) -> dict:
         enc_cfg.steps, enc_cfg.batch = 60, 32
     over = dict(world_preset or {})
     over.update(getattr(args, "overrides", None) or parse_overrides(getattr(args, "set", None)))
-    plan = {"lookahead": 2}
+    plan = {"lookahead": 1}          # the next demo frame (the model is fitted on consecutive frames)
     for key, val in over.items():
         part, _, name = key.partition(".")
         if part == "encoder" and hasattr(enc_cfg, name):
