@@ -41,15 +41,29 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
     episodes of ``chunk`` steps on its own (``sim_client.parallel.collect_parallel`` joins parts so).
     Also writes ``out/mstt_dataset.json`` with the metadata and a content hash.
     """
+    segments = segments or [(0, len(stream["actions"]))]
+    pieces = [(stream, st, min(st + chunk, b)) for a, b in segments for st in range(a, b, chunk)]
+    content = {k: stream[k] for k in ("observations", "actions")}
+    return _write_pieces(Path(out), dataset_id, env_id, pieces, obs_builder, meta, description, content)
+
+
+def write_minari_episodes(out: Path, dataset_id: str, env_id: str, episodes, obs_builder, meta: dict,
+                          description: str) -> Path:
+    """Store separate episodes (each a stream: ``observations`` (T+1, S), ``actions`` (T, A),
+    ``rewards`` (T,)) as a Minari dataset; the loader keeps the episode boundaries as dead steps."""
+    pieces = [(ep, 0, len(ep["actions"])) for ep in episodes]
+    content = {k: np.concatenate([ep[k] for ep in episodes]) for k in ("observations", "actions")}
+    return _write_pieces(Path(out), dataset_id, env_id, pieces, obs_builder, meta, description, content)
+
+
+def _write_pieces(out: Path, dataset_id: str, env_id: str, pieces, obs_builder, meta: dict, description: str,
+                  content: Dict[str, np.ndarray]) -> Path:
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    out = Path(out)
-    segments = segments or [(0, len(stream["actions"]))]
-    n = sum(b - a for a, b in segments)
     buffers = []
-    for k, (start, stop) in enumerate((s, min(s + chunk, b)) for a, b in segments for s in range(a, b, chunk)):
+    for k, (stream, start, stop) in enumerate(pieces):
         buffers.append(EpisodeBuffer(
             id=k,
             observations=obs_builder(stream, slice(start, stop + 1)),
@@ -59,6 +73,7 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
             truncations=np.r_[np.zeros(stop - start - 1, dtype=bool), True],
             infos={},
         ))
+    n = sum(stop - start for _, start, stop in pieces)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-dataset-", dir=out.parent))
     old = os.environ.get("MINARI_DATASETS_PATH")
@@ -71,7 +86,7 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
         )
         env.close()
         meta = dict(meta, dataset_id=dataset_id, n_steps=int(n), n_episodes=len(buffers),
-                    content_sha256=_hash_arrays({k: stream[k] for k in ("observations", "actions")}))
+                    content_sha256=_hash_arrays(content))
         (tmp / DATASET_META).write_text(json.dumps(meta, indent=2))
     finally:
         if old is None:
@@ -102,6 +117,31 @@ def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool
                 spec=world.spec.to_dict(), train_presets={k: dict(v) for k, v in world.train_presets.items()})
     write_minari(out, world.dataset_id, world.env_id("Source"), stream, world.obs_builder,
                  int(meta.get("chunk", 5000)), meta, world.description, segments=segments)
+    meta = json.loads((Path(out) / DATASET_META).read_text())
+    meta["total_seconds"] = round(time.perf_counter() - t0, 3)
+    return meta
+
+
+def collect_expert_to_minari(env: str, variant: str, out: Path, episodes: int, seed: int,
+                             progress: bool = True) -> dict:
+    """``sim-client collect --expert``: action-labelled episodes of the world's scripted expert
+    (``World.expert``) in one of its target worlds, for the baselines that use target actions
+    (BC_ta, DARA). Each episode is one Minari episode. Returns the metadata written."""
+    world = get_world(env)
+    if world.expert is None:
+        raise ValueError(f"{env} has no scripted expert (World.expert)")
+    world.check_target(variant)
+    world.register()
+    t0 = time.perf_counter()
+    eps = world.expert(variant, episodes, seed=seed, progress=progress)
+    meta = {"world": world.name, "variant": variant, "seed": seed, "controller": "scripted-expert",
+            "episodes": episodes, "steps_per_episode": int(len(eps[0]["actions"])) if eps else 0,
+            "collect_seconds": round(time.perf_counter() - t0, 3), "spec": world.spec.to_dict()}
+    base = world.dataset_id.rsplit("-v", 1)[0]
+    base = base[: -len("-source")] if base.endswith("-source") else base      # mstt/maze2d-t1-expert-v0
+    write_minari_episodes(out, f"{base}-{variant.lower()}-expert-v0",
+                          world.env_id(variant), eps, world.obs_builder, meta,
+                          f"Scripted expert in the {world.name} {variant} world (action-labelled target data).")
     meta = json.loads((Path(out) / DATASET_META).read_text())
     meta["total_seconds"] = round(time.perf_counter() - t0, 3)
     return meta

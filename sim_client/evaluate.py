@@ -179,7 +179,7 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
-             worker_spec: Optional[dict] = None) -> Dict[str, dict]:
+             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
@@ -191,28 +191,35 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         from sim_client.parallel import EpisodePool
 
         pool = EpisodePool(worker_spec, workers)
+    needs_mask = bool(planner.info().get("needs_mask", True))
     for target in targets:
-        demo = load_demo(demo_file, env) if demo_file else builtin_demo(env, target, seed=seed)
-        handle, n_feasible_tokens = planner.mask(demo)
+        if demo_file:
+            demo = load_demo(demo_file, env)
+        elif target in get_world(env).targets or needs_mask:
+            demo = builtin_demo(env, target, seed=seed)
+        else:      # the source world (a sanity row): a planner that uses no mask needs no demo
+            demo = None
+        handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
         plan_fn = planner.plan_fn(handle)
         eps = []
-        if pool is not None:
+        if pool is not None and demo is not None:
             with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:
                 eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo, "execution": execution,
-                                 "replan_every": replan_every} for i in range(episodes)], progress=bar.update)
+                                 "replan_every": replan_every, "tracking": tracking} for i in range(episodes)],
+                               progress=bar.update)
             for i, rec in enumerate(eps if publish else []):
                 planner.publish(rec, f"{target}-{i:04d}")
-        for i in tqdm(range(episodes if pool is None else 0), desc=f"{env} {target}", disable=not progress,
+        for i in tqdm(range(episodes if pool is None or demo is None else 0), desc=f"{env} {target}", disable=not progress,
                       mininterval=1.0):
             pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
             eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
-                                   replan_every=replan_every))
+                                   replan_every=replan_every, tracking=tracking))
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
-        res["demo_points"] = int(len(demo))
+        res["demo_points"] = int(len(demo)) if demo is not None else 0
         results[target] = res
         records[target] = eps
-        if png_dir is not None:
+        if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
     if pool is not None:
         pool.close()
@@ -265,11 +272,14 @@ def plan_overrides(items) -> dict:
     return over
 
 
-def method_artifacts(env: str, method: str, root: Path) -> Optional[Path]:
-    """Where a method's artifact folder for ``env`` is: ``ROOT/<env>/<method>``, or the embedded one."""
+def method_artifacts(env: str, method: str, root: Path, target: Optional[str] = None) -> Optional[Path]:
+    """Where a method's artifact folder for ``env`` is: ``ROOT/<env>/<method>/<target>`` (a method
+    trained per target, from that target's data or demo), ``ROOT/<env>/<method>``, or the embedded one."""
     from planner_server.methods import embedded_artifacts, artifact_method
 
     path = Path(root) / env / method
+    if target is not None and (path / target / "manifest.json").is_file():
+        return path / target
     if (path / "manifest.json").is_file():
         return path
     for p in embedded_artifacts():
@@ -297,19 +307,25 @@ def _compare_cmd(args) -> int:
     by_method, missing, infos = {}, {}, {}
     t0 = time.perf_counter()
     for m in methods:
-        path = method_artifacts(args.env, m, Path(args.artifacts_root))
-        if path is None:
-            missing[m] = Path(args.artifacts_root) / args.env / m
-            continue
-        planner = InProcess(str(path), args.env, args.n_candidates, plan_overrides=plan_overrides(args.overrides) or None)
-        info = infos[m] = planner.info()
-        by_method[m] = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
-                                execution=args.execution or info.get("execution", "open_loop"),
-                                png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
-                                replan_every=args.replan_every or info.get("replan_every"))
+        for t in targets:          # a method trained per target has one folder per target
+            path = method_artifacts(args.env, m, Path(args.artifacts_root), t)
+            if path is None:
+                missing[m] = Path(args.artifacts_root) / args.env / m
+                by_method.pop(m, None)
+                break
+            planner = InProcess(str(path), args.env, args.n_candidates,
+                                plan_overrides=plan_overrides(args.overrides) or None)
+            info = planner.info()
+            infos.setdefault(m, {})[t] = {**info, "artifacts": str(path)}
+            by_method.setdefault(m, {}).update(evaluate(
+                args.env, [t], args.episodes, planner, seed=args.seed, demo_file=args.demo,
+                execution=args.execution or info.get("execution", "open_loop"),
+                png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
+                replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking")))
     for m, p in missing.items():
         print(f"{m}: no artifacts at {p}; train them with: mstt-train --method {m} --data DATA --out {p} "
-              f"(see mstt-train --method {m} --help)")
+              f"(see mstt-train --method {m} --help; a method trained per target has one folder per target, "
+              f"{p}/<target>; benchmarks/train_baselines.sh trains every baseline)")
     if not by_method:
         return 1
     print(format_comparison(args.env, by_method))
@@ -328,7 +344,8 @@ def _eval_cmd(args) -> int:
     world = get_world(args.env)
     targets = args.targets.split(",") if args.targets else list(world.targets)
     for t in targets:
-        world.check_target(t)
+        if t not in world.env_ids or (t not in world.targets and not args.in_process):
+            world.check_target(t)    # the source world is allowed in-process (a sanity row for mask-free planners)
     from sim_client.remote import default_run_id
 
     run = args.run or default_run_id()
@@ -354,7 +371,8 @@ def _eval_cmd(args) -> int:
         results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
-                           replan_every=replan_every, workers=args.workers, worker_spec=spec)
+                           replan_every=replan_every, workers=args.workers, worker_spec=spec,
+                           tracking=info.get("tracking"))
         wall = time.perf_counter() - t0
     finally:
         planner.close()

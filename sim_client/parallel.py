@@ -75,7 +75,7 @@ def _run(job_bytes: bytes) -> bytes:
     if key not in _W["masks"]:
         _W["masks"][key] = _W["mask"](job["demo"])
     rec = run_episode(job["env"], job["target"], _W["plan_fn"](_W["masks"][key]), seed=job["seed"],
-                      execution=job["execution"], replan_every=job.get("replan_every"))
+                      execution=job["execution"], replan_every=job.get("replan_every"), tracking=job.get("tracking"))
     return codec.encode(rec)
 
 

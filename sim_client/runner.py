@@ -24,10 +24,13 @@ def make_world(env: str, variant: str) -> gym.Env:
 
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "open_loop",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
-                replan_every: Optional[int] = None) -> dict:
-    """Run one episode; each option is executed for ``replan_every`` steps (default: all H)."""
+                replan_every: Optional[int] = None, tracking: Optional[dict] = None) -> dict:
+    """Run one episode; each plan is executed for ``replan_every`` steps (default: all of it).
+
+    A plan's length is the planner's own horizon (``len(plan["actions"])``: H for MSTT, 1 for a
+    reactive policy, the episode for Diffuser's open-loop plan). ``tracking``: keyword arguments of
+    the world's tracker (a planner's ``info()["tracking"]``, e.g. Diffuser's gains)."""
     entry = get_world(env)
-    spec = entry.spec
     own = world is None
     world = world or make_world(env, target)
     if execution == "track":
@@ -40,7 +43,6 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
     states, actions, rewards = [obs["observation"].copy()], [], []
     infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
-    steps_per_option = min(spec.horizon, replan_every or spec.horizon)
     cost, failed, first = 0.0, False, None
     t, k = 0, 0
     done = False
@@ -57,9 +59,10 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         n_feas.append(int(plan.get("n_feasible", 0)))
         n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
         acts = np.asarray(plan["actions"], dtype=np.float64)
+        steps_per_option = min(len(acts), replan_every or len(acts))
         for h in range(steps_per_option):
             s = obs["observation"]
-            a = track(s, plan, h) if track else np.clip(acts[h], -1, 1)
+            a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
             obs, r, term, trunc, info = world.step(a)
             t += 1
             states.append(obs["observation"].copy())

@@ -18,6 +18,11 @@ _REGISTRY: Registry[Method] = Registry("method", {
     "mstt": "planner_server.methods.mstt:METHOD",
     "mstt_visual": "planner_server.methods.mstt_visual:METHOD",
     "id_visual": "planner_server.methods.id_visual:METHOD",
+    "bc": "planner_server.methods.bc:BC",
+    "bc_ta": "planner_server.methods.bc:BC_TA",
+    "diffuser": "planner_server.methods.diffuser:DIFFUSER",
+    "diffuser_t": "planner_server.methods.diffuser:DIFFUSER_T",
+    "dara": "planner_server.methods.dara:DARA",
 })
 
 EMBEDDED = Path(__file__).resolve().parent.parent / "embedded"

@@ -49,6 +49,8 @@ class World:
     load_demo: Optional[Callable[[Any], Any]] = None     # load_demo(path) -> (T, skill_dim) demo
     save_demo: Optional[Callable[[Any, Any], Any]] = None  # save_demo(path, demo) -> path written
     info_keys: Tuple[str, ...] = ()                # ``info`` entries the runner records per step (rec["info"][k])
+    expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
+                                                   # (action-labelled target data: sim-client collect --expert)
 
     @property
     def name(self) -> str:

@@ -46,4 +46,5 @@ WORLD = World(
     plot_target=lazy("sim_client.worlds.maze2d.plots:plot_target"),
     show_data=lazy("sim_client.worlds.maze2d.plots:show_data"),
     train_presets={"mstt": {}},
+    expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
 )
