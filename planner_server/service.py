@@ -258,6 +258,7 @@ class _EnvServer:
                       "queue_limit": svc.queue_limit, "mask_cache": svc.mask_cache_size},
             device=svc.device,
         )
+        self.obs_dim = int(pinfo.get("option_obs_dim") or self.spec.state_dim)
         codec.encode(self.info)                     # fails fast if planner.info() is not encodable
 
     def load(self) -> dict:
@@ -665,7 +666,7 @@ class PlannerService:
                     timing = {"queue_ms": queue_ms, "compute_ms": compute_ms, "batch_size": len(rows),
                               "server_ms": (time.perf_counter() - r.item.t) * 1e3}
                     msg = plan_reply(out, mask_id=r.mask_id, request_id=r.request_id, timing=timing, spec=es.spec,
-                                     replica=self.server_id,
+                                     replica=self.server_id, obs_dim=es.obs_dim,
                                      load={"queue_depth": es.plan_q.qsize(), "in_flight": es.in_flight})
                     try:
                         payload = self._encode(r.item, msg)

@@ -46,8 +46,11 @@ def _show_data(args) -> int:
 def _demo(args) -> int:
     from sim_client.demos import builtin_demo, save_demo
 
+    from sim_client.worlds import get_world
+
     demo = builtin_demo(args.env, args.target, seed=args.seed)
-    path = save_demo(args.out, demo)
+    world = get_world(args.env)
+    path = world.save_demo(args.out, demo) if world.save_demo is not None else save_demo(args.out, demo)
     print(f"wrote a {len(demo)}-point observation-only demo of {args.env}/{args.target} to {path}")
     return 0
 

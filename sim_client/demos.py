@@ -47,7 +47,13 @@ def validate_demo(demo, spec: WorldSpec, name: str = "demo") -> np.ndarray:
 
 def load_demo(path, env: str) -> np.ndarray:
     """Load and validate a demo file for world ``env``; raises DemoError with one clear line on any problem."""
-    spec = get_world(env).spec
+    world = get_world(env)
+    if world.load_demo is not None:         # a world with its own demo format (e.g. image frames)
+        try:
+            return np.asarray(world.load_demo(path))
+        except (ValueError, OSError) as e:
+            raise DemoError(str(e)) from None
+    spec = world.spec
     path = Path(path)
     if not path.is_file():
         raise DemoError(f"{path}: no such file")

@@ -529,7 +529,8 @@ class PlannerClient:
         rep, data, dt = self._request("plan", make_payload, on_error=on_error)
         reply = codec.decode(data, limits=REPLY_LIMITS)
         info = rep.info
-        check_plan_reply(reply, Dims(info["state_dim"], info["skill_dim"], info["horizon"]) if info else None,
+        obs_dim = (info.get("option_obs_dim") or info["state_dim"]) if info else None   # latents of an image world
+        check_plan_reply(reply, Dims(obs_dim, info["skill_dim"], info["horizon"]) if info else None,
                          info["action_dim"] if info else None)
         with self._lock:
             self._note_load(rep, reply.get("load"))
@@ -568,8 +569,9 @@ class PlannerClient:
 
 
 def _float_demo(demo) -> np.ndarray:
+    """Demos travel as float arrays, except uint8 frames of an image world (pixels, 4x smaller)."""
     demo = np.ascontiguousarray(demo)
-    return demo if demo.dtype.kind == "f" else demo.astype(np.float64)
+    return demo if demo.dtype.kind == "f" or demo.dtype == np.uint8 else demo.astype(np.float64)
 
 
 def open_client_session(connect: Sequence[str], *, config_file: Optional[str] = None, mode: Optional[str] = None,

@@ -41,6 +41,7 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         track = None
     obs, info = world.reset(seed=seed)
     states, actions, rewards = [obs["observation"].copy()], [], []
+    infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
     cost, failed, first = 0.0, False, None
     t, k = 0, 0
@@ -67,6 +68,8 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
             states.append(obs["observation"].copy())
             actions.append(np.asarray(a, dtype=np.float32))
             rewards.append(float(r))
+            for key in entry.info_keys:
+                infos[key].append(np.asarray(info[key]).copy())
             cost += float(info.get("cost", 0.0))
             failed = failed or bool(info.get("failed", False))
             if info.get("success") and first is None:
@@ -80,10 +83,11 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         "seed": seed, "target": target,
         "return": float(np.sum(rewards)), "steps": int(first if first is not None else t),
         "goal": first is not None, "cost": cost, "failed": failed,
-        "states": np.asarray(states, dtype=np.float32), "actions": np.asarray(actions, dtype=np.float32),
+        # pixel states stay uint8 (a 500-step episode of 64x64x3 frames is 6 MB, 25 MB as float32)
+        "states": np.asarray(states, dtype=np.uint8 if states[0].dtype == np.uint8 else np.float32), "actions": np.asarray(actions, dtype=np.float32),
         "rewards": np.asarray(rewards, dtype=np.float32), "options": options, "tokens": tokens,
         "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas, "plan_t": plan_t,
-        "n_sampled": n_samp,
+        "n_sampled": n_samp, "info": {k: np.asarray(v) for k, v in infos.items()},
     }
     if publish is not None:
         publish(rec)

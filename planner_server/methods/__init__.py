@@ -16,6 +16,8 @@ from shared.registry import Registry
 
 _REGISTRY: Registry[Method] = Registry("method", {
     "mstt": "planner_server.methods.mstt:METHOD",
+    "mstt_visual": "planner_server.methods.mstt_visual:METHOD",
+    "id_visual": "planner_server.methods.id_visual:METHOD",
     "bc": "planner_server.methods.bc:BC",
     "bc_ta": "planner_server.methods.bc:BC_TA",
     "diffuser": "planner_server.methods.diffuser:DIFFUSER",

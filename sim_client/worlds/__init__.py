@@ -16,6 +16,7 @@ from sim_client.worlds.base import World
 _REGISTRY: Registry[World] = Registry("world", {
     "maze2d": "sim_client.worlds.maze2d:WORLD",
     "fetch": "sim_client.worlds.fetch:WORLD",
+    "visualnav": "sim_client.worlds.visualnav:WORLD",
 })
 
 

@@ -45,6 +45,10 @@ class World:
     plot_target: Optional[Callable] = None         # plot_target(target, demo, episodes, out_png)
     show_data: Optional[Callable] = None           # show_data(observations, out_png) -> dict for the CLI
     train_presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # method -> {"section.field": value}
+    # worlds whose demos are not position files (image worlds): their own demo file I/O
+    load_demo: Optional[Callable[[Any], Any]] = None     # load_demo(path) -> (T, skill_dim) demo
+    save_demo: Optional[Callable[[Any, Any], Any]] = None  # save_demo(path, demo) -> path written
+    info_keys: Tuple[str, ...] = ()                # ``info`` entries the runner records per step (rec["info"][k])
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
     demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)

@@ -1,0 +1,26 @@
+"""MSTT on pixels (the VisualNav world): a CNN frame encoder, the skill tokenizer over H-frame
+windows of its latents, a retrieval option generator and the masked critic on the option graph.
+See ``train.py`` (pipeline), ``planner.py`` (the planner contract); trained by ``mstt-train
+--method mstt_visual`` (or ``python -m planner_server.methods.mstt_visual``)."""
+from __future__ import annotations
+
+from planner_server.methods.base import Method
+
+
+def _train(args, spec, data, world_preset=None):
+    from planner_server.methods.mstt_visual.cli import train_from_data
+
+    return train_from_data(args, spec, data, world_preset)
+
+
+def _load(path, plan_overrides=None, device: str = "cpu"):
+    from planner_server.methods.mstt_visual.planner import load
+
+    if device != "cpu":
+        raise ValueError("mstt_visual plans on the CPU (a decision takes about a millisecond)")
+    return load(path, plan_overrides)
+
+
+METHOD = Method(name="mstt_visual", train=_train, load=_load, needs_mask=True,
+                description="MSTT on image observations: CNN latents, VQ skill tokens on 8-frame windows, "
+                            "retrieval option generator, exact masked critic on the option graph")
