@@ -2,7 +2,7 @@
 """Demo robustness: a programmatic family of observation-only demos per world, each evaluated.
 
     python benchmarks/demo_suite.py --env maze2d|fetch [--episodes 50] [--artifacts DIR]
-        [--only NAME,NAME] [--plan-set FIELD=VALUE] [--seed 0] [--json OUT]
+        [--only NAME,NAME] [--set plan.FIELD=VALUE] [--seed 0] [--json OUT]
 
 Every demo is generated in code (the world's family, no hand-picked files), written to a file in one of the
 formats ``load_demo`` reads (``.csv``, ``.txt`` with spaces and a comment, ``.json``, ``.npy``,
@@ -114,8 +114,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--artifacts", help="artifact folder (default: the embedded one for --env)")
     ap.add_argument("--only", help="comma-separated demo names (default: all)")
-    ap.add_argument("--plan-set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a test-time plan setting, e.g. --plan-set n_candidates=64")
+    ap.add_argument("--set", action="append", default=[], metavar="plan.FIELD=VALUE", dest="overrides",
+                    help="override a test-time plan setting, e.g. --set plan.n_candidates=64")
     ap.add_argument("--demo-dir", help="keep the generated demo files here (default: a temporary folder)")
     ap.add_argument("--list", action="store_true", help="list the demos and exit")
     ap.add_argument("--json", help="write the rows here")
@@ -135,14 +135,9 @@ def main(argv=None) -> int:
         for d in demos:
             print(f"{d.name:<20}{d.target:<7}{len(d.points):>5} points  {d.category}")
         return 0
-    from sim_client.evaluate import InProcess
+    from sim_client.evaluate import InProcess, plan_overrides
 
-    over = {}
-    for item in args.plan_set:
-        key, sep, val = item.partition("=")
-        if not sep:
-            ap.error(f"--plan-set wants FIELD=VALUE, got {item!r}")
-        over[key] = json.loads(val)
+    over = plan_overrides(args.overrides)
     planner = InProcess(args.artifacts, args.env, plan_overrides=over or None)
     info = planner.info()
     print(HEADER, flush=True)
