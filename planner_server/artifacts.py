@@ -28,6 +28,16 @@ class ArtifactError(RuntimeError):
     pass
 
 
+def prefixed(prefix: str, sd) -> Dict[str, torch.Tensor]:
+    """A component's tensors under ``prefix.`` (one safetensors file holds weights and statistics)."""
+    return {f"{prefix}.{k}": v for k, v in sd.items()}
+
+
+def sub(tensors, prefix: str) -> Dict[str, torch.Tensor]:
+    """The tensors under ``prefix.``, with the prefix taken off (the inverse of :func:`prefixed`)."""
+    return {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from planner_server import artifacts as art
+from planner_server.artifacts import prefixed, sub  # noqa: F401  (the baselines' tensor layout)
 from shared.specs import WorldSpec
 
 
@@ -27,12 +28,12 @@ def mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
     return _mlp(inp, hidden, out, n_layers=depth + 1, act=nn.ReLU)
 
 
-def prefixed(prefix: str, sd: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-    return {f"{prefix}.{k}": v for k, v in sd.items()}
-
-
-def sub(t: Dict[str, torch.Tensor], prefix: str) -> Dict[str, torch.Tensor]:
-    return {k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")}
+def mask_free(spec: WorldSpec, demo) -> np.ndarray:
+    """``infer_mask`` of a planner that uses no mask: the demo's shape is checked, the mask is one true bit."""
+    demo = np.asarray(demo, dtype=np.float64)
+    if demo.ndim != 2 or demo.shape[1] != spec.skill_dim:
+        raise ValueError(f"demo must be (T, {spec.skill_dim}), got {tuple(demo.shape)}")
+    return np.ones(1, dtype=bool)
 
 
 def dataclass_from(cls, d: dict):
@@ -117,10 +118,7 @@ class ReactivePlanner:
                          replan_every=1, **self.info_extra)
 
     def infer_mask(self, demo) -> np.ndarray:
-        demo = np.asarray(demo, dtype=np.float64)
-        if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
-            raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
-        return np.ones(1, dtype=bool)
+        return mask_free(self.spec, demo)
 
     @torch.no_grad()
     def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:

@@ -255,10 +255,7 @@ class DiffuserPlanner:
                              target=self.manifest.get("target"))
 
     def infer_mask(self, demo) -> np.ndarray:
-        demo = np.asarray(demo, dtype=np.float64)
-        if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
-            raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {tuple(demo.shape)}")
-        return np.ones(1, dtype=bool)
+        return kit.mask_free(self.spec, demo)
 
     @torch.no_grad()
     def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:

@@ -7,25 +7,17 @@ component is always loaded together with the statistics it was trained on.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Mapping, Optional
+from typing import Mapping, Optional
 
 import torch
 
-from planner_server.artifacts import ArtifactError
+from planner_server.artifacts import ArtifactError, sub
 from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import MaskedCritic, build_critic
 from planner_server.methods.mstt.models.diffuser import OptionDiffuser, build_diffuser
 from planner_server.methods.mstt.models.tokenizer import SkillTokenizer, build_tokenizer
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
-
-
-def prefixed(prefix: str, sd: Mapping[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-    return {f"{prefix}.{k}": v for k, v in sd.items()}
-
-
-def sub(tensors: Mapping[str, torch.Tensor], prefix: str) -> Dict[str, torch.Tensor]:
-    return {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
 
 
 @dataclass

@@ -16,7 +16,8 @@ from safetensors.torch import load_file, save_file
 
 from planner_server import artifacts as art
 from planner_server.methods.mstt.config import MSTTConfig, preset
-from planner_server.methods.mstt.components import load_components, prefixed
+from planner_server.artifacts import prefixed
+from planner_server.methods.mstt.components import load_components
 from shared.overrides import apply_overrides
 
 STAGES = ("tokenizer", "diffuser", "critic")
