@@ -24,3 +24,22 @@ def tiny_artifacts(maze_data_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("art") / "maze2d"
     assert main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(out), "--tiny", "--quiet"]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def router():
+    """An in-process Zenoh router on a free loopback port (one per test module), its endpoint."""
+    from shared.zenoh_config import free_port, open_router
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    r = open_router(ep)
+    yield ep
+    r.close()
+
+
+@pytest.fixture
+def prefix():
+    """A fresh key prefix per test, so tests sharing a router never see each other's keys."""
+    import uuid
+
+    return f"t{uuid.uuid4().hex[:8]}"

@@ -14,7 +14,6 @@ import sys
 import threading
 import time
 import urllib.request
-import uuid
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -36,19 +35,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEC = get_world("maze2d").spec
 DEMO = demo_for(SPEC)
 NONE = zenoh.ConsolidationMode.NONE
-
-
-@pytest.fixture(scope="module")
-def router():
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    r = open_router(ep)
-    yield ep
-    r.close()
-
-
-@pytest.fixture
-def prefix():
-    return f"r{uuid.uuid4().hex[:8]}"
 
 
 def client_session(ep, timeout=5):

@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -23,7 +22,7 @@ from planner_server.service import MaskCache, MaskEntry, PlannerService
 from shared import codec
 from shared.protocol import Keys, ProtocolError
 from sim_client.worlds import get_world
-from shared.zenoh_config import free_port, make_config, open_router
+from shared.zenoh_config import free_port, make_config
 from sim_client.recorder import Recorder, load_message, read_index
 from sim_client.remote import PlannerTimeout, PlannerUnavailable, RemotePlanner
 from tests.fakes import POISON, FakePlanner, demo_for
@@ -32,19 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEC = get_world("maze2d").spec
 DEMO = demo_for(SPEC)
 NONE = zenoh.ConsolidationMode.NONE
-
-
-@pytest.fixture(scope="module")
-def router():
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    r = open_router(ep)
-    yield ep
-    r.close()
-
-
-@pytest.fixture
-def prefix():
-    return f"t{uuid.uuid4().hex[:8]}"
 
 
 def open_client(ep):
