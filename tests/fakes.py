@@ -152,3 +152,33 @@ def demo_for(spec: WorldSpec, T: Optional[int] = None, seed: int = 0) -> np.ndar
     a, b = lo + (hi - lo) * rng.uniform(0.2, 0.4, lo.size), lo + (hi - lo) * rng.uniform(0.6, 0.8, lo.size)
     t = np.linspace(0.0, 1.0, T)[:, None]
     return (a + (b - a) * t).astype(np.float64)
+
+
+# ---------------------------------------------------------------------------- real planner-server processes
+
+def server_proc(args, prefix, env=None, log_level="INFO"):
+    """A real ``planner-server`` process serving the fake Maze2D planner under ``prefix``."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    e = dict(os.environ, PYTHONPATH=str(root), **(env or {}))
+    return subprocess.Popen([sys.executable, "-m", "planner_server.cli", "--planner-factory", "tests.fakes:fake_maze2d",
+                             "--prefix", prefix, "--log-level", log_level, *args], cwd=root, env=e,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def stop(p, sig=None, timeout=10.0):
+    """Signal a process (SIGTERM by default) and wait for its exit code; a hang fails the test."""
+    import signal
+    import subprocess
+
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM if sig is None else sig)
+    try:
+        return p.wait(timeout)
+    except subprocess.TimeoutExpired:       # pragma: no cover - a hang is a failure
+        p.kill()
+        p.wait(5)
+        raise AssertionError("process did not stop in time")

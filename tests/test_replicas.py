@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -29,7 +28,7 @@ from shared.zenoh_config import free_port, make_config, open_router
 from sim_client.planner_client import ManifestMismatch, PlannerClient
 from sim_client.recorder import Recorder, read_index
 from sim_client.remote import RemotePlanner
-from tests.fakes import FakePlanner, demo_for
+from tests.fakes import FakePlanner, demo_for, server_proc, stop
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = get_world("maze2d").spec
@@ -65,24 +64,6 @@ def wait_until(cond, timeout=5.0):
             return True
         time.sleep(0.05)
     return cond()
-
-
-def server_proc(args, prefix, env=None):
-    e = dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))
-    return subprocess.Popen([sys.executable, "-m", "planner_server.cli", "--planner-factory", "tests.fakes:fake_maze2d",
-                             "--prefix", prefix, "--log-level", "INFO", *args], cwd=ROOT, env=e,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-
-
-def stop(p, sig=signal.SIGTERM, timeout=10.0):
-    if p.poll() is None:
-        p.send_signal(sig)
-    try:
-        return p.wait(timeout)
-    except subprocess.TimeoutExpired:       # pragma: no cover - a hang is a failure
-        p.kill()
-        p.wait(5)
-        raise AssertionError("process did not stop in time")
 
 
 # ---------------------------------------------------------------------------- discovery and spread

@@ -5,10 +5,7 @@ never see each other's servers. Every blocking call has a timeout.
 """
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -25,7 +22,7 @@ from sim_client.worlds import get_world
 from shared.zenoh_config import free_port, make_config
 from sim_client.recorder import Recorder, load_message, read_index
 from sim_client.remote import PlannerTimeout, PlannerUnavailable, RemotePlanner
-from tests.fakes import POISON, FakePlanner, demo_for
+from tests.fakes import POISON, FakePlanner, demo_for, server_proc, stop
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = get_world("maze2d").spec
@@ -284,24 +281,6 @@ def test_a_timed_out_query_is_retried(router, prefix):
         rp.close()
 
 
-def _server_proc(args, prefix):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen([sys.executable, "-m", "planner_server.cli", "--planner-factory", "tests.fakes:fake_maze2d",
-                             "--prefix", prefix, "--log-level", "WARNING", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-
-
-def _stop(p, sig=signal.SIGTERM, timeout=10.0):
-    if p.poll() is None:
-        p.send_signal(sig)
-    try:
-        return p.wait(timeout)
-    except subprocess.TimeoutExpired:       # pragma: no cover - a hang is a failure
-        p.kill()
-        p.wait(5)
-        raise AssertionError("planner-server did not stop in time")
-
-
 def _episode(rp, steps, on_step=None):
     mid, _ = rp.infer_mask(DEMO)
     state = np.array([1.0, 1.0, 0.0, 0.0])
@@ -317,14 +296,14 @@ def _episode(rp, steps, on_step=None):
 
 
 def test_planner_killed_and_restarted_mid_episode(router, prefix):
-    procs = [_server_proc(["--connect", router], prefix)]
+    procs = [server_proc(["--connect", router], prefix, log_level="WARNING")]
     rp = remote(router, prefix, timeout_s=2.0, wait_s=15.0)
     try:
         def on_step(t):
             if t == 3:                           # kill -9 the planner, bring a new one up a bit later
                 procs[0].kill()
                 procs[0].wait(5)
-                threading.Timer(0.3, lambda: procs.append(_server_proc(["--connect", router], prefix))).start()
+                threading.Timer(0.3, lambda: procs.append(server_proc(["--connect", router], prefix, log_level="WARNING"))).start()
 
         outs = _episode(rp, 8, on_step)
         assert len(outs) == 8
@@ -334,36 +313,36 @@ def test_planner_killed_and_restarted_mid_episode(router, prefix):
         time.sleep(0.35)
         for p in procs:
             if p.poll() is None:
-                assert _stop(p) == 0
+                assert stop(p) == 0
 
 
 def test_planner_that_is_its_own_router_restarts_and_clients_reconnect(prefix):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs = [_server_proc(["--listen", ep], prefix)]
+    procs = [server_proc(["--listen", ep], prefix, log_level="WARNING")]
     rp = remote(ep, prefix, timeout_s=2.0, wait_s=15.0)
     try:
         def on_step(t):
             if t == 2:
                 procs[0].kill()
                 procs[0].wait(5)
-                procs.append(_server_proc(["--listen", ep], prefix))
+                procs.append(server_proc(["--listen", ep], prefix, log_level="WARNING"))
 
         assert len(_episode(rp, 5, on_step)) == 5
     finally:
         rp.close()
         for p in procs:
             if p.poll() is None:
-                assert _stop(p) == 0
+                assert stop(p) == 0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_planner_server_shuts_down_cleanly_on_signals(router, prefix, sig):
-    p = _server_proc(["--connect", router], prefix)
+    p = server_proc(["--connect", router], prefix, log_level="WARNING")
     rp = remote(router, prefix, wait_s=15.0)
     try:
         rp.plan(np.zeros(4), demo=DEMO)
         t0 = time.monotonic()
-        assert _stop(p, sig) == 0
+        assert stop(p, sig) == 0
         assert time.monotonic() - t0 < 5
         out = p.stdout.read().decode()
         assert "Traceback" not in out, out
