@@ -85,6 +85,7 @@ def server_version() -> str:
 class MaskEntry:
     mask: np.ndarray          # (L,) bool
     n_windows: int
+    guide: Optional[np.ndarray] = None    # the planner's per-demo guide (``demo_guide``), if it keeps one
 
 
 class MaskCache:
@@ -221,6 +222,7 @@ class _Ready:
     request_id: Any
     seed: Optional[int]
     n_candidates: Optional[int]
+    guide: Optional[np.ndarray] = None
 
 
 def _payload_bytes(query) -> Optional[bytes]:
@@ -301,7 +303,12 @@ class _EnvServer:
         mask = np.asarray(mask)
         if mask.shape != (self.L,):
             raise ProtocolError(ErrorCode.INTERNAL, f"planner returned a mask of shape {mask.shape}, expected ({self.L},)")
-        e = MaskEntry(mask=mask.astype(bool, copy=True), n_windows=self.n_windows(demo))
+        guide = None
+        fn = getattr(self.planner, "demo_guide", None)
+        if callable(fn):
+            with self.lock:
+                guide = fn(demo)
+        e = MaskEntry(mask=mask.astype(bool, copy=True), n_windows=self.n_windows(demo), guide=guide)
         self.cache.put(mid, e)
         self.stats.latency("mask_ms", (time.perf_counter() - t0) * 1e3)
         return mid, e, False
@@ -572,7 +579,8 @@ class PlannerService:
                     raise ProtocolError(ErrorCode.UNKNOWN_MASK,
                                         f"mask_id {req.mask_id!r} is not known to server {self.server_id} "
                                         f"(evicted, or the server restarted): send the demo again")
-            batch.append(_Ready(item, req.state, entry.mask, mid, req.request_id, req.seed, req.n_candidates))
+            batch.append(_Ready(item, req.state, entry.mask, mid, req.request_id, req.seed, req.n_candidates,
+                                entry.guide))
         except BaseException as e:
             self._fail(es, item, e)
 
@@ -619,8 +627,10 @@ class PlannerService:
         states = np.stack([r.state for r in rows]).astype(np.float32, copy=False)
         masks = np.stack([r.mask for r in rows])
         seeds = [r.seed for r in rows]
+        guides = [r.guide for r in rows]
+        kw = {"guides": guides} if any(g is not None for g in guides) else {}   # only planners that keep guides
         with es.lock:
-            outs = es.planner.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates)
+            outs = es.planner.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates, **kw)
         outs = list(outs)
         if len(outs) != len(rows):
             raise RuntimeError(f"plan_batch returned {len(outs)} rows for {len(rows)} requests")

@@ -10,11 +10,17 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 
 from sim_client.worlds import get_world
+
+class DemoMask(NamedTuple):
+    """A mask with the planner's per-demo guide (in-process handle)."""
+    mask: np.ndarray
+    guide: np.ndarray
+
 
 class InProcess:
     """The planner loaded in this process (torch imported here, on demand)."""
@@ -41,10 +47,17 @@ class InProcess:
         return self.planner.info()
 
     def mask(self, demo: np.ndarray):
+        """(handle, feasible tokens): the handle is the mask, with the planner's per-demo guide when it
+        keeps one (``demo_guide``: what the service's mask cache holds beside the mask)."""
         m = self.planner.infer_mask(demo)
-        return m, int(m.sum())
+        fn = getattr(self.planner, "demo_guide", None)
+        guide = fn(demo) if callable(fn) else None
+        return (m if guide is None else DemoMask(m, guide)), int(m.sum())
 
     def plan_fn(self, handle):
+        if isinstance(handle, DemoMask):
+            return lambda state, seed: self.planner.plan(state, handle.mask, seed=seed, n_candidates=self.n_candidates,
+                                                         guide=handle.guide)
         return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates)
 
     def close(self):

@@ -120,6 +120,11 @@ class PlanConfig:
     # On by measurement (docs/method.md, "Demo robustness"); a radius of 1.5x the goal's was worse.
     stay_tokens: bool = True
     stay_radius: float = 0.0
+    # Progress along the demo as part of the decision (methods/mstt/progress.py): each feasible
+    # candidate scores Q + w * (demo arc length its end point gains - c * its distance off the demo)
+    # / max_step. The demo polyline travels with the mask (``Planner.demo_guide``). 0 = off (Q only).
+    progress_weight: float = 0.0
+    progress_off_weight: float = 1.0
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -131,6 +136,8 @@ class PlanConfig:
         _check(self.code_error_quantile == 0 or 0.5 <= self.code_error_quantile <= 0.999,
                "plan.code_error_quantile must be 0 (off) or in [0.5, 0.999]")
         _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
+        _check(self.progress_weight >= 0 and self.progress_off_weight >= 0,
+               "plan.progress_weight and plan.progress_off_weight must be >= 0")
 
 
 @dataclass

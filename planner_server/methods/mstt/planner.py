@@ -20,6 +20,7 @@ from planner_server import artifacts as art
 from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
 from planner_server.methods.mstt.models.tokenizer import code_distance, stay_codes
+from planner_server.methods.mstt.progress import demo_guide, progress_bonus
 from planner_server.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -125,6 +126,27 @@ class Planner:
             mask[self.stay_tokens(np.asarray(demo, dtype=np.float64)[-1])] = True
         return mask
 
+    def demo_guide(self, demo: np.ndarray) -> Optional[np.ndarray]:
+        """What the decision keeps of the demo besides its mask: the demo polyline (P, skill_dim),
+        resampled at the data's median speed, when ``plan.progress_weight`` > 0; else None. It
+        travels with the mask (the service's mask cache, the in-process handle) into ``plan_batch``."""
+        if self.config.plan.progress_weight <= 0:
+            return None
+        self.demo_windows(demo)          # the same checks as infer_mask
+        return demo_guide(demo, self.data_speed)
+
+    def _progress(self, state: torch.Tensor, obs: torch.Tensor, guide) -> torch.Tensor:
+        """The progress term of ``state``'s (S,) candidates (n, H, S) along ``guide`` (P, d), taken at
+        each candidate's state ``plan.replan_every`` steps ahead (where the next decision starts)."""
+        a, b = self.spec.skill_slice
+        g = torch.as_tensor(np.asarray(guide, dtype=np.float32), device=self.device)
+        # scored where the next decision will be taken (measured: better than the option's end)
+        idx = min(self.config.plan.replan_every, obs.shape[1] - 1)
+        reach = 1.5 * self.spec.horizon * self.spec.max_step     # how far along the demo an option can get
+        bonus = progress_bonus(state[a:b], obs[:, idx, a:b], g, self.spec.max_step, reach,
+                               self.config.plan.progress_off_weight)
+        return self.config.plan.progress_weight * bonus
+
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
         """Sampler noise (steps+1, B*n, x_dim): per-request seeded so results do not depend on batching
@@ -158,7 +180,10 @@ class Planner:
         return compose_q(heads, known, absorbed, tail)
 
     @torch.no_grad()
-    def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
+    def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None,
+                   guides: Optional[Sequence] = None) -> List[dict]:
+        """Algorithm 2 for B states at once. ``guides`` (per row: ``demo_guide``'s polyline or None)
+        adds the demo-progress term to the ranking of the feasible candidates."""
         t0 = time.perf_counter()
         dev = self.device
         states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim).to(dev)
@@ -166,6 +191,10 @@ class Planner:
         bsz = len(states)
         n = int(n_candidates or self.config.plan.n_candidates)
         seeds = list(seeds) if seeds is not None else [None] * bsz
+        use_guide = self.config.plan.progress_weight > 0 and guides is not None
+        guides = list(guides) if use_guide else [None] * bsz
+        if len(guides) != bsz:
+            raise ValueError(f"plan_batch: {len(guides)} guides for {bsz} states")
         s_n = self.obs_norm(states)
         maskf = masks_t.float()
         emb = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
@@ -200,18 +229,20 @@ class Planner:
                 nf = int(feas[j].sum())
                 n_feasible[i] += nf
                 sl = slice(j * n, (j + 1) * n)
-                last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl])
+                # the ranking: Q, plus demo progress where the row has a guide
+                score = q[j] if guides[i] is None else q[j] + self._progress(states[i], obs[sl], guides[i])
+                last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl], score)
                 if nf:
-                    qj = q[j].masked_fill(~feas[j], float("-inf"))
+                    qj = score.masked_fill(~feas[j], float("-inf"))
                     k = int(qj.argmax())
                     best[i] = (obs[sl][k], act[sl][k], int(tok[sl][k]), float(q[j][k]), None)
                 else:
                     still.append(i)
             pending = still
         for i in pending:       # no feasible candidate after K rounds: a defined, reported fallback
-            obs, act, tok, q, obs_n = last[i]
+            obs, act, tok, q, obs_n, score = last[i]
             if not masks_t[i].any():
-                k, why = int(q.argmax()), "empty_mask"
+                k, why = int(score.argmax()), "empty_mask"
             else:
                 a, b = self.spec.skill_slice
                 cand = self.tok_norm(obs[..., a:b])                                  # (n, H, d)
@@ -219,7 +250,7 @@ class Planner:
                 d = ((cand[:, None] - codes[None]) ** 2).mean((-1, -2)).min(1).values
                 # the candidates nearest to a feasible code (closest quarter), then the best by Q among them
                 near = d <= torch.quantile(d, self.config.plan.fallback_quantile)
-                k, why = int(q.masked_fill(~near, float("-inf")).argmax()), "nearest_feasible_code"
+                k, why = int(score.masked_fill(~near, float("-inf")).argmax()), "nearest_feasible_code"
             best[i] = (obs[k], act[k], int(tok[k]), float(q[k]), why)
         dt = (time.perf_counter() - t0) * 1000
         out = []
@@ -233,8 +264,10 @@ class Planner:
                                         "batch_size": bsz, "plan_ms": dt}})
         return out
 
-    def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
+    def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None,
+             guide=None) -> dict:
+        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates,
+                               guides=None if guide is None else [guide])[0]
 
 
 def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu") -> Planner:

@@ -1,0 +1,77 @@
+"""Progress along the demo, as part of the decision (``plan.progress_weight``; docs/method.md,
+"Demo robustness"). I/O-free.
+
+The critic's Q says how good an option is under the mask; along a long detour its values are
+nearly flat, so the argmax wanders. The demo itself says which way is forward. Each feasible
+candidate is scored
+
+    score = Q + w * (s(end) - s(state) - c * off(end)) / max_step
+
+where ``s(p)`` is the arc length of ``p``'s projection onto the demo polyline, ``off(p)`` its
+distance from it, ``max_step`` the world's largest displacement per step (so the term is in
+"steps saved", the unit of a -1-per-step or +1-per-step reward), ``w = plan.progress_weight`` and
+``c = plan.progress_off_weight``. The end point is projected only onto the stretch of the demo an
+option can reach (``reach`` arc length either side of the state's projection), so a path that
+passes near itself does not make a candidate jump ahead. At the demo's end ``s`` saturates and
+the off term pulls toward the end point: staying at the goal scores best there.
+
+The term only ranks candidates the mask already admits (Algorithm 2's feasibility is unchanged).
+
+Shapes: ``guide`` (P, d) the demo polyline (skill units), ``points`` (N, d).
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import numpy as np
+import torch
+
+
+def demo_guide(demo: np.ndarray, spacing: float) -> np.ndarray:
+    """The polyline the progress term projects onto: the demo resampled by arc length at
+    ``spacing`` (zero-length steps dropped), float32 (P >= 2, d)."""
+    from planner_server.methods.mstt.planner import resample_polyline
+
+    demo = np.asarray(demo, dtype=np.float64)
+    g = resample_polyline(demo, float(spacing)) if spacing > 0 else demo
+    if len(g) < 2:
+        g = np.concatenate([g, g[-1:]])
+    return g.astype(np.float32)
+
+
+def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor] = None,
+            reach: float = float("inf")) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Arc length ``s`` (N,) of each point's nearest point on the polyline ``guide`` and the
+    distance ``off`` (N,) to it. With ``s0`` (N,), only the part of the polyline within ``reach``
+    arc length of ``s0`` counts (the segment holding ``s0`` always does)."""
+    a, b = guide[:-1], guide[1:]                                     # (M, d)
+    ab = b - a
+    seg = ab.norm(dim=-1)                                            # (M,)
+    cum = torch.cat([seg.new_zeros(1), seg.cumsum(0)])[:-1]          # arc length at each segment's start
+    safe = seg.clamp_min(1e-9)
+    t = ((points[:, None] - a[None]) * ab[None]).sum(-1) / (safe ** 2)[None]   # (N, M)
+    outside = None
+    if s0 is not None and np.isfinite(reach):
+        lo = ((s0[:, None] - reach - cum[None]) / safe[None]).clamp(0, 1)
+        hi = ((s0[:, None] + reach - cum[None]) / safe[None]).clamp(0, 1)
+        t = torch.minimum(torch.maximum(t, lo), hi)
+        # a segment wholly outside the window does not count
+        outside = ((cum + seg)[None] < s0[:, None] - reach) | (cum[None] > s0[:, None] + reach)
+    else:
+        t = t.clamp(0, 1)
+    proj = a[None] + t[..., None] * ab[None]
+    d = (points[:, None] - proj).norm(dim=-1)
+    if outside is not None:
+        d = d.masked_fill(outside, float("inf"))
+    k = d.argmin(1, keepdim=True)
+    s = (cum[None] + t * seg[None]).gather(1, k).squeeze(1)
+    return s, d.gather(1, k).squeeze(1)
+
+
+def progress_bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, max_step: float,
+                   reach: float, off_weight: float) -> torch.Tensor:
+    """``(s(end) - s(state) - off_weight * off(end)) / max_step`` for one state (d,) and its
+    candidates' end points (N, d): demo progress in steps at full speed."""
+    s0, _ = project(state_pt[None], guide)
+    s, off = project(end_pts, guide, s0.expand(len(end_pts)), reach)
+    return (s - s0 - off_weight * off) / float(max_step)
