@@ -7,9 +7,9 @@
 #   OUT=/tmp/g STEPS=200000 bash benchmarks/bench_gpu.sh
 #   TRAIN=0 DEVICE=cpu bash benchmarks/bench_gpu.sh   # plan figures only (a smoke test on any machine)
 #
-# Needs: the project installed (.venv), a CUDA build of torch for DEVICE=cuda, and the lead's
-# device argument of the loader (`planner_server.methods.load_planner(path, device=...)`) and
-# `mstt-train --device`; a missing one is reported and that part skipped, never faked.
+# Needs: the project installed (.venv) and, for DEVICE=cuda, a CUDA build of torch; without a CUDA
+# device the cuda half is reported as skipped, never faked. Plan figures come for both
+# plan.sample_dtype settings (float32, bfloat16).
 # Nothing here downloads anything. Writes OUT/results.json and prints a table.
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
@@ -34,7 +34,9 @@ PY
 echo "== training throughput ($ENV_NAME, $STEPS dataset steps)"
 "$py" -m sim_client.cli collect --env "$ENV_NAME" --steps "$STEPS" --seed 0 --out "$OUT/data" --quiet
 for dev in $(printf '%s\n' cpu "$DEVICE" | awk '!seen[$0]++'); do
-  if "$py" -m planner_server.train_cli --help | grep -q -- "--device"; then
+  if [ "$dev" = cuda ] && ! "$py" -c "import torch, sys; sys.exit(not torch.cuda.is_available())"; then
+    echo "  torch sees no CUDA device: training on cuda skipped"
+  else
     start=$(date +%s.%N)
     "$py" -m planner_server.train_cli --env "$ENV_NAME" --data "$OUT/data" --out "$OUT/art_$dev" \
       --device "$dev" --quiet
@@ -44,20 +46,19 @@ import json, sys
 from pathlib import Path
 out, dev, t0, t1 = Path(sys.argv[1]), sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 cfg = json.loads((out / f"art_{dev}" / "config.json").read_text())
-steps = sum(int(cfg.get(k, {}).get("steps", 0)) for k in ("tokenizer", "diffuser", "critic"))
+mc = cfg.get("mstt", cfg)
+steps = sum(int(mc.get(k, {}).get("steps", 0)) for k in ("tokenizer", "diffuser", "critic"))
 res = {"device": dev, "wall_s": t1 - t0, "optimizer_steps": steps, "steps_per_s": steps / (t1 - t0)}
 (out / f"train_{dev}.json").write_text(json.dumps(res, indent=1))
 print(f"  train on {dev}: {res['wall_s']:.1f} s for {steps} optimizer steps ({res['steps_per_s']:.1f} steps/s)")
 PY
-  else
-    echo "  mstt-train has no --device yet: training on $dev skipped"
   fi
 done
 }
 
 echo "== plan latency and throughput (embedded $ENV_NAME artifacts, loaded on each device)"
 "$py" - "$OUT" "$DEVICE" "$ENV_NAME" <<'PY'
-import inspect, json, sys, time
+import json, sys, time
 from pathlib import Path
 import numpy as np
 import torch
@@ -70,44 +71,42 @@ from sim_client.worlds import get_world
 
 path = [p for p in embedded_artifacts() if p.name == env][0]
 spec = get_world(env).spec
-takes_device = "device" in inspect.signature(load_planner).parameters
 results = []
 for dev in dict.fromkeys(["cpu", device]):
-    if dev != "cpu" and not takes_device:
-        print(f"  load_planner takes no device argument yet: {dev} skipped")
-        continue
     if dev == "cuda" and not torch.cuda.is_available():
         print("  torch sees no CUDA device: cuda skipped")
         continue
-    p = load_planner(path, device=dev) if takes_device else load_planner(path)
-    demo = builtin_demo(env, spec.targets[0], seed=0)
-    mask = p.infer_mask(demo)
-    rng = np.random.default_rng(0)
-    lo, hi = np.asarray(spec.bounds_low), np.asarray(spec.bounds_high)
-    for nc in (1, 16, 256):
-        for B in (1, 16):
-            states = np.zeros((B, spec.state_dim), np.float32)
-            a, b = spec.skill_slice
-            states[:, a:b] = lo + (hi - lo) * rng.uniform(0.2, 0.8, size=(B, b - a))
-            masks = np.repeat(mask[None], B, axis=0)
-            for _ in range(3):
-                p.plan_batch(states, masks, seeds=list(range(B)), n_candidates=nc)
-            ts = []
-            t_end = time.perf_counter() + 3.0
-            k = 0
-            while time.perf_counter() < t_end or len(ts) < 10:
-                t0 = time.perf_counter()
-                p.plan_batch(states, masks, seeds=[k * B + i for i in range(B)], n_candidates=nc)
-                if dev == "cuda":
-                    torch.cuda.synchronize()
-                ts.append((time.perf_counter() - t0) * 1e3)
-                k += 1
-            ts = np.asarray(ts)
-            r = {"device": dev, "n_candidates": nc, "batch_states": B, "p50_ms": float(np.median(ts)),
-                 "p99_ms": float(np.percentile(ts, 99)), "decisions_per_s": B * 1e3 / float(np.mean(ts))}
-            results.append(r)
-            print(f"  {dev:>4}  candidates {nc:>3}  states/batch {B:>2}:  p50 {r['p50_ms']:8.2f} ms  "
-                  f"p99 {r['p99_ms']:8.2f} ms  {r['decisions_per_s']:9.1f} decisions/s")
+    for dtype in ("float32", "bfloat16"):        # plan.sample_dtype: the diffuser network's precision
+        p = load_planner(path, plan_overrides={"sample_dtype": dtype}, device=dev)
+        demo = builtin_demo(env, spec.targets[0], seed=0)
+        mask = p.infer_mask(demo)
+        rng = np.random.default_rng(0)
+        lo, hi = np.asarray(spec.bounds_low), np.asarray(spec.bounds_high)
+        for nc in (1, 16, 256):
+            for B in (1, 16):
+                states = np.zeros((B, spec.state_dim), np.float32)
+                a, b = spec.skill_slice
+                states[:, a:b] = lo + (hi - lo) * rng.uniform(0.2, 0.8, size=(B, b - a))
+                masks = np.repeat(mask[None], B, axis=0)
+                for _ in range(3):
+                    p.plan_batch(states, masks, seeds=list(range(B)), n_candidates=nc)
+                ts = []
+                t_end = time.perf_counter() + 3.0
+                k = 0
+                while time.perf_counter() < t_end or len(ts) < 10:
+                    t0 = time.perf_counter()
+                    p.plan_batch(states, masks, seeds=[k * B + i for i in range(B)], n_candidates=nc)
+                    if dev == "cuda":
+                        torch.cuda.synchronize()
+                    ts.append((time.perf_counter() - t0) * 1e3)
+                    k += 1
+                ts = np.asarray(ts)
+                r = {"device": dev, "sample_dtype": dtype, "n_candidates": nc, "batch_states": B,
+                     "p50_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)),
+                     "decisions_per_s": B * 1e3 / float(np.mean(ts))}
+                results.append(r)
+                print(f"  {dev:>4} {dtype:>8}  candidates {nc:>3}  states/batch {B:>2}:  p50 {r['p50_ms']:8.2f} ms  "
+                      f"p99 {r['p99_ms']:8.2f} ms  {r['decisions_per_s']:9.1f} decisions/s")
 (out / "plan.json").write_text(json.dumps(results, indent=1))
 PY
 

@@ -19,3 +19,28 @@ def resolve_device(name: str) -> str:
     if not torch.cuda.is_available():
         raise DeviceError(f"device {name!r} asked for, but torch sees no CUDA device here (use auto or cpu)")
     return name
+
+
+def fast_bfloat16(device: str) -> bool:
+    """Whether bfloat16 matrix products run fast on ``device``: any CUDA device, or a CPU with AMX
+    tiles or AVX512-BF16 (elsewhere torch emulates them, slower than float32)."""
+    import torch
+
+    if str(device).startswith("cuda"):
+        return True
+    cpu = getattr(torch, "cpu", None)
+    probes = [getattr(cpu, n, None) for n in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(bool(f()) for f in probes if callable(f))
+
+
+def resolve_dtype(name: str, device: str):
+    """``float32`` | ``bfloat16`` | ``auto`` -> None (float32, as stored) or ``torch.bfloat16``."""
+    import torch
+
+    if name == "float32":
+        return None
+    if name == "bfloat16" or (name == "auto" and fast_bfloat16(device)):
+        return torch.bfloat16
+    if name == "auto":
+        return None
+    raise DeviceError(f"unknown dtype {name!r}: float32, bfloat16 or auto")

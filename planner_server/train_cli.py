@@ -52,6 +52,9 @@ def build_parser(method: str = "mstt") -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: two spinning OpenMP pools on 2 shared cores are far slower)")
+    p.add_argument("--device", default="cpu",
+                   help="cpu (default, the tested path), cuda, cuda:N or auto (CUDA when torch sees one); "
+                        "the artifacts are the same format and load on either")
     p.add_argument("--quiet", action="store_true")
     m = get_method(method)
     if m.add_arguments is not None:
@@ -61,6 +64,7 @@ def build_parser(method: str = "mstt") -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from planner_server.artifacts import ArtifactError
+    from planner_server.devices import DeviceError, resolve_device
     from shared.overrides import parse_overrides
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -75,10 +79,15 @@ def main(argv=None) -> int:
         import torch
 
         torch.set_num_threads(max(1, args.threads))
+        args.device = resolve_device(args.device)
+        method = get_method(args.method)
+        if args.device.split(":")[0] not in method.train_devices:
+            raise DeviceError(f"method {args.method!r} trains on {' or '.join(method.train_devices)} only, "
+                              f"not {args.device!r}")
         args.overrides = parse_overrides(args.set)
         data = load_offline(args.data)
         spec, world_preset = dataset_world(data, args.env, args.method)
-        summary = get_method(args.method).train(args, spec, data, world_preset)
+        summary = method.train(args, spec, data, world_preset)
     except (ValueError, FileNotFoundError, ArtifactError) as e:
         print(f"mstt-train: error: {e}", file=sys.stderr)
         return 2

@@ -111,3 +111,34 @@ def test_fast_sampler_equals_the_plain_loop_bit_for_bit(predict):
     with torch.no_grad():
         ref = _reference_sample(d, cond, noise)
     assert torch.equal(d.sample(cond, noise=noise), ref)
+
+
+def test_bfloat16_sampling_stays_close_to_float32_and_is_deterministic():
+    """``plan.sample_dtype=bfloat16`` runs the denoiser network in bfloat16 (the posterior in float32):
+    the same noise gives nearly the same trajectories, and the same ones every call."""
+    torch.manual_seed(0)
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=64, n_layers=3, n_steps=6).eval()
+    cond = torch.randn(16, 4)
+    noise = torch.randn(7, 16, 48, generator=torch.Generator().manual_seed(1))
+    ref = d.sample(cond, noise=noise)
+    a = d.sample(cond, noise=noise, net_dtype=torch.bfloat16)
+    b = d.sample(cond, noise=noise, net_dtype=torch.bfloat16)
+    assert a.dtype == torch.float32 and torch.equal(a, b)
+    assert not torch.equal(a, ref)                       # it really ran in another precision
+    assert (a - ref).abs().mean() < 0.05 * ref.abs().mean()
+    # the cached bfloat16 weights follow a change of the float32 ones
+    with torch.no_grad():
+        d.net[0].weight.mul_(0.5)
+    assert not torch.equal(d.sample(cond, noise=noise, net_dtype=torch.bfloat16), a)
+
+
+def test_sample_dtype_setting_is_validated_and_resolved():
+    from planner_server.devices import resolve_dtype
+    from planner_server.methods.mstt.config import PlanConfig
+
+    with pytest.raises(ValueError, match="sample_dtype"):
+        PlanConfig(sample_dtype="float16").validate()
+    assert resolve_dtype("float32", "cpu") is None
+    assert resolve_dtype("bfloat16", "cpu") is torch.bfloat16
+    assert resolve_dtype("auto", "cuda") is torch.bfloat16
+    assert resolve_dtype("auto", "cpu") in (None, torch.bfloat16)

@@ -271,3 +271,34 @@ def test_planner_device_auto_is_the_cpu_here_and_plans_the_same(tiny_artifacts):
     assert np.array_equal(a.plan(s, mask, seed=4)["observations"], b.plan(s, mask, seed=4)["observations"])
     with pytest.raises(DeviceError, match="no CUDA device"):
         load_any(tiny_artifacts, device="cuda")
+
+
+def test_train_device_flag(maze_data_dir, tmp_path, capsys, monkeypatch):
+    """``mstt-train --device``: auto is the CPU here; cuda without a CUDA device, and a device the
+    method does not train on, are clear errors (exit 2) before any data is read."""
+    import torch
+
+    from planner_server import devices
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA machine: the CPU-only expectations do not hold")
+    out = tmp_path / "a"
+    assert train_main(["--data", str(maze_data_dir), "--out", str(out), "--tiny", "--quiet", "--device", "auto"]) == 0
+    assert json.loads(capsys.readouterr().out)["device"] == "cpu"
+    assert train_main(["--data", str(maze_data_dir), "--out", str(tmp_path / "b"), "--tiny", "--device", "cuda"]) == 2
+    assert "no CUDA device" in capsys.readouterr().err
+    monkeypatch.setattr(devices, "resolve_device", lambda name: "cuda")      # as on a CUDA machine
+    assert train_main(["--method", "bc", "--data", str(maze_data_dir), "--out", str(tmp_path / "c"), "--tiny",
+                       "--device", "cuda"]) == 2
+    assert "trains on cpu only" in capsys.readouterr().err
+
+
+def test_bfloat16_sampling_plans_nearly_the_same(tiny_artifacts):
+    a = load_planner(tiny_artifacts)
+    b = load_planner(tiny_artifacts, plan_overrides={"sample_dtype": "bfloat16"})
+    assert a.info()["sample_dtype"] == "float32" and b.info()["sample_dtype"] == "bfloat16"
+    mask = np.ones(a.codebook_size, bool)
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    pa, pb = a.plan(s, mask, seed=3, n_candidates=1), b.plan(s, mask, seed=3, n_candidates=1)
+    assert np.abs(pa["observations"] - pb["observations"]).max() < 0.1
+    assert np.array_equal(pb["observations"], b.plan(s, mask, seed=3, n_candidates=1)["observations"])

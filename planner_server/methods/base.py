@@ -27,3 +27,4 @@ class Method:
     needs_mask: bool = True
     description: str = ""
     add_arguments: Optional[Callable[[Any], None]] = None   # extra mstt-train flags
+    train_devices: tuple = ("cpu",)  # device types ``mstt-train --device`` may name for this method

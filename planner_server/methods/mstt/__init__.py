@@ -23,5 +23,6 @@ def _add_arguments(p):
 
 
 METHOD = Method(name="mstt", train=_train, load=_load, needs_mask=True, add_arguments=_add_arguments,
+                train_devices=("cpu", "cuda"),
                 description="Masked Skill Token Training: tokens seen in the demo form the mask; the best "
                             "feasible option by the mask-conditioned critic is executed.")

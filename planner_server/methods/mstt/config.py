@@ -120,6 +120,11 @@ class PlanConfig:
     # On by measurement (docs/method.md, "Demo robustness"); a radius of 1.5x the goal's was worse.
     stay_tokens: bool = True
     stay_radius: float = 0.0
+    # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
+    # (the posterior arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
+    # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world
+    # (docs/method.md, "Speed of one decision").
+    sample_dtype: str = "float32"
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -131,6 +136,8 @@ class PlanConfig:
         _check(self.code_error_quantile == 0 or 0.5 <= self.code_error_quantile <= 0.999,
                "plan.code_error_quantile must be 0 (off) or in [0.5, 0.999]")
         _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
+        _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
+               "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
 
 
 @dataclass

@@ -56,6 +56,9 @@ class Planner:
         self.code_error = code_error
         self.reward_max = reward_max          # the best reward in the training data (absorbing, with known_reward)
         self.max_code_error = self._code_error_threshold(config.plan.code_error_quantile)
+        from planner_server.devices import resolve_dtype
+
+        self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
 
     def _code_error_threshold(self, q: float) -> float:
         """The distance (normalized MSE) a candidate may lie from its code's trajectory; 0 = unchecked."""
@@ -75,7 +78,8 @@ class Planner:
                 "execution": self.config.plan.execution, "replan_every": self.config.plan.replan_every,
                 "data_speed": self.data_speed, "code_error_quantile": self.config.plan.code_error_quantile,
                 "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version"),
-                "device": str(self.device)}
+                "device": str(self.device),
+                "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32"}
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -139,7 +143,7 @@ class Planner:
     @torch.no_grad()
     def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
         """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens)."""
-        x = self.diffuser.sample(self.obs_norm(states), noise=noise)
+        x = self.diffuser.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype)
         obs, act = self.codec.decode(x, states)
         a, b = self.spec.skill_slice
         skill = self.tok_norm(obs[..., a:b])

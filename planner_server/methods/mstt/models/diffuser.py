@@ -65,32 +65,51 @@ class OptionDiffuser(nn.Module):
 
     @torch.inference_mode()
     def sample(self, cond: torch.Tensor, generator: Optional[torch.Generator] = None,
-               noise: Optional[torch.Tensor] = None) -> torch.Tensor:
+               noise: Optional[torch.Tensor] = None, net_dtype: Optional[torch.dtype] = None) -> torch.Tensor:
         """One trajectory per row of ``cond`` (B, obs_dim) -> (B, x_dim), normalized units.
 
         ``noise`` (n_steps + 1, B, x_dim), if given, supplies every Gaussian draw (reproducible per row).
         The arithmetic is the DDPM posterior step; the per-step constants (time embedding, posterior
         coefficients) come precomputed from :meth:`_schedule` and the network's layers are applied
         directly, which gives the same numbers as calling ``eps`` with less per-step overhead.
+        ``net_dtype`` (e.g. ``torch.bfloat16``) runs the denoiser network in that precision (a copy
+        of its weights, cached); the posterior arithmetic stays in float32.
         """
         b = len(cond)
         if noise is None:
             noise = torch.randn(self.n_steps + 1, b, self.x_dim, generator=generator, device=cond.device)
         sched = self._schedule(cond.device)
-        layers = [(m.weight, m.bias) for m in self.net if isinstance(m, nn.Linear)]
+        layers = self._layers(net_dtype)
         x = noise[self.n_steps]
         for i in reversed(range(self.n_steps)):
             temb, sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = sched[i]
             h = torch.cat([x, cond, temb.expand(b, -1)], -1)
+            if net_dtype is not None:
+                h = h.to(net_dtype)
             for k, (w, bias) in enumerate(layers):
                 h = F.linear(h, w, bias)
                 if k < len(layers) - 1:
                     h = F.silu(h)
+            h = h.float()
             x0 = h if self.predict == "x0" else (x - sqrt_1m_ab * h) / sqrt_ab
             x0 = x0.clamp(-6, 6)
             mean = c_x0 * x0 + c_x * x
             x = mean + sigma * noise[i] if i > 0 else mean
         return x
+
+    def _layers(self, dtype: Optional[torch.dtype]) -> list:
+        """The denoiser's (weight, bias) pairs, as they are (``dtype`` None) or as a cached copy in
+        ``dtype`` (dropped whenever the parameters change device, dtype or version)."""
+        lin = [m for m in self.net if isinstance(m, nn.Linear)]
+        if dtype is None:
+            return [(m.weight, m.bias) for m in lin]
+        key = (dtype, lin[0].weight.device, tuple(p._version for m in lin for p in (m.weight, m.bias)))
+        cache = self.__dict__.get("_layer_cache")
+        if cache is None or cache[0] != key:
+            with torch.no_grad():
+                cache = (key, [(m.weight.detach().to(dtype), m.bias.detach().to(dtype)) for m in lin])
+            self.__dict__["_layer_cache"] = cache
+        return cache[1]
 
     def _schedule(self, device) -> list:
         """Per denoising step: the time embedding (1, t_emb) and the posterior's scalar coefficients,

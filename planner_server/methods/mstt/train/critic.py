@@ -43,6 +43,11 @@ class CriticTables:
     tail: float = 0.0                       # the value of staying there from then on (scaled)
     reward_max: Optional[float] = None      # the best reward of the data, where it is absorbing
 
+    def to(self, device) -> "CriticTables":
+        """A copy with every tensor on ``device``."""
+        moved = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in vars(self).items()}
+        return CriticTables(**moved)
+
     def q(self, heads: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """The heads' output for the options at ``pos`` -> Q (identity unless ``known_reward``)."""
         if self.known is None:
@@ -203,7 +208,7 @@ def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask:
     o2k = tab.feat[bk].reshape(b * k, -1)
     q1 = target.q1(s2k, o2k, emb=e1[:, None].expand(b, k, -1).reshape(b * k, -1)).view(b, k)
     q1 = tab.q(q1, bk).masked_fill(~feas, float("-inf"))
-    best = bk[torch.arange(b), q1.argmax(1)]
+    best = bk[torch.arange(b, device=bk.device), q1.argmax(1)]
     o_best = tab.feat[best]
     if noise > 0:
         o_best = o_best + (torch.randn_like(o_best) * noise).clamp(-noise_clip, noise_clip)
@@ -217,18 +222,23 @@ def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask:
 
 def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_norm: Normalizer, cfg: CriticConfig,
                  gamma: float, seed: int = 0, log_dir: Optional[Path] = None, resume: bool = False,
-                 show_progress: bool = True, stay_fn: Optional[Callable[[torch.Tensor], torch.Tensor]] = None):
+                 show_progress: bool = True, stay_fn: Optional[Callable[[torch.Tensor], torch.Tensor]] = None,
+                 device: str = "cpu"):
     """``stay_fn`` (B, skill_dim) raw points -> (B, L) bool stay codes, for route masks
-    (``cfg.route_masks``): they then admit staying where the route arrives, as a demo's mask does."""
+    (``cfg.route_masks``): they then admit staying where the route arrives, as a demo's mask does.
+
+    The tables are built on the CPU and moved to ``device`` with the critics; sample positions and
+    masks are drawn on the CPU (the same draws on every device). The critic comes back on the CPU."""
     torch.manual_seed(seed)
+    dev = torch.device(device)
     tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress,
                        dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward,
-                       known_reward=cfg.known_reward)
+                       known_reward=cfg.known_reward).to(dev)
     m_total = len(win.starts)
     n_hold = int(m_total * cfg.holdout)
     train_pos = torch.arange(0, m_total - n_hold)
     hold_pos = torch.arange(m_total - n_hold, m_total)
-    critic = build_critic(cfg, win.obs.shape[1], tab.feat.shape[1], codebook_size)
+    critic = build_critic(cfg, win.obs.shape[1], tab.feat.shape[1], codebook_size).to(dev)
     target = copy.deepcopy(critic).requires_grad_(False)
     opt = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
     ckpt = Checkpointer(log_dir, "critic", every=max(1, cfg.steps // 5))
@@ -252,7 +262,8 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
     hold_loss, loss = None, None
     for step in range(start + 1, cfg.steps + 1):
         pos = train_pos[torch.randint(0, len(train_pos), (cfg.batch,))]
-        mask = sampler(pos)
+        mask = sampler(pos).to(dev)
+        pos = pos.to(dev)
         with torch.no_grad():
             y, any_feas = td_targets(target, tab, pos, mask, gamma_h, cfg.target_noise, cfg.target_noise_clip)
         q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
@@ -279,7 +290,7 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
     stats = {"holdout_masked_bellman_loss": holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h),
              "final_train_loss": None if loss is None else float(loss.item()), "n_windows": m_total, "n_holdout": n_hold,
              "reward_max": tab.reward_max}
-    return critic.eval(), stats
+    return critic.cpu().eval(), stats
 
 
 @torch.no_grad()
@@ -290,7 +301,8 @@ def holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h, n: int = 2048)
     pos = hold_pos[torch.randint(0, len(hold_pos), (min(n, len(hold_pos)),), generator=g)]
     state = torch.get_rng_state()
     torch.manual_seed(4321)
-    mask = sampler(pos)
+    mask = sampler(pos).to(tab.s.device)
+    pos = pos.to(tab.s.device)
     y, _ = td_targets(target, tab, pos, mask, gamma_h, 0.0, 0.0)
     torch.set_rng_state(state)
     q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)

@@ -13,12 +13,14 @@ from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, W
 
 
 def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Optional[Path] = None,
-                   resume: bool = False, show_progress: bool = True):
+                   resume: bool = False, show_progress: bool = True, device: str = "cpu"):
+    """Batches are drawn on the CPU and the model steps on ``device``; it comes back on the CPU."""
     torch.manual_seed(seed)
+    dev = torch.device(device)
     obs_norm = Normalizer.fit(win.obs)
     sample = win.starts[torch.randperm(len(win.starts))[:20000]]
     codec = TrajCodec.fit(win.obs_windows(sample), win.act_windows(sample))
-    model = build_diffuser(cfg, win.horizon, win.obs.shape[1], win.act.shape[1])
+    model = build_diffuser(cfg, win.horizon, win.obs.shape[1], win.act.shape[1]).to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps, eta_min=cfg.lr * 0.1)
     ckpt = Checkpointer(log_dir, "diffuser", every=max(1, cfg.steps // 5))
@@ -33,7 +35,7 @@ def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Op
         t = win.starts[torch.randint(0, len(win.starts), (cfg.batch,))]
         obs = win.obs_windows(t)
         x0 = codec.encode(obs, win.act_windows(t))
-        loss = model.loss(x0, obs_norm(obs[:, 0]))
+        loss = model.loss(x0.to(dev), obs_norm(obs[:, 0]).to(dev))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -48,5 +50,5 @@ def train_diffuser(win: Windows, cfg: DiffuserConfig, seed: int = 0, log_dir: Op
             bar.set_postfix(loss=f"{ema:.4f}")
     bar.close()
     log.close()
-    model.eval()
+    model.cpu().eval()
     return model, obs_norm, codec, {"final_loss_ema": ema}

@@ -42,6 +42,7 @@ def train(args, spec, data, world_preset=None) -> dict:
     work = Path(args.work) if args.work else out.with_name(out.name + ".work")
     work.mkdir(parents=True, exist_ok=True)
     show = not args.quiet
+    device = getattr(args, "device", "cpu")
     t_all = time.perf_counter()
     from planner_server.methods.mstt.train.common import Windows
 
@@ -62,7 +63,7 @@ def train(args, spec, data, world_preset=None) -> dict:
 
     if "tokenizer" in stages or not done("tokenizer"):
         t0 = time.perf_counter()
-        tok, tok_norm, st = train_tokenizer(win, cfg.tokenizer, cfg.seed, work, args.resume, show)
+        tok, tok_norm, st = train_tokenizer(win, cfg.tokenizer, cfg.seed, work, args.resume, show, device)
         save_file({**prefixed("model", tok.state_dict()), **tok_norm.state_dict("norm.skill")},
                   str(work / "stage_tokenizer.safetensors"))
         timings["tokenizer_s"] = round(time.perf_counter() - t0, 1)
@@ -77,7 +78,7 @@ def train(args, spec, data, world_preset=None) -> dict:
 
     if "diffuser" in stages or not done("diffuser"):
         t0 = time.perf_counter()
-        dif, obs_norm, codec, st = train_diffuser(win, cfg.diffuser, cfg.seed, work, args.resume, show)
+        dif, obs_norm, codec, st = train_diffuser(win, cfg.diffuser, cfg.seed, work, args.resume, show, device)
         save_file({**prefixed("model", dif.state_dict()), **obs_norm.state_dict("norm.obs"),
                    **codec.state_dict("norm.traj")}, str(work / "stage_diffuser.safetensors"))
         timings["diffuser_s"] = round(time.perf_counter() - t0, 1)
@@ -93,7 +94,8 @@ def train(args, spec, data, world_preset=None) -> dict:
         t0 = time.perf_counter()
         tokens = encode_all(tok, win, tok_norm)
         critic, st = train_critic(win, tokens, tok.codebook_size, obs_norm, cfg.critic, spec.gamma, cfg.seed,
-                                  work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec))
+                                  work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec),
+                                  device=device)
         option_dim = critic.q1.net[0].in_features - spec.state_dim - cfg.critic.mask_emb
         save_file(prefixed("model", critic.state_dict()), str(work / "stage_critic.safetensors"))
         timings["critic_s"] = round(time.perf_counter() - t0, 1)
@@ -111,7 +113,7 @@ def train(args, spec, data, world_preset=None) -> dict:
                                         "dataset_sha256": data.meta.get("content_sha256"),
                                         "dataset_path": str(Path(args.data).resolve()),
                                         "env": spec.name})
-    summary = {"out": str(out), "timings": timings, "total_s": round(time.perf_counter() - t_all, 1),
+    summary = {"out": str(out), "device": device, "timings": timings, "total_s": round(time.perf_counter() - t_all, 1),
                "tokenizer": {k: stats["tokenizer"].get(k) for k in ("codebook_used", "perplexity", "recon_mse")},
                "critic": {k: stats["critic"].get(k) for k in ("holdout_masked_bellman_loss", "final_train_loss")}}
     return summary

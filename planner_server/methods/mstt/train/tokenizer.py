@@ -36,11 +36,14 @@ def _speed_windows(win: Windows, t: torch.Tensor, norm: Normalizer, speed_aug: f
 
 
 def train_tokenizer(win: Windows, cfg: TokenizerConfig, seed: int = 0, log_dir: Optional[Path] = None,
-                    resume: bool = False, show_progress: bool = True):
+                    resume: bool = False, show_progress: bool = True, device: str = "cpu"):
+    """Batches are drawn on the CPU (same draws on every device) and the model steps on ``device``;
+    the trained model comes back on the CPU."""
     torch.manual_seed(seed)
+    dev = torch.device(device)
     a, b = win.spec.skill_slice
     norm = Normalizer.fit(win.obs[:, a:b])
-    model = build_tokenizer(cfg, win.horizon, b - a)
+    model = build_tokenizer(cfg, win.horizon, b - a).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     ckpt = Checkpointer(log_dir, "tokenizer", every=max(1, cfg.steps // 5))
     start = ckpt.load({"model": model}, opt) if resume else 0
@@ -52,7 +55,7 @@ def train_tokenizer(win: Windows, cfg: TokenizerConfig, seed: int = 0, log_dir: 
     model.train()
     for step in range(start + 1, cfg.steps + 1):
         t = starts[torch.randint(0, len(starts), (cfg.batch,))]
-        out = model(_speed_windows(win, t, norm, cfg.speed_aug))
+        out = model(_speed_windows(win, t, norm, cfg.speed_aug).to(dev))
         opt.zero_grad(set_to_none=True)
         out["loss"].backward()
         opt.step()
@@ -65,7 +68,7 @@ def train_tokenizer(win: Windows, cfg: TokenizerConfig, seed: int = 0, log_dir: 
             bar.set_postfix(recon=f"{out['recon_loss'].item():.4f}")
     bar.close()
     log.close()
-    model.eval()
+    model.cpu().eval()
     tokens = encode_all(model, win, norm)
     stats = codebook_stats(tokens, model.codebook_size)
     with torch.no_grad():
