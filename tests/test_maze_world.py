@@ -87,3 +87,19 @@ def test_source_admits_all_routes():
     for route in "ABC":
         first, _, _ = run_route("Source", route)
         assert first is not None
+
+
+def test_building_the_env_leaves_no_xml_file_behind():
+    """gymnasium-robotics writes each maze's XML into the temp folder and never removes it."""
+    import tempfile
+    from pathlib import Path
+
+    from sim_client.worlds.maze2d.env import Maze2DEnv
+
+    tmp = Path(tempfile.gettempdir())
+    before = set(tmp.glob("ant_maze*.xml"))
+    env = Maze2DEnv("T1")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+    assert set(tmp.glob("ant_maze*.xml")) <= before

@@ -16,6 +16,7 @@ Maze frame: the centre of the cell in column ``c`` and row-from-the-bottom ``r``
 from __future__ import annotations
 
 from collections import deque
+from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
@@ -155,6 +156,11 @@ class Maze2DEnv(gym.Env):
         self.position_noise = float(position_noise)
         self._pm = PointMazeEnv(maze_map=maze_map(variant), render_mode=render_mode,
                                 continuing_task=True, reset_target=False)
+        # gymnasium-robotics writes the maze's XML to /tmp/ant_maze<time>.xml and never removes it
+        # (one file per environment built); the model is in memory now, so the file can go.
+        xml = getattr(self._pm, "tmp_xml_file_path", None)
+        if xml and Path(xml).name.startswith("ant_maze"):
+            Path(xml).unlink(missing_ok=True)
         self.goal = np.asarray(MAZE2D.goal, dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         box = lambda n: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)  # noqa: E731
