@@ -41,6 +41,10 @@ MSTT_PRESET = {
     # the 0.9 quantile of the dataset windows' distance to its code's trajectory.
     "plan.replan_every": 3, "plan.n_candidates": 256, "plan.max_rounds": 4, "plan.execution": "track",
     "plan.code_error_quantile": 0.9,
+    # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA):
+    # 100 % / 0 %, return -24.50 vs -24.64 in float32, at about half the decision time
+    # (docs/method.md, "Speed of one decision").
+    "plan.sample_dtype": "auto",
 }
 
 
