@@ -125,6 +125,11 @@ class PlanConfig:
     # / max_step. The demo polyline travels with the mask (``Planner.demo_guide``). 0 = off (Q only).
     progress_weight: float = 0.0
     progress_off_weight: float = 1.0
+    # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
+    # (the posterior arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
+    # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world
+    # (docs/method.md, "Speed of one decision").
+    sample_dtype: str = "float32"
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -138,6 +143,8 @@ class PlanConfig:
         _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
         _check(self.progress_weight >= 0 and self.progress_off_weight >= 0,
                "plan.progress_weight and plan.progress_off_weight must be >= 0")
+        _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
+               "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
 
 
 @dataclass
