@@ -556,12 +556,16 @@ def test_cli_without_any_artifacts_says_what_to_do(monkeypatch):
 @pytest.mark.slow
 def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifacts):
     """The torch planner behind the service: same masks and, seed for seed, the same options as
-    calling it in-process, also when two clients' requests share a batch."""
+    calling it in-process, also when two clients' requests share a batch. With demo progress on,
+    the demo's guide travels with its mask_id (the server's mask cache)."""
     from planner_server.methods.mstt.planner import load_planner
 
-    served, local = load_planner(tiny_artifacts), load_planner(tiny_artifacts)
+    over = {"progress_weight": 2.0}
+    served, local = load_planner(tiny_artifacts, over), load_planner(tiny_artifacts, over)
     demo = demo_for(local.spec)
     mask = local.infer_mask(demo)
+    guide = local.demo_guide(demo)
+    assert guide is not None
     with serving(router, [served], prefix=prefix, max_batch=8, max_wait_ms=20):
         clients = [remote(router, prefix, timeout_s=30), remote(router, prefix, timeout_s=30)]
         try:
@@ -581,11 +585,15 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
             for t in threads:
                 t.join(120)
             assert len(outs) == 6
+            differs = 0
             for (ci, k), (state, out) in outs.items():
-                ref = local.plan(state.astype(np.float32), mask, seed=10 * ci + k)
+                ref = local.plan(state.astype(np.float32), mask, seed=10 * ci + k, guide=guide)
+                differs += int(not np.array_equal(ref["observations"],
+                                                  local.plan(state.astype(np.float32), mask, seed=10 * ci + k)["observations"]))
                 assert np.array_equal(out["observations"], ref["observations"]), (ci, k)
                 assert np.array_equal(out["actions"], ref["actions"]) and out["token"] == ref["token"]
                 assert out["fallback"] == ref["fallback"] and out["n_feasible"] == ref["n_feasible"]
+            assert differs > 0          # the guide changed some decisions, so it did travel
         finally:
             for c in clients:
                 c.close()
