@@ -61,7 +61,7 @@ def test_config_checks_the_weights():
 
 def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
     off = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 0.0})
-    on = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 5.0, "progress_off_weight": 0.5})
+    on = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 500.0, "progress_off_weight": 0.5})
     demo = maze2d_demo("T1")
     assert off.demo_guide(demo) is None
     guide = on.demo_guide(demo)
@@ -84,9 +84,9 @@ def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
             idx = min(on.config.plan.replan_every, on.spec.horizon - 1)
             st = torch.from_numpy(s[:2])
             mine = progress_bonus(st, torch.from_numpy(b["observations"][idx:idx + 1, :2]), g, on.spec.max_step,
-                                  1.5 * on.spec.horizon * on.spec.max_step, 0.5)[0] * 5.0 + b["q"]
+                                  1.5 * on.spec.horizon * on.spec.max_step, 0.5)[0] * 500.0 * (1 - on.spec.gamma) + b["q"]
             other = progress_bonus(st, torch.from_numpy(a["observations"][idx:idx + 1, :2]), g, on.spec.max_step,
-                                   1.5 * on.spec.horizon * on.spec.max_step, 0.5)[0] * 5.0 + a["q"]
+                                   1.5 * on.spec.horizon * on.spec.max_step, 0.5)[0] * 500.0 * (1 - on.spec.gamma) + a["q"]
             if a["fallback"] is None:
                 assert mine.item() >= other.item() - 1e-3
     assert changed > 0
@@ -101,7 +101,7 @@ def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
 def test_in_process_handle_carries_the_guide(tiny_artifacts):
     from sim_client.evaluate import DemoMask, InProcess
 
-    ip = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 2.0})
+    ip = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 200.0})
     demo = maze2d_demo("T2")
     handle, n = ip.mask(demo)
     assert isinstance(handle, DemoMask) and int(handle.mask.sum()) == n

@@ -560,7 +560,7 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
     the demo's guide travels with its mask_id (the server's mask cache)."""
     from planner_server.methods.mstt.planner import load_planner
 
-    over = {"progress_weight": 2.0}
+    over = {"progress_weight": 200.0}
     served, local = load_planner(tiny_artifacts, over), load_planner(tiny_artifacts, over)
     demo = demo_for(local.spec)
     mask = local.infer_mask(demo)

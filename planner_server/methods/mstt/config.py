@@ -121,10 +121,12 @@ class PlanConfig:
     stay_tokens: bool = True
     stay_radius: float = 0.0
     # Progress along the demo as part of the decision (methods/mstt/progress.py): each feasible
-    # candidate scores Q + w * (demo arc length its end point gains - c * its distance off the demo)
-    # / max_step. The demo polyline travels with the mask (``Planner.demo_guide``). 0 = off (Q only).
-    progress_weight: float = 0.0
-    progress_off_weight: float = 1.0
+    # candidate scores Q + w * (1 - gamma) * (demo arc length gained - c * distance off the demo)
+    # / max_step at its state ``replan_every`` steps ahead: a full step of progress is worth w steps
+    # of reward. The demo polyline travels with the mask (``Planner.demo_guide``). 0 = off (Q alone,
+    # the paper's Algorithm 2). Measured: docs/method.md, "Demo robustness".
+    progress_weight: float = 10.0
+    progress_off_weight: float = 0.5
     # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
     # (the posterior arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
     # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world

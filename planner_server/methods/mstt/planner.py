@@ -149,7 +149,8 @@ class Planner:
         reach = 1.5 * self.spec.horizon * self.spec.max_step     # how far along the demo an option can get
         bonus = progress_bonus(state[a:b], obs[:, idx, a:b], g, self.spec.max_step, reach,
                                self.config.plan.progress_off_weight)
-        return self.config.plan.progress_weight * bonus
+        # steps at full speed, each worth one step of reward in the critic's scaled units (1 - gamma)
+        return self.config.plan.progress_weight * (1.0 - self.spec.gamma) * bonus
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:

@@ -45,6 +45,10 @@ MSTT_PRESET = {
     # 100 % / 0 %, return -24.50 vs -24.64 in float32, at about half the decision time
     # (docs/method.md, "Speed of one decision").
     "plan.sample_dtype": "auto",
+    # Demo progress leads the decision here and Q breaks ties: the critic's values are nearly flat
+    # along long detours, which need nearly full speed to fit the 50-step episode (docs/method.md,
+    # "Demo robustness").
+    "plan.progress_weight": 200.0,
 }
 
 
