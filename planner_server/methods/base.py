@@ -12,6 +12,11 @@ The planner contract, which the Zenoh service and the in-process runner depend o
 - ``plan_batch(states (B, state_dim), masks (B, L), seeds, n_candidates) -> [plan dict]`` and
   ``plan(state, mask, seed, n_candidates)``; a plan dict holds ``observations`` (H, state_dim),
   ``actions`` (H, action_dim), ``token``, ``q``, ``n_feasible``, ``fallback`` and ``diagnostics``.
+- optional, per-demo state beside the mask: ``demo_guide(demo) -> object or None``. Where a planner
+  has it and returns something, the service keeps it with the mask (its mask cache, keyed by
+  ``mask_id``) and the in-process runner with its mask handle, and both pass it back as
+  ``plan_batch(..., guides=[one per row])`` / ``plan(..., guide=)``; a planner without it is called
+  as before. The wire protocol does not change (requests name the mask by ``mask_id`` or send the demo).
 """
 from __future__ import annotations
 
