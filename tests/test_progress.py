@@ -112,3 +112,15 @@ def test_in_process_handle_carries_the_guide(tiny_artifacts):
     plain = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 0.0})
     h0, _ = plain.mask(demo)
     assert isinstance(h0, np.ndarray)
+
+
+def test_tube_ranks_points_off_the_demo_last():
+    state = torch.tensor([0.9, 0.0])
+    # a small corner cut (0.05 off the second leg), a big one (0.25 off, farther along) and a
+    # point on the first leg; with a 0.1 tube the big cut ranks last although it gains the most
+    ends = torch.tensor([[0.95, 0.3], [1.25, 0.5], [0.8, 0.0]])
+    free = progress_bonus(state, ends, L_PATH, 0.1, 10.0, 0.5)
+    tube = progress_bonus(state, ends, L_PATH, 0.1, 10.0, 0.5, tube=0.1)
+    assert torch.allclose(free, torch.tensor([3.75, 4.75, -1.0]), atol=1e-5)
+    assert torch.allclose(free[[0, 2]], tube[[0, 2]])            # inside the tube: unchanged
+    assert tube[1] < tube[2] < tube[0]

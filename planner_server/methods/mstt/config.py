@@ -127,6 +127,9 @@ class PlanConfig:
     # the paper's Algorithm 2). Measured: docs/method.md, "Demo robustness".
     progress_weight: float = 10.0
     progress_off_weight: float = 0.5
+    # > 0: candidates whose scored state lies farther than this from the demo rank below those
+    # inside (corner cutting stays within the tube); 0 = no tube
+    progress_tube: float = 0.0
     # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
     # (the posterior arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
     # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world
@@ -143,8 +146,8 @@ class PlanConfig:
         _check(self.code_error_quantile == 0 or 0.5 <= self.code_error_quantile <= 0.999,
                "plan.code_error_quantile must be 0 (off) or in [0.5, 0.999]")
         _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
-        _check(self.progress_weight >= 0 and self.progress_off_weight >= 0,
-               "plan.progress_weight and plan.progress_off_weight must be >= 0")
+        _check(self.progress_weight >= 0 and self.progress_off_weight >= 0 and self.progress_tube >= 0,
+               "plan.progress_weight, plan.progress_off_weight and plan.progress_tube must be >= 0")
         _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
                "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
 

@@ -148,7 +148,7 @@ class Planner:
         idx = min(self.config.plan.replan_every, obs.shape[1] - 1)
         reach = 1.5 * self.spec.horizon * self.spec.max_step     # how far along the demo an option can get
         bonus = progress_bonus(state[a:b], obs[:, idx, a:b], g, self.spec.max_step, reach,
-                               self.config.plan.progress_off_weight)
+                               self.config.plan.progress_off_weight, self.config.plan.progress_tube)
         # steps at full speed, each worth one step of reward in the critic's scaled units (1 - gamma)
         return self.config.plan.progress_weight * (1.0 - self.spec.gamma) * bonus
 

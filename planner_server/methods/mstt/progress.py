@@ -69,9 +69,17 @@ def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor
 
 
 def progress_bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, max_step: float,
-                   reach: float, off_weight: float) -> torch.Tensor:
+                   reach: float, off_weight: float, tube: float = 0.0) -> torch.Tensor:
     """``(s(end) - s(state) - off_weight * off(end)) / max_step`` for one state (d,) and its
-    candidates' end points (N, d): demo progress in steps at full speed."""
+    candidates' end points (N, d): demo progress in steps at full speed. With ``tube`` > 0, a
+    point farther than ``tube`` from the demo loses ``TUBE_STEPS`` more steps (it ranks below
+    every candidate inside the tube that does not go back that far)."""
     s0, _ = project(state_pt[None], guide)
     s, off = project(end_pts, guide, s0.expand(len(end_pts)), reach)
-    return (s - s0 - off_weight * off) / float(max_step)
+    b = (s - s0 - off_weight * off) / float(max_step)
+    if tube > 0:
+        b = b - TUBE_STEPS * (off > tube).to(b.dtype)
+    return b
+
+
+TUBE_STEPS = 1000.0

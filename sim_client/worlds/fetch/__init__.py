@@ -49,6 +49,9 @@ MSTT_PRESET = {
     # along long detours, which need nearly full speed to fit the 50-step episode (docs/method.md,
     # "Demo robustness").
     "plan.progress_weight": 200.0,
+    # ... within 5 cm of the demo where a candidate can: corners are cut, but not towards the box
+    # (without it one of 100 built-in-demo episodes touched the box).
+    "plan.progress_tube": 0.05,
 }
 
 
