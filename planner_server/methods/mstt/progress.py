@@ -2,18 +2,21 @@
 "Demo robustness"). I/O-free.
 
 The critic's Q says how good an option is under the mask; along a long detour its values are
-nearly flat, so the argmax wanders. The demo itself says which way is forward. Each feasible
-candidate is scored
+nearly flat, so the argmax wanders. The demo itself says which way is forward. Each candidate is
+ranked by
 
-    score = Q + w * (s(end) - s(state) - c * off(end)) / max_step
+    score = Q + w * (1 - gamma) * (s(x) - s(state) - c * off(x)) / max_step
 
-where ``s(p)`` is the arc length of ``p``'s projection onto the demo polyline, ``off(p)`` its
-distance from it, ``max_step`` the world's largest displacement per step (so the term is in
-"steps saved", the unit of a -1-per-step or +1-per-step reward), ``w = plan.progress_weight`` and
-``c = plan.progress_off_weight``. The end point is projected only onto the stretch of the demo an
-option can reach (``reach`` arc length either side of the state's projection), so a path that
-passes near itself does not make a candidate jump ahead. At the demo's end ``s`` saturates and
-the off term pulls toward the end point: staying at the goal scores best there.
+where ``x`` is the candidate's state where the next decision will start (``plan.replan_every``
+steps ahead), ``s(p)`` the arc length of ``p``'s projection onto the demo polyline, ``off(p)`` its
+distance from it, ``max_step`` the world's largest displacement per step (so the bracket counts
+steps at full speed) and ``1 - gamma`` the critic's value of one step of reward; ``w =
+plan.progress_weight``, ``c = plan.progress_off_weight``. ``x`` is projected only onto the
+stretch of the demo an option can reach (``reach`` arc length either side of the state's own
+projection), so a path that passes near itself does not make a candidate jump ahead. With a tube
+radius (``plan.progress_tube``) a candidate farther than that from the demo ranks below those
+inside. At the demo's end ``s`` saturates and the off term pulls toward the end point: staying at
+the goal ranks first there.
 
 The term only ranks candidates the mask already admits (Algorithm 2's feasibility is unchanged).
 
