@@ -138,3 +138,33 @@ def test_id_baseline_follows_demo_frames(tiny_visual, tmp_path):
     other = np.roll(m, 1)
     with pytest.raises(ValueError):
         planner.plan(frames[5].reshape(-1), other)
+    # temperature > 0 samples the inverse model's softmax by the request seed (reproducible per seed)
+    hot = load_planner(out, plan_overrides={"temperature": 5.0})
+    hot.infer_mask(frames)
+    acts = [int(hot.plan(frames[5].reshape(-1), m, seed=s)["actions"][0].argmax()) for s in range(30)]
+    assert acts == [int(hot.plan(frames[5].reshape(-1), m, seed=s)["actions"][0].argmax()) for s in range(30)]
+    assert len(set(acts)) > 1
+    with pytest.raises(ValueError, match="unknown plan setting"):
+        load_planner(out, plan_overrides={"n_candidates": 3})
+
+
+def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
+    from planner_server.methods import get_method
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    _, path = tiny_visual
+    planner = get_method("mstt_visual").load(path, plan_overrides={"select": "nearest", "k_feasible": 3})
+    frames, _ = record_demo("Target")
+    mask = planner.infer_mask(frames)
+    o = planner.plan(frames[30].reshape(-1), mask, seed=0)
+    assert o["fallback"] is None and mask[o["token"]] and 1 <= o["n_feasible"] <= 3
+    # the chosen option is the best of the 3 nearest feasible options
+    z = planner.latents(frames[30][None])[0]
+    dist = ((planner.z_start - z) ** 2).sum(1)
+    feas = np.nonzero(mask[planner.tokens])[0]
+    k3 = feas[np.argsort(dist[feas])[:3]]
+    q = planner.values(mask)
+    assert o["diagnostics"]["option_index"] in k3 and np.isclose(o["q"], q[k3].max())
+    bad = get_method("mstt_visual").load(path, plan_overrides={"select": "best"})
+    with pytest.raises(ValueError, match="plan.select"):
+        bad.plan(frames[30].reshape(-1), mask, seed=0)

@@ -117,3 +117,14 @@ def test_collector_and_minari_round_trip(tmp_path):
     assert data.observations.shape == (301, 64 * 64 * 3)
     assert np.array_equal(data.observations.astype(np.uint8), stream["observations"])
     assert data.valid.all()
+
+
+def test_collector_bumps_reach_the_walls():
+    from sim_client.worlds.visualnav.collect import collect
+
+    stream, meta = collect(steps=300, seed=2, progress=False, p_bump=1.0, clearances=(0.32, 0.45))
+    assert meta["bumps"] > 0
+    pos = stream["positions"]
+    fwd = stream["actions"].argmax(1) == 2
+    blocked = fwd & (np.linalg.norm(np.diff(pos, axis=0), axis=1) < 1e-4)
+    assert blocked.sum() >= meta["bumps"]          # every bump ends pushing against something

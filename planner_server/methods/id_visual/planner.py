@@ -28,13 +28,14 @@ def train(args, spec, data, world_preset=None) -> dict:
         enc_cfg.steps, enc_cfg.batch = 60, 32
     over = dict(world_preset or {})
     over.update(getattr(args, "overrides", None) or parse_overrides(getattr(args, "set", None)))
-    plan = {"lookahead": 1}          # the next demo frame (the model is fitted on consecutive frames)
+    plan = {"lookahead": 1,          # the next demo frame (the model is fitted on consecutive frames)
+            "temperature": 0.0}      # 0: the inverse model's argmax; > 0: sample its softmax (by the request seed)
     for key, val in over.items():
         part, _, name = key.partition(".")
         if part == "encoder" and hasattr(enc_cfg, name):
             setattr(enc_cfg, name, type(getattr(enc_cfg, name))(val))
         elif part == "plan" and name in plan:
-            plan[name] = int(val)
+            plan[name] = type(plan[name])(val)
         else:
             raise ValueError(f"unknown setting {key!r} for {METHOD_NAME} (encoder.* or plan.lookahead)")
     seed = int(getattr(args, "seed", 0) or 0)
@@ -53,8 +54,9 @@ def train(args, spec, data, world_preset=None) -> dict:
 
 class IDPlanner:
     def __init__(self, spec: WorldSpec, enc: FrameEncoder, lookahead: int, manifest_hash: str = "",
-                 manifest: Optional[dict] = None):
+                 manifest: Optional[dict] = None, temperature: float = 0.0):
         self.spec, self.encoder, self.lookahead = spec, enc.eval(), int(lookahead)
+        self.temperature = float(temperature)
         self.codebook_size = SLOTS
         self.manifest_hash, self.manifest = manifest_hash, manifest or {}
         self.demos: dict = {}
@@ -65,6 +67,7 @@ class IDPlanner:
                 "skill_slice": list(self.spec.skill_slice), "codebook_size": SLOTS,
                 "manifest_hash": self.manifest_hash, "execution": "open_loop", "replan_every": 1,
                 "option_obs_dim": int(self.encoder.latent_dim), "option_obs": "latent", "lookahead": self.lookahead,
+                "temperature": self.temperature,
                 "mask": "one-hot slot of the demo this planner keeps"}
 
     def _z(self, frames) -> np.ndarray:
@@ -89,6 +92,7 @@ class IDPlanner:
         z = self._z(states)
         H = self.spec.horizon
         outs = []
+        seeds = list(seeds) if seeds is not None else [None] * len(z)
         for b in range(len(z)):
             slots = np.nonzero(masks[b])[0]
             if len(slots) != 1 or int(slots[0]) not in self.demos:
@@ -98,7 +102,11 @@ class IDPlanner:
             tgt = dz[min(j + self.lookahead, len(dz) - 1)]
             with torch.no_grad():
                 logits = self.encoder.inverse(torch.as_tensor(np.concatenate([z[b], tgt])[None])).numpy()[0]
-            a = int(np.argmax(logits))
+            if self.temperature > 0:
+                w = np.exp((logits - logits.max()) / self.temperature)
+                a = int(np.random.default_rng(seeds[b]).choice(len(w), p=w / w.sum()))
+            else:
+                a = int(np.argmax(logits))
             acts = np.zeros((H, self.spec.action_dim), np.float32)
             acts[:, a] = 1.0
             outs.append({"observations": np.repeat(tgt[None].astype(np.float32), H, 0), "actions": acts,
@@ -120,5 +128,11 @@ def load(path, plan_overrides: Optional[dict] = None) -> IDPlanner:
     enc = FrameEncoder(ec.latent_dim, ec.width)
     t = art.load_tensors(path, "encoder")
     enc.load_state_dict({k[len("model."):]: v for k, v in t.items() if k.startswith("model.")})
-    look = int((plan_overrides or {}).get("lookahead", cfg["plan"]["lookahead"]))
-    return IDPlanner(WorldSpec.from_dict(cfg["spec"]), enc, look, manifest_hash=art.manifest_hash(path), manifest=manifest)
+    over = dict(plan_overrides or {})
+    unknown = set(over) - {"lookahead", "temperature"}
+    if unknown:
+        raise ValueError(f"unknown plan setting(s) for {METHOD_NAME}: {', '.join(sorted(unknown))} (lookahead, temperature)")
+    look = int(over.get("lookahead", cfg["plan"]["lookahead"]))
+    temp = float(over.get("temperature", cfg["plan"].get("temperature", 0.0)))
+    return IDPlanner(WorldSpec.from_dict(cfg["spec"]), enc, look, manifest_hash=art.manifest_hash(path), manifest=manifest,
+                     temperature=temp)

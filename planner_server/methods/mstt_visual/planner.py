@@ -2,10 +2,12 @@
 
 - ``infer_mask(demo)``: demo frames (T, 12288) or (T, 64, 64, 3) -> latents -> every H-window's
   token is feasible (section 4.3).
-- ``plan_batch``: per state, the frame's latent; the option generator proposes ``n_candidates``
-  dataset options, drawn by the request's seed from the ``pool`` options starting nearest in latent
-  space; the mask filters them by token; the masked critic (the masked backup's fixed point on the
-  option graph for this mask, solved once per mask and cached) picks the best.
+- ``plan_batch``: per state, the frame's latent; the option generator proposes the ``n_candidates``
+  dataset options starting nearest in latent space (drawn by the request's seed when the pool,
+  ``min_pool`` nearest or all within ``pool_radius``, is larger; widened x4 per round while none is
+  feasible); the mask filters them by token; the masked critic (the masked backup's fixed point on
+  the option graph for this mask, solved once per mask and cached) picks the best.
+  ``select = "nearest"`` instead lets the ``k_feasible`` nearest feasible options compete.
 - A plan's ``observations`` are the option's **latents** (H, latent_dim) — the encoded frames the
   option is expected to see — not pixels; ``info()["option_obs_dim"]`` says so. ``actions`` are
   one-hot rows (H, 3).
@@ -105,6 +107,8 @@ class VisualPlanner:
         if masks.ndim == 1:
             masks = np.broadcast_to(masks, (len(states), self.codebook_size))
         p = self.config.plan
+        if p.select not in ("sampled", "nearest"):
+            raise ValueError(f"plan.select must be 'sampled' or 'nearest', got {p.select!r}")
         n = int(n_candidates or p.n_candidates)
         z = self.latents(states)
         d = ((z[:, None, :] - self.z_start[None]) ** 2).sum(-1)          # (B, n_options)
@@ -121,21 +125,22 @@ class VisualPlanner:
             close = int(np.searchsorted(d[b, order[b]], (p.pool_radius * self.step_scale) ** 2))
             pool = int(np.clip(close, p.min_pool, max(p.pool, n)))
             fallback, chosen, n_feas, cand = None, None, 0, None
-            for _ in range(1 + p.max_rounds):
+            if p.select == "nearest":
+                # the generator's options in order of distance, filtered by the mask: the k nearest
+                # feasible compete (looking farther only until k are found, at most 4^max_rounds pools)
+                lim = min(order.shape[1], max(p.pool, n) * 4 ** p.max_rounds)
+                near = order[b, :lim]
+                feas = near[feas_all[near]][:max(1, p.k_feasible)]
+                cand, n_feas = near, len(feas)
+                if n_feas:
+                    chosen = self._select(feas, q_all[feas], d[b], rng, p.temperature)
+            for _ in range(0 if p.select == "nearest" else 1 + p.max_rounds):
                 near = order[b, :min(pool, order.shape[1])]
                 cand = near if len(near) <= n else np.sort(rng.choice(near, n, replace=False))
                 feas = cand[feas_all[cand]]
                 n_feas = len(feas)
                 if n_feas:
-                    q = q_all[feas]
-                    if p.temperature > 0 and q.max() > 0:
-                        # softmax over Q relative to the best: near-best options share the choice, so a
-                        # state where the best option does not move the agent (a wall) is left by another
-                        w = np.exp((q / q.max() - 1.0) / p.temperature)
-                        chosen = feas[rng.choice(len(feas), p=w / w.sum())]
-                    else:
-                        best = feas[q >= q.max() - 1e-12]
-                        chosen = best[np.argmin(d[b, best])]        # ties: the nearest start
+                    chosen = self._select(feas, q_all[feas], d[b], rng, p.temperature)
                     break
                 pool *= 4
             if chosen is None:
@@ -156,6 +161,17 @@ class VisualPlanner:
                          "diagnostics": {"n_sampled": int(len(cand)), "option_index": int(chosen),
                                          "start_distance": float(np.sqrt(d[b, chosen]))}})
         return outs
+
+    @staticmethod
+    def _select(feas: np.ndarray, q: np.ndarray, dist: np.ndarray, rng, temperature: float) -> int:
+        """argmax Q (ties: the nearest start), or with ``temperature`` > 0 a softmax over Q relative to
+        the best: near-best options share the choice, so a frame where the best option does not move
+        the agent (a wall) is left by another at the next decision."""
+        if temperature > 0 and q.max() > 0:
+            w = np.exp((q / q.max() - 1.0) / temperature)
+            return int(feas[rng.choice(len(feas), p=w / w.sum())])
+        best = feas[q >= q.max() - 1e-12]
+        return int(best[np.argmin(dist[best])])
 
     def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
         return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]

@@ -50,15 +50,20 @@ class TokenizerConfig:
 
 @dataclass
 class PlanConfig:
-    n_candidates: int = 32        # options proposed per decision (drawn by the seed from the 2N nearest)
-    pool: int = 64                # the nearest dataset options the candidates are drawn from
+    # measured (docs/visualnav.md): the 8 nearest options, not 32 drawn from a wider pool: the argmax
+    # of Q over a wide pool picks look-alike frames from nearer the goal (92 % vs 63 % goal)
+    n_candidates: int = 8         # options proposed per decision (drawn by the seed when the pool is larger)
+    pool: int = 64                # at most this many nearest dataset options form the pool
     bank: int = 16                # successors per option in the critic's graph
     succ_radius: float = 3.0      # ... kept when their start lies within this many steps of driving (latent)
-    pool_radius: float = 3.0      # candidates start within this many steps of driving of the state
-    min_pool: int = 24            # ... or else the nearest min_pool options
+    pool_radius: float = 0.0      # the pool also takes every option starting within this many steps of driving
+    min_pool: int = 8             # ... and at least the nearest min_pool options
     temperature: float = 0.0      # 0: argmax Q; > 0: softmax over Q / max Q among the feasible
     replan_every: int = 4         # steps executed per decision (H = 8)
     max_rounds: int = 2           # widen the pool x4 per round when no candidate is feasible
+    select: str = "sampled"       # "sampled": n_candidates drawn from the pool, argmax Q among the feasible;
+                                  # "nearest": the k_feasible nearest feasible options, argmax Q among them
+    k_feasible: int = 8           # (select = nearest) how many of the nearest feasible options compete
 
 
 @dataclass

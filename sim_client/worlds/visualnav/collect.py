@@ -19,6 +19,12 @@ class CollectConfig:
     p_random: float = 0.15       # probability of replacing the follower's action by a uniform random one
     goal_tol: float = 0.35       # a random goal counts as reached within this distance
     stuck_steps: int = 120       # give up on a goal after this many steps
+    p_bump: float = 0.0          # at a new goal, with this probability first drive straight ahead into
+                                 # whatever is in front (wall, door frame, box) and keep pushing
+    bump_hold: int = 3           # ... for 1..bump_hold more forward steps; then the follower leaves it
+    bump_max: int = 40           # a bump gives up after this many steps
+    clearances: tuple = (0.45,)  # the planner's clearance from walls, drawn per goal from these (m); the
+                                 # demo's is 0.45; smaller ones drive closer to walls and door frames
     chunk: int = 1000            # steps per stored Minari episode (contiguous chunks)
 
 
@@ -31,8 +37,8 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
 
     cfg = CollectConfig(steps=steps, seed=seed, **overrides)
     rng = np.random.default_rng(cfg.seed)
-    grid = L.Grid("Source")
-    goals_pool = grid.free_points()
+    grids = [L.Grid("Source", clearance=float(c)) for c in cfg.clearances]
+    goals_pool = L.Grid("Source").free_points()
     env = VisualNavEnv("Source", max_episode_steps=10 ** 9)
     obs, info = env.reset(seed=cfg.seed)
     n = cfg.steps
@@ -46,25 +52,40 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
         while True:
             g = goals_pool[rng.integers(len(goals_pool))]
             if np.linalg.norm(g - pos) > 1.5:
-                path = L.astar(grid, pos, g)
+                path = L.astar(grids[rng.integers(len(grids))], pos, g)
                 if path is not None:
                     return g, L.Follower(path)
 
     goal, follower = new_goal(positions[0])
-    since, n_goals = 0, 0
+    since, n_goals, n_bumps = 0, 0, 0
+    # a bump: drive forward until blocked, push ``hold`` more times (contact states and the
+    # follower's way out of them are otherwise missing: it keeps 0.45 m from every wall)
+    bump, hold = 0, 0
     bar = tqdm(total=n, desc="collect visualnav", unit="step", disable=not progress, mininterval=0.5)
     for t in range(n):
         x, z, d = env.pose()
-        a = follower.act((x, z), d)
+        a = 2 if bump else follower.act((x, z), d)
         if rng.random() < cfg.p_random:
             a = int(rng.integers(3))
         obs, _, _, _, info = env.step(a)
         actions[t] = one_hot(a)
         observations[t + 1], positions[t + 1], headings[t + 1] = obs["observation"], info["pos"], info["dir"]
+        if bump:
+            bump += 1
+            blocked = a == 2 and np.linalg.norm(info["pos"] - positions[t]) < 1e-4
+            hold -= int(blocked)
+            if hold <= 0 or bump > cfg.bump_max:
+                bump = 0
+                goal, follower = new_goal(info["pos"])      # the path starts where the agent is
+            continue
         since += 1
         if np.linalg.norm(info["pos"] - goal) < cfg.goal_tol or since > cfg.stuck_steps:
             n_goals += int(since <= cfg.stuck_steps)
-            goal, follower = new_goal(info["pos"])
+            if rng.random() < cfg.p_bump:
+                bump, hold = 1, int(rng.integers(1, cfg.bump_hold + 1))
+                n_bumps += 1
+            else:
+                goal, follower = new_goal(info["pos"])
             since = 0
         if t % 250 == 249:
             bar.update(250)
@@ -75,7 +96,7 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
     stream = {"observations": observations, "actions": actions, "rewards": rewards,
               "positions": positions, "headings": headings}
     meta = {"world": "visualnav", "variant": "Source", "seed": seed, "controller": "grid-astar-turn-then-forward",
-            "controller_settings": asdict(cfg), "chunk": cfg.chunk, "goals_reached": n_goals,
+            "controller_settings": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}, "chunk": cfg.chunk, "goals_reached": n_goals, "bumps": n_bumps,
             "reward_steps": int(rewards.sum()),
             # poses for plots and diagnostics only (the method never reads them)
             "poses": np.round(np.c_[positions, headings], 4).tolist()}
