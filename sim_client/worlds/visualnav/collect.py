@@ -52,7 +52,8 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
         while True:
             g = goals_pool[rng.integers(len(goals_pool))]
             if np.linalg.norm(g - pos) > 1.5:
-                path = L.astar(grids[rng.integers(len(grids))], pos, g)
+                grid = grids[rng.integers(len(grids))] if len(grids) > 1 else grids[0]   # (no draw: same stream)
+                path = L.astar(grid, pos, g)
                 if path is not None:
                     return g, L.Follower(path)
 
@@ -81,7 +82,7 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
         since += 1
         if np.linalg.norm(info["pos"] - goal) < cfg.goal_tol or since > cfg.stuck_steps:
             n_goals += int(since <= cfg.stuck_steps)
-            if rng.random() < cfg.p_bump:
+            if cfg.p_bump > 0 and rng.random() < cfg.p_bump:      # (p_bump = 0 draws nothing: same stream)
                 bump, hold = 1, int(rng.integers(1, cfg.bump_hold + 1))
                 n_bumps += 1
             else:
