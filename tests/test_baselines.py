@@ -207,3 +207,40 @@ def test_one_planner_server_serves_two_methods_side_by_side(trained):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+def test_fetch_diffuser_and_diffuser_t(tmp_path):
+    """Diffuser on FetchReach: the world's preset (3-D tracker gains, grip velocity dims, horizon)
+    reaches the artifact; start and goal are inpainted in 3-D; Diffuser_t fine-tunes on the
+    position-only demo; one tracked episode reports the box's cost."""
+    from sim_client.data import collect_to_minari
+    from sim_client.demos import builtin_demo, save_demo
+    from sim_client.evaluate import InProcess, evaluate
+
+    fetch = get_world("fetch")
+    collect_to_minari("fetch", tmp_path / "data", steps=600, seed=0, progress=False)
+    demo = save_demo(tmp_path / "demo.csv", builtin_demo("fetch", "Target"))
+    base = ["--env", "fetch", "--data", str(tmp_path / "data"), "--tiny", "--quiet", "--set", "diffuser.horizon=8"]
+    assert train_main(["--method", "diffuser", "--out", str(tmp_path / "d")] + base) == 0
+    assert train_main(["--method", "diffuser_t", "--out", str(tmp_path / "dt"), "--init", str(tmp_path / "d"),
+                       "--demo", str(demo), "--target", "Target"] + base) == 0
+    preset = fetch.train_presets["diffuser"]
+    for m in ("d", "dt"):
+        p = load_planner(tmp_path / m)
+        info = p.info()
+        assert info["tracking"] == json.loads(preset["diffuser.tracking"]) and info["diffusion_horizon"] == 8
+        s = np.r_[1.5, 0.45, 0.45, np.zeros(7)].astype(np.float32)
+        out = p.plan(s, np.ones(1, bool), seed=0)
+        assert out["observations"].shape == (fetch.spec.episode_len, 10) and out["actions"].shape == (50, 4)
+        assert np.allclose(out["observations"][0], s)
+        assert np.allclose(out["observations"][7, :3], fetch.spec.goal, atol=1e-4)     # the goal, inpainted
+        assert np.allclose(out["observations"][7:, 5:8], 0.0, atol=1e-4)              # at rest there
+    cfg = json.loads((tmp_path / "dt" / "config.json").read_text())["diffuser"]
+    assert cfg["velocity_dims"] == [5, 6, 7]
+    stats = json.loads((tmp_path / "dt" / "train_stats.json").read_text())
+    assert 0.3 < stats["velocity_scale"] < 2.0           # grip velocity per step vs position differences
+    planner = InProcess(str(tmp_path / "dt"), "fetch")
+    info = planner.info()
+    res = evaluate("fetch", ["Target"], 1, planner, execution=info["execution"], replan_every=info["replan_every"],
+                   tracking=info.get("tracking"), progress=False)
+    assert res["Target"]["episodes"] == 1 and "failure_rate" in res["Target"] and "cost_mean" in res["Target"]

@@ -9,11 +9,13 @@ linearly back to every step for the tracking controller; a smaller U-Net (dim 32
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import List, Optional, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -34,12 +36,16 @@ class DiffuserConfig:
     steps: int = 4000
     batch: int = 32
     lr: float = 2e-4
+    ema_decay: float = 0.999    # the planner samples with an exponential moving average of the weights
+    ema_start: int = 500        # EMA = the weights until this step, then updated every step
     sample_steps: int = 0       # 0 = all n_diffusion steps at planning time
-    # the tracking controller, in the world tracker's parameters: for Maze2D kp=1, kd=10 and no
-    # feedforward give Diffuser's a = (plan[t+1][:2] - pos) + (plan[t+1][2:] - vel)
-    track_kp: float = 1.0
-    track_kd: float = 10.0
-    track_feedforward: bool = False
+    # the tracking controller: keyword arguments of the world's tracker (JSON), sent as
+    # info()["tracking"]; each world's preset gives Diffuser's controller in its tracker's terms
+    tracking: str = "{}"
+    # the state dims that are the time derivatives of the skill positions (one per skill dim, in
+    # order): diffuser_t fills them from the demo's position differences; [] = not derivable, those
+    # channels are left out of the fine-tuning loss like every other non-position channel
+    velocity_dims: List[int] = dataclasses.field(default_factory=list)
     # diffuser_t: fine-tuning on the demo (observation channels only)
     finetune_steps: int = 600
     finetune_lr: float = 1e-4
@@ -56,9 +62,20 @@ class DiffuserConfig:
 def _config(args, world_preset=None) -> DiffuserConfig:
     cfg = kit.configure(DiffuserConfig, "diffuser", args, world_preset)
     cfg.dim_mults = tuple(int(m) for m in cfg.dim_mults)
+    tracking_kwargs(cfg)
     if cfg.horizon % cfg.stride:
         raise ValueError(f"horizon {cfg.horizon} must be a multiple of stride {cfg.stride}")
     return cfg
+
+
+def tracking_kwargs(cfg: DiffuserConfig) -> dict:
+    try:
+        kw = json.loads(cfg.tracking or "{}")
+    except ValueError:
+        kw = None
+    if not isinstance(kw, dict):
+        raise ValueError(f"diffuser.tracking must be a JSON object of tracker keyword arguments, got {cfg.tracking!r}")
+    return kw
 
 
 class Limits:
@@ -113,6 +130,7 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     if init:
         model.net.load_state_dict(kit.sub(t_i["diffuser"], "model"))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    ema = copy.deepcopy(model.net).requires_grad_(False)
     idx = torch.arange(0, cfg.horizon, cfg.stride)
     idx = torch.cat([idx[:-1], torch.tensor([cfg.horizon - 1])]) if cfg.stride > 1 else idx  # last knot = step H-1
     g = torch.Generator().manual_seed(args.seed)
@@ -125,6 +143,7 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
         opt.zero_grad()
         loss.backward()
         opt.step()
+        _ema_update(ema, model.net, cfg.ema_decay if i >= cfg.ema_start else 0.0)
         losses.append(loss.item())
         if i % 100 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-100:]):.4f}")
@@ -132,39 +151,52 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     bar.close()
     stats = {"final_loss": float(np.mean(losses[-100:])), "seconds": round(time.perf_counter() - t0, 1),
              "windows": int(len(starts)), "steps_total": steps_before + cfg.steps, "init": init}
-    tensors = {"diffuser": {**kit.prefixed("model", model.net.state_dict()), **lim.state_dict("norm.traj")}}
+    tensors = {"diffuser": {**kit.prefixed("model", ema.state_dict()), **lim.state_dict("norm.traj")}}
     kit.write_method_artifacts(args.out, "diffuser", spec, {"diffuser": asdict(cfg)}, tensors, stats, data.meta,
                                args.seed)
     return {"out": str(args.out), "method": "diffuser", **stats}
 
 
-def _velocity_scale(data, spec: WorldSpec) -> float:
-    """Least-squares c in vel_{t+1} ~ c * (pos_{t+1} - pos_t), from the source data (no actions):
-    how a position-only demo gets the velocity channels of its observations."""
+@torch.no_grad()
+def _ema_update(ema: torch.nn.Module, net: torch.nn.Module, decay: float) -> None:
+    for e, p in zip(ema.parameters(), net.parameters()):
+        e.mul_(decay).add_(p.detach(), alpha=1.0 - decay)
+    for e, b in zip(ema.buffers(), net.buffers()):
+        e.copy_(b)
+
+
+def _velocity_scale(data, spec: WorldSpec, vel_dims: Sequence[int]) -> Optional[float]:
+    """Least-squares c in vel_{t+1} ~ c * (pos_{t+1} - pos_t) over the source data (no actions):
+    how a position-only demo gets the velocity channels ``vel_dims`` of its observations."""
+    if not vel_dims:
+        return None
     a, b = spec.skill_slice
+    if len(vel_dims) != b - a:
+        raise ValueError(f"diffuser.velocity_dims {list(vel_dims)}: one state dim per skill dim ({b - a}) is needed")
     v = np.flatnonzero(data.valid)
     dp = data.observations[v + 1, a:b] - data.observations[v, a:b]
-    vel = data.observations[v + 1][:, [i for i in range(spec.state_dim) if not a <= i < b]]
-    if vel.shape[1] != dp.shape[1]:
-        raise ValueError("diffuser_t builds demo velocities from positions: the state must be positions + velocities")
+    vel = data.observations[v + 1][:, list(vel_dims)]
     return float((vel * dp).sum() / max(1e-12, (dp * dp).sum()))
 
 
-def demo_states(demo: np.ndarray, spec: WorldSpec, vel_scale: float) -> np.ndarray:
-    """(T, skill_dim) positions -> (T, state_dim) states: velocities from differences."""
+def demo_states(demo: np.ndarray, spec: WorldSpec, fill: np.ndarray, vel_dims: Sequence[int] = (),
+                vel_scale: Optional[float] = None) -> np.ndarray:
+    """(T, skill_dim) positions -> (T, state_dim) states: the positions, ``vel_dims`` from position
+    differences (``vel_scale`` times), every other dim ``fill`` (the source data's mean)."""
     a, b = spec.skill_slice
-    s = np.zeros((len(demo), spec.state_dim))
+    s = np.repeat(np.asarray(fill, dtype=np.float64)[None], len(demo), 0)
     s[:, a:b] = demo
-    other = [i for i in range(spec.state_dim) if not a <= i < b]
-    d = np.diff(demo, axis=0, prepend=demo[:1])
-    s[:, other] = vel_scale * d
+    if vel_dims:
+        d = np.diff(demo, axis=0, prepend=demo[:1])
+        s[:, list(vel_dims)] = vel_scale * d
     return s
 
 
 def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     """Fine-tune a ``diffuser`` artifact (``--init``; trained here when not given) on one target
     observation-only demo (``--demo FILE``): every suffix of the demo, padded with its last point
-    (zero velocity) to the horizon; the loss covers the observation channels only."""
+    (zero velocity) to the horizon; the loss covers the channels the demo gives (positions, and the
+    velocities ``diffuser.velocity_dims`` derived from them), never the actions."""
     torch.manual_seed(args.seed)
     cfg = _config(args, world_preset)
     demo_path = getattr(args, "demo", None)
@@ -183,16 +215,20 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     model = build(cfg, spec)
     model.net.load_state_dict(kit.sub(t["diffuser"], "model"))
     lim = Limits.from_state(t["diffuser"], "norm.traj")
-    vs = _velocity_scale(data, spec)
-    states = demo_states(demo, spec, vs)
-    pad = np.repeat(states[-1:], cfg.horizon, 0)
-    pad[:, [i for i in range(spec.state_dim) if not spec.skill_slice[0] <= i < spec.skill_slice[1]]] = 0.0
+    vel_dims = [int(i) for i in cfg.velocity_dims]
+    vs = _velocity_scale(data, spec, vel_dims)
+    states = demo_states(demo, spec, data.observations.mean(0), vel_dims, vs)
+    pad = np.repeat(states[-1:], cfg.horizon, 0)                  # the demo's end held: zero velocity
+    pad[:, vel_dims] = 0.0
     full = torch.from_numpy(np.concatenate([states, pad])).float()
     a_dim = spec.action_dim
     traj = torch.cat([torch.zeros(len(full), a_dim), full], -1)      # no actions in the demo: masked out
     idx = torch.arange(0, cfg.horizon, cfg.stride)
     idx = torch.cat([idx[:-1], torch.tensor([cfg.horizon - 1])]) if cfg.stride > 1 else idx
-    weight = torch.cat([torch.zeros(a_dim), torch.ones(spec.state_dim)])
+    seen = torch.zeros(spec.state_dim)            # the channels the demo gives: positions (+ their velocities)
+    seen[spec.skill_slice[0]:spec.skill_slice[1]] = 1.0
+    seen[vel_dims] = 1.0
+    weight = torch.cat([torch.zeros(a_dim), seen])
     opt = torch.optim.Adam(model.parameters(), lr=cfg.finetune_lr)
     g = torch.Generator().manual_seed(args.seed + 1)
     bar = kit.progress(cfg.finetune_steps, "diffuser_t", not args.quiet)
@@ -250,8 +286,7 @@ class DiffuserPlanner:
         return kit.base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="track",
                              replan_every=self.plan_len, n_candidates=1, diffusion_horizon=self.cfg.horizon,
                              diffusion_steps=self.cfg.sample_steps or self.cfg.n_diffusion, stride=self.cfg.stride,
-                             tracking={"kp": self.cfg.track_kp, "kd": self.cfg.track_kd,
-                                       "feedforward": self.cfg.track_feedforward},
+                             tracking=tracking_kwargs(self.cfg),
                              target=self.manifest.get("target"))
 
     def infer_mask(self, demo) -> np.ndarray:
@@ -276,8 +311,7 @@ class DiffuserPlanner:
             if self.plan_len > self.cfg.horizon:       # hold the last planned state (zero velocity, no action)
                 hold = full[-1:].copy()
                 hold[:, :a_dim] = 0.0
-                a, b = self.spec.skill_slice
-                hold[:, [a_dim + i for i in range(self.spec.state_dim) if not a <= i < b]] = 0.0
+                hold[:, [a_dim + int(i) for i in self.cfg.velocity_dims]] = 0.0
                 full = np.concatenate([full, np.repeat(hold, self.plan_len - self.cfg.horizon, 0)])
             obs = full[:, a_dim:].astype(np.float32)
             obs[0] = s[i].numpy()

@@ -43,6 +43,12 @@ MSTT_PRESET = {
     "plan.code_error_quantile": 0.9,
 }
 
+# Diffuser on this world (docs/baselines.md): its controller in 3-D, a = (plan[t+1] grip - grip) +
+# (plan[t+1] grip velocity - grip velocity), in actions (control.tracking_action), and the grip
+# velocity = d(grip)/step for the observation-only demo of Diffuser_t. The plan covers the episode.
+DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 1.0, "feedforward": false, "lookahead": 1}',
+                   "diffuser.velocity_dims": [5, 6, 7], "diffuser.horizon": 32, "diffuser.stride": 1}
+
 
 def metrics(episodes) -> dict:
     """Cost and Failure (Table 2), and the closest approach to the box (0 = touched or inside)."""
@@ -73,7 +79,7 @@ WORLD = World(
     paper=PAPER,
     plot_target=lazy("sim_client.worlds.fetch.plots:plot_target"),
     show_data=lazy("sim_client.worlds.fetch.plots:show_data"),
-    train_presets={"mstt": MSTT_PRESET},
+    train_presets={"mstt": MSTT_PRESET, "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.fetch.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.fetch.suite:suite_demos"),
 )

@@ -56,16 +56,24 @@ def run_route(variant: str, waypoints, seed: int = 0, steps: int = FETCH.episode
             "steps_to_goal": first, "min_box_distance": float(box_distance(pos).min())}
 
 
-def tracking_action(state, plan, h: int, kp: float = 0.6) -> np.ndarray:
+VEL = slice(5, 8)            # grip_velp in the 10-d observation (per-step displacement)
+
+
+def tracking_action(state, plan, h: int, kp: float = 0.6, kd: float = 0.0, feedforward: bool = True,
+                    lookahead: int = 0) -> np.ndarray:
     """Follow an option's planned gripper positions (the runner's ``--execution track``).
 
-    The option's own action at step ``h`` (feedforward) plus a correction toward the position the
-    plan expected now: ``kp * (obs[h] - grip) / 0.05`` (FetchReach moves the mocap by 0.05 per unit
-    action; the weld lags it, so a ``kp`` below 1 closes most of the error in one step). At
-    ``h = 0`` the plan starts at the current state, so this is the open-loop action."""
+    The option's own action at step ``h`` (``feedforward``) plus a correction toward the planned
+    state ``lookahead`` steps on: ``(kp * (obs[h+l][:3] - grip) + kd * (obs[h+l][vel] - vel)) / 0.05``
+    (FetchReach moves the mocap by 0.05 per unit action; the weld lags it, so a ``kp`` below 1
+    closes most of the error in one step). The defaults (MSTT's): at ``h = 0`` the plan starts at
+    the current state, so this is the open-loop action. Diffuser's controller,
+    ``a = (plan[t+1] pos - pos) + (plan[t+1] vel - vel)`` in 3-D, is ``feedforward=False, lookahead=1``
+    with its gains in the world's Diffuser preset."""
     obs = np.asarray(plan["observations"], dtype=np.float64)
     act = np.asarray(plan["actions"], dtype=np.float64)
-    err = obs[min(h, len(obs) - 1), :3] - np.asarray(state, dtype=np.float64)[:3]
-    a = act[min(h, len(act) - 1)].copy()
-    a[:3] = a[:3] + kp * err / ACTION_SCALE
+    s = np.asarray(state, dtype=np.float64)
+    nxt = obs[min(h + int(lookahead), len(obs) - 1)]
+    a = act[min(h, len(act) - 1)].copy() if feedforward else np.zeros(act.shape[1])
+    a[:3] = a[:3] + (kp * (nxt[:3] - s[:3]) + kd * (nxt[VEL] - s[VEL])) / ACTION_SCALE
     return np.clip(a, -1.0, 1.0)

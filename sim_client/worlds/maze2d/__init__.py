@@ -30,6 +30,12 @@ PAPER = {
 }
 FLOORS = {"T1": 120, "T2": 120, "T3": 160}      # physical floor of Steps (route length / max speed)
 
+# Diffuser on this world (docs/baselines.md): its Maze2D controller a = (plan[t+1][:2] - pos) +
+# (plan[t+1][2:] - vel) in this world's tracker (control.py), and (vx, vy) = d(x, y)/dt for the
+# observation-only demo of Diffuser_t.
+DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": false}',
+                   "diffuser.velocity_dims": [2, 3]}
+
 WORLD = World(
     spec=SPEC,
     env_ids=ENV_IDS,
@@ -48,7 +54,8 @@ WORLD = World(
     # known reward with absorption: with stay tokens in the mask (the planner's default) an option
     # that ends in the goal may stay there, and Q counts the option's own rewards exactly
     # (docs/method.md, "Demo robustness": return 172/144/129 -> 206/204/163 over 100 episodes).
-    train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True}},
+    train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True},
+                   "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
 )
