@@ -300,7 +300,10 @@ def _compare_cmd(args) -> int:
     targets = args.targets.split(",") if args.targets else list(world.targets)
     for t in targets:
         world.check_target(t)
-    methods = method_names() if args.methods == "all" else [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.methods == "all":      # the methods of the world's paper table (every method if it has none)
+        methods = [m for m in method_names() if m in world.paper or not world.paper]
+    else:
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in method_names()]
     if unknown:
         raise ValueError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(method_names())}")

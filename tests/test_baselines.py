@@ -244,3 +244,21 @@ def test_fetch_diffuser_and_diffuser_t(tmp_path):
     res = evaluate("fetch", ["Target"], 1, planner, execution=info["execution"], replan_every=info["replan_every"],
                    tracking=info.get("tracking"), progress=False)
     assert res["Target"]["episodes"] == 1 and "failure_rate" in res["Target"] and "cost_mean" in res["Target"]
+
+
+def test_eval_methods_all_is_the_papers_table(trained, tmp_path, capsys):
+    """``sim-client eval --methods all`` compares the methods of the world's paper table (not every
+    registered method), each found under ROOT/<env>/<method> (MSTT: the embedded artifacts)."""
+    from sim_client.cli import main
+
+    root = tmp_path / "root" / "maze2d"
+    root.mkdir(parents=True)
+    for m in METHODS:
+        (root / m).symlink_to(trained / m)
+    out = tmp_path / "t.json"
+    rc = main(["eval", "--env", "maze2d", "--in-process", "--methods", "all", "--artifacts-root", str(tmp_path / "root"),
+               "--targets", "T2", "--episodes", "1", "--png-dir", "", "--json", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert sorted(res["maze2d"]) == sorted(get_world("maze2d").paper) and res["meta"]["missing"] == []
+    assert "(93%)" in capsys.readouterr().out          # the paper's figure beside a cell (BC_ta, DARA on T2)

@@ -29,13 +29,14 @@ from shared.specs import WorldSpec
 @dataclass
 class DiffuserConfig:
     horizon: int = 256          # environment steps from the start state to the inpainted goal state
-    stride: int = 4             # environment steps between two knots the U-Net sees
+    stride: int = 8             # environment steps between two knots the U-Net sees
     dim: int = 32
     dim_mults: Tuple[int, ...] = (1, 2, 4)
     n_diffusion: int = 64
-    steps: int = 4000
+    steps: int = 10000
     batch: int = 32
-    lr: float = 2e-4
+    lr: float = 5e-4
+    action_weight: float = 1.0  # loss weight of the action channels (1 = the original's uniform x0 loss)
     ema_decay: float = 0.999    # the planner samples with an exponential moving average of the weights
     ema_start: int = 500        # EMA = the weights until this step, then updated every step
     sample_steps: int = 0       # 0 = all n_diffusion steps at planning time
@@ -131,6 +132,7 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
         model.net.load_state_dict(kit.sub(t_i["diffuser"], "model"))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     ema = copy.deepcopy(model.net).requires_grad_(False)
+    chan_w = torch.cat([torch.full((spec.action_dim,), float(cfg.action_weight)), torch.ones(spec.state_dim)])
     idx = torch.arange(0, cfg.horizon, cfg.stride)
     idx = torch.cat([idx[:-1], torch.tensor([cfg.horizon - 1])]) if cfg.stride > 1 else idx  # last knot = step H-1
     g = torch.Generator().manual_seed(args.seed)
@@ -139,7 +141,7 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     for i in range(cfg.steps):
         t = starts[torch.randint(len(starts), (cfg.batch,), generator=g)]
         x0 = lim(traj[t[:, None] + idx[None]])
-        loss = model.loss(x0, _cond(x0, spec.action_dim))
+        loss = model.loss(x0, _cond(x0, spec.action_dim), weight=chan_w)
         opt.zero_grad()
         loss.backward()
         opt.step()
