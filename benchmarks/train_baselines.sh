@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Train every baseline of the paper's comparison for one world, into ROOT/<env>/<method>[/<target>]
-# (the layout 'sim-client eval --methods all --baselines ROOT' reads):
+# (the layout 'sim-client eval --methods all --artifacts-root ROOT' reads):
 #
 #   benchmarks/train_baselines.sh [ENV=maze2d] [DATA=data/ENV] [ROOT=artifacts/baselines]
 #
@@ -27,4 +27,4 @@ for T in $TARGETS; do
   $N mstt-train --method dara --env "$ENV" --data "$DATA" --target-data "${DATA}_expert_$T" \
       --out "$ROOT/$ENV/dara/$T" --quiet
 done
-echo "done: sim-client eval --env $ENV --methods all --baselines $ROOT --episodes 100 --json runs/table_$ENV.json"
+echo "done: sim-client eval --env $ENV --in-process --methods all --artifacts-root $ROOT --episodes 100 --json runs/table_$ENV.json"

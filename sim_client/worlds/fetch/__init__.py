@@ -51,7 +51,8 @@ MSTT_PRESET = {
 # (plan[t+1] grip velocity - grip velocity), in actions (control.tracking_action), and the grip
 # velocity = d(grip)/step for the observation-only demo of Diffuser_t. The plan covers the episode.
 DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 1.0, "feedforward": false, "lookahead": 1}',
-                   "diffuser.velocity_dims": [5, 6, 7], "diffuser.horizon": 32, "diffuser.stride": 1}
+                   "diffuser.velocity_dims": [5, 6, 7], "diffuser.horizon": 32, "diffuser.stride": 1,
+                   "diffuser.steps": 4000}
 
 
 def metrics(episodes) -> dict:
