@@ -220,7 +220,8 @@ def test_fetch_diffuser_and_diffuser_t(tmp_path):
     fetch = get_world("fetch")
     collect_to_minari("fetch", tmp_path / "data", steps=600, seed=0, progress=False)
     demo = save_demo(tmp_path / "demo.csv", builtin_demo("fetch", "Target"))
-    base = ["--env", "fetch", "--data", str(tmp_path / "data"), "--tiny", "--quiet", "--set", "diffuser.horizon=8"]
+    base = ["--env", "fetch", "--data", str(tmp_path / "data"), "--tiny", "--quiet", "--set", "diffuser.horizon=8",
+            "--set", "diffuser.steps=4"]       # the world preset's sizes apply over --tiny: set them back
     assert train_main(["--method", "diffuser", "--out", str(tmp_path / "d")] + base) == 0
     assert train_main(["--method", "diffuser_t", "--out", str(tmp_path / "dt"), "--init", str(tmp_path / "d"),
                        "--demo", str(demo), "--target", "Target"] + base) == 0
