@@ -379,7 +379,7 @@ def _eval_cmd(args) -> int:
         wall = time.perf_counter() - t0
     finally:
         planner.close()
-    print(format_table(args.env, results))
+    print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "

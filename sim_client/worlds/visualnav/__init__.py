@@ -41,6 +41,7 @@ PAPER = {   # Table 3 (Habitat ReplicaCAD): Cost = mean deviation from the demon
     "diffuser": {"Target": {"Cost": "2.4±3.7", "Goal": "10%"}},
     "diffuser_t": {"Target": {"Cost": "2.2±1.9", "Goal": "16%"}},
     "id": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},
+    "id_visual": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},       # ID's row
     "mstt": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},
     "mstt_visual": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},   # MSTT's row
 }
