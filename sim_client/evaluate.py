@@ -313,7 +313,10 @@ def _compare_cmd(args) -> int:
     targets = args.targets.split(",") if args.targets else list(world.targets)
     for t in targets:
         world.check_target(t)
-    methods = method_names() if args.methods == "all" else [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.methods == "all":      # the methods of the world's paper table (every method if it has none)
+        methods = [m for m in method_names() if m in world.paper or not world.paper]
+    else:
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in method_names()]
     if unknown:
         raise ValueError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(method_names())}")
@@ -389,7 +392,7 @@ def _eval_cmd(args) -> int:
         wall = time.perf_counter() - t0
     finally:
         planner.close()
-    print(format_table(args.env, results))
+    print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
