@@ -55,7 +55,11 @@ WORLD = World(
     # known reward with absorption: with stay tokens in the mask (the planner's default) an option
     # that ends in the goal may stay there, and Q counts the option's own rewards exactly
     # (docs/method.md, "Demo robustness": return 172/144/129 -> 206/204/163 over 100 episodes).
-    train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True},
+    # 48 candidates with the diffuser's network in bfloat16 where the CPU runs it fast
+    # (plan.sample_dtype=auto): return 218/210/173, first arrival 129/138/171 over 100 episodes,
+    # against 218/202/167 and 130/142/173 with 32 in float32, for about 1 ms more per decision.
+    train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
+                            "plan.n_candidates": 48, "plan.sample_dtype": "auto"},
                    "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
