@@ -294,7 +294,7 @@ def test_train_device_flag(maze_data_dir, tmp_path, capsys, monkeypatch):
 
 
 def test_bfloat16_sampling_plans_nearly_the_same(tiny_artifacts):
-    a = load_planner(tiny_artifacts)
+    a = load_planner(tiny_artifacts, plan_overrides={"sample_dtype": "float32"})
     b = load_planner(tiny_artifacts, plan_overrides={"sample_dtype": "bfloat16"})
     assert a.info()["sample_dtype"] == "float32" and b.info()["sample_dtype"] == "bfloat16"
     mask = np.ones(a.codebook_size, bool)
