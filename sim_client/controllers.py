@@ -32,3 +32,33 @@ class WaypointFollower:
         if self.i == len(self.waypoints) - 1 and np.linalg.norm(self.waypoints[-1] - pos) < self.switch_radius:
             self.i = len(self.waypoints)
         return pd_action(pos, vel, self.target(), self.p_gain, self.d_gain)
+
+
+def scripted_episodes(env, make_policy, episodes: int, steps: int, seed: int = 0, action_noise: float = 0.1,
+                      noise_dims: int = None, desc: str = "expert", progress: bool = True):
+    """Roll a scripted policy out for ``episodes`` episodes of ``steps`` steps: action-labelled data.
+
+    ``make_policy()`` gives a fresh policy per episode, ``obs dict -> action``; Gaussian noise
+    (``action_noise``) is added to its first ``noise_dims`` entries (all when None), then the action
+    is clipped to [-1, 1]. Episode ``i`` resets with seed ``seed * 100_000 + i``. Returns one dict
+    per episode: ``observations`` (steps+1, S), ``actions`` (steps, A), ``rewards`` (steps,)."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in tqdm(range(episodes), desc=desc, disable=not progress):
+        obs, _ = env.reset(seed=seed * 100_000 + i)
+        policy = make_policy()
+        states, actions, rewards = [obs["observation"].copy()], [], []
+        for _ in range(steps):
+            a = np.array(policy(obs), dtype=np.float64)
+            k = len(a) if noise_dims is None else noise_dims
+            a[:k] += rng.normal(0.0, action_noise, k)
+            a = np.clip(a, -1.0, 1.0)
+            obs, r, *_ = env.step(a)
+            states.append(obs["observation"].copy())
+            actions.append(a)
+            rewards.append(r)
+        out.append({"observations": np.asarray(states), "actions": np.asarray(actions),
+                    "rewards": np.asarray(rewards, dtype=np.float64)})
+    return out
