@@ -119,15 +119,13 @@ class IDPlanner:
 
 
 def load(path, plan_overrides: Optional[dict] = None) -> IDPlanner:
+    from planner_server.methods.kit import read_method_artifacts
+
     path = Path(path)
-    manifest = art.verify(path, required=COMPONENTS)
-    cfg = art.load_config(path)
-    if cfg.get("method") != METHOD_NAME:
-        raise art.ArtifactError(f"{path}: not an {METHOD_NAME} artifact (method={cfg.get('method')!r})")
+    cfg, tensors, manifest = read_method_artifacts(path, METHOD_NAME, COMPONENTS)
     ec = EncoderConfig(**cfg["encoder"])
     enc = FrameEncoder(ec.latent_dim, ec.width)
-    t = art.load_tensors(path, "encoder")
-    enc.load_state_dict({k[len("model."):]: v for k, v in t.items() if k.startswith("model.")})
+    enc.load_state_dict(art.sub(tensors["encoder"], "model"))
     over = dict(plan_overrides or {})
     unknown = set(over) - {"lookahead", "temperature"}
     if unknown:

@@ -178,26 +178,22 @@ class VisualPlanner:
 
 
 def load(path, plan_overrides: Optional[dict] = None) -> VisualPlanner:
+    from planner_server.methods.kit import read_method_artifacts
+
     path = Path(path)
-    manifest = art.verify(path, required=COMPONENTS)
-    cfg_all = art.load_config(path)
-    if cfg_all.get("method") != METHOD_NAME:
-        raise art.ArtifactError(f"{path}: config.json is not a {METHOD_NAME} artifact (method={cfg_all.get('method')!r})")
+    cfg_all, tensors, manifest = read_method_artifacts(path, METHOD_NAME, COMPONENTS)
     cfg = VisualConfig.from_dict(cfg_all["config"])
     for k, v in (plan_overrides or {}).items():
         cfg.set(f"plan.{k}", v)
     spec = WorldSpec.from_dict(cfg_all["spec"])
-    et, tt, ct = (art.load_tensors(path, n) for n in ("encoder", "tokenizer", "critic"))
-
-    def sub(t, prefix):
-        return {k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")}
+    et, tt, ct = (tensors[n] for n in COMPONENTS)
 
     try:
         enc = FrameEncoder(cfg.encoder.latent_dim, cfg.encoder.width)
-        enc.load_state_dict(sub(et, "model"))
+        enc.load_state_dict(art.sub(et, "model"))
         tok = SkillTokenizer(cfg.horizon, cfg.encoder.latent_dim, hidden=cfg.tokenizer.hidden, quantizer="vq",
                              codebook_size=cfg.tokenizer.codebook_size, latent_dim=cfg.tokenizer.latent_dim)
-        tok.load_state_dict(sub(tt, "model"))
+        tok.load_state_dict(art.sub(tt, "model"))
     except (RuntimeError, KeyError) as e:
         raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
     tables = {k: v.numpy() for k, v in ct.items()}
