@@ -23,6 +23,8 @@ _REGISTRY: Registry[Method] = Registry("method", {
     "diffuser": "planner_server.methods.diffuser:DIFFUSER",
     "diffuser_t": "planner_server.methods.diffuser:DIFFUSER_T",
     "dara": "planner_server.methods.dara:DARA",
+    "diffuser_visual": "planner_server.methods.diffuser_visual:DIFFUSER_VISUAL",
+    "diffuser_t_visual": "planner_server.methods.diffuser_visual:DIFFUSER_T_VISUAL",
 })
 
 EMBEDDED = Path(__file__).resolve().parent.parent / "embedded"

@@ -38,12 +38,10 @@ SPEC = WorldSpec(
 )
 
 PAPER = {   # Table 3 (Habitat ReplicaCAD): Cost = mean deviation from the demonstrated trajectory
-    "diffuser": {"Target": {"Cost": "2.4±3.7", "Goal": "10%"}},
-    "diffuser_t": {"Target": {"Cost": "2.2±1.9", "Goal": "16%"}},
-    "id": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},
-    "id_visual": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},       # ID's row
-    "mstt": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},
-    "mstt_visual": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},   # MSTT's row
+    "mstt_visual": {"Target": {"Cost": "0.7±0.6", "Goal": "75%"}},              # MSTT's row
+    "id_visual": {"Target": {"Cost": "1.8±1.5", "Goal": "23%"}},                # ID's row
+    "diffuser_visual": {"Target": {"Cost": "2.4±3.7", "Goal": "10%"}},          # Diffuser's row
+    "diffuser_t_visual": {"Target": {"Cost": "2.2±1.9", "Goal": "16%"}},        # Diffuser_t's row
 }
 
 TRAIN_PRESETS = {"mstt_visual": {}}
@@ -101,11 +99,12 @@ def episode_positions(ep):
 
 
 def _metrics(episodes) -> dict:
-    """Cost: per episode, the mean distance of every position occupied to the built-in demo's route."""
+    """Cost: per episode, the mean distance of every position occupied to the built-in demo's route of
+    the world it ran in (the Source world's: the Source route, for a sanity row with its demo)."""
     import numpy as np
 
     targets = {e.get("target", "Target") for e in episodes}
-    routes = {t: _demo_route(t if t in SPEC.targets else "Target") for t in targets}
+    routes = {t: _demo_route(t) for t in targets}
     costs = np.array([L.point_to_polyline(episode_positions(e), routes[e.get("target", "Target")]).mean()
                       for e in episodes])
     for e, c in zip(episodes, costs):
