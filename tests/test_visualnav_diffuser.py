@@ -67,6 +67,16 @@ def test_planner_contract_with_the_demo_goal(trained, which, method):
     with pytest.raises(ValueError, match="unknown plan setting"):
         load_planner(path, plan_overrides={"n_candidates": 2})
     assert load_planner(path, plan_overrides={"replan_every": 2}).info()["replan_every"] == 2
+    inv = load_planner(path, plan_overrides={"actions": "inverse"})       # actions from the planned latents
+    oi = inv.plan(flat[0], mask, seed=3, guide=goal)
+    assert np.allclose(oi["observations"], o["observations"]) and np.array_equal(oi["actions"].sum(1), np.ones(H))
+    raw = oi["observations"] * inv.std + inv.mean
+    import torch
+    with torch.no_grad():
+        want = inv.encoder.inverse(torch.as_tensor(np.concatenate([raw[:-1], raw[1:]], 1))).argmax(1).numpy()
+    assert np.array_equal(oi["actions"][:-1].argmax(1), want)
+    with pytest.raises(ValueError, match="plan.actions"):
+        load_planner(path, plan_overrides={"actions": "tracker"})
 
 
 def test_finetuning_moves_only_the_diffuser_and_records_the_demo(trained):

@@ -42,7 +42,8 @@ from planner_server.methods.mstt_visual.train import EncoderConfig, train_encode
 from shared.specs import WorldSpec
 
 COMPONENTS = ("encoder", "diffuser")
-PLAN_FIELDS = ("sample_steps", "replan_every")
+PLAN_FIELDS = ("sample_steps", "replan_every", "actions")
+ACTION_SOURCES = ("channels", "inverse")
 
 
 @dataclass
@@ -59,6 +60,10 @@ class VisualDiffuserConfig:
     ema_start: int = 500
     sample_steps: int = 0       # 0 = all n_diffusion steps at planning time
     replan_every: int = 0       # 0 = execute the whole plan open loop, then plan again
+    # which actions a plan executes: "channels" = the argmax of its action channels; "inverse" = the
+    # frame encoder's inverse-dynamics head on consecutive planned latents (the plan's latents followed,
+    # as the state Diffuser's tracker follows its planned states; the last step from the channels)
+    actions: str = "channels"
     finetune_steps: int = 600   # diffuser_t_visual
     finetune_lr: float = 1e-4
 
@@ -309,7 +314,7 @@ class VisualDiffuserPlanner:
                              replan_every=int(self.cfg.replan_every or self.cfg.horizon), n_candidates=1,
                              option_obs_dim=self.latent_dim, option_obs="latent", discrete_actions=True,
                              goal="the demo's last frame (its latent), inpainted at the plan's last step",
-                             diffusion_horizon=self.cfg.horizon,
+                             diffusion_horizon=self.cfg.horizon, actions_from=self.cfg.actions,
                              diffusion_steps=self.cfg.sample_steps or self.cfg.n_diffusion,
                              target=self.manifest.get("target"))
 
@@ -360,6 +365,9 @@ class VisualDiffuserPlanner:
                                   generator=g, n_steps=self.cfg.sample_steps or None)
             x = self.lim.inverse(x[0]).numpy()
             ids = x[:, :A].argmax(1)
+            if self.cfg.actions == "inverse":          # the actions that take each planned latent to the next
+                raw = torch.as_tensor(x[:, A:] * self.std + self.mean)
+                ids[:-1] = self.encoder.inverse(torch.cat([raw[:-1], raw[1:]], 1)).argmax(1).numpy()
             acts = np.zeros((H, A), np.float32)
             acts[np.arange(H), ids] = 1.0
             out.append({"observations": x[:, A:].astype(np.float32), "actions": acts, "token": 0, "q": 0.0,
@@ -384,7 +392,9 @@ def load(path, method: str, plan_overrides: Optional[dict] = None) -> VisualDiff
         raise ValueError(f"unknown plan setting(s) for {method}: {', '.join(bad)} (known: {', '.join(PLAN_FIELDS)})")
     cfg = kit.dataclass_from(VisualDiffuserConfig, cfg_all["diffuser"])
     for k, v in over.items():
-        setattr(cfg, k, int(v))
+        setattr(cfg, k, str(v) if k == "actions" else int(v))
+    if cfg.actions not in ACTION_SOURCES:
+        raise ValueError(f"plan.actions must be one of {', '.join(ACTION_SOURCES)}, got {cfg.actions!r}")
     cfg.dim_mults = tuple(cfg.dim_mults)
     spec = WorldSpec.from_dict(cfg_all["spec"])
     enc_cfg = kit.dataclass_from(EncoderConfig, cfg_all["encoder"])
