@@ -142,3 +142,55 @@ def test_sample_dtype_setting_is_validated_and_resolved():
     assert resolve_dtype("bfloat16", "cpu") is torch.bfloat16
     assert resolve_dtype("auto", "cuda") is torch.bfloat16
     assert resolve_dtype("auto", "cpu") in (None, torch.bfloat16)
+
+
+def test_strided_sampling_schedule():
+    """``steps`` < n_steps visits that many trained timesteps (0 and n_steps - 1 among them) by the DDPM
+    posterior between them; with every step its coefficients are the trained chain's."""
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=32, n_layers=3, n_steps=16).eval()
+    assert d.sample_timesteps(16) == list(range(16))
+    taus = d.sample_timesteps(8)
+    assert len(taus) == 8 and taus[0] == 0 and taus[-1] == 15 and taus == sorted(set(taus))
+    with pytest.raises(ValueError, match="sampling steps"):
+        d.sample_timesteps(17)
+    full = d._schedule("cpu", 16)
+    # the general pair formula (abar_prev = abar of the previous visited step) gives the same chain
+    for i, step in enumerate(full):
+        ab = d.abar[i]
+        ab_prev = d.abar[i - 1] if i > 0 else torch.ones(())
+        beta = 1 - ab / ab_prev
+        assert torch.allclose(step[3], ab_prev.sqrt() * beta / (1 - ab), atol=1e-6)
+        assert torch.allclose(step[4], (ab / ab_prev).sqrt() * (1 - ab_prev) / (1 - ab), atol=1e-6)
+        assert torch.allclose(step[5], (beta * (1 - ab_prev) / (1 - ab)).sqrt(), atol=1e-6)
+    # the last step of a strided chain lands on the clean trajectory: x = the x0 prediction
+    last = d._schedule("cpu", 8)[0]
+    assert float(last[4]) == pytest.approx(0.0, abs=1e-7) and float(last[5]) == pytest.approx(0.0, abs=1e-7)
+    cond = torch.randn(6, 4)
+    noise = torch.randn(9, 6, 48, generator=torch.Generator().manual_seed(2))
+    a = d.sample(cond, noise=noise, steps=8)
+    assert a.shape == (6, 48) and torch.isfinite(a).all() and torch.equal(a, d.sample(cond, noise=noise, steps=8))
+    with pytest.raises(ValueError, match="noise has shape"):
+        d.sample(cond, noise=noise, steps=16)
+
+
+def test_grouped_critic_equals_the_repeated_rows():
+    torch.manual_seed(0)
+    c = MaskedCritic(state_dim=4, option_dim=10, codebook_size=16, hidden=32, n_layers=3, mask_emb=8).eval()
+    s, opt = torch.randn(3, 4), torch.randn(3 * 7, 10)
+    mask = (torch.rand(3, 16) < 0.4).float()
+    emb = (c.q1.embed(mask), c.q2.embed(mask))
+    with torch.no_grad():
+        ref = c.q_min(s.repeat_interleave(7, 0), opt, emb=(emb[0].repeat_interleave(7, 0), emb[1].repeat_interleave(7, 0)))
+        got = c.q_min_grouped(s, opt, emb)
+    assert got.shape == (21,) and torch.allclose(got, ref, atol=1e-6)
+
+
+def test_sample_steps_setting_is_validated():
+    from planner_server.methods.mstt.config import MSTTConfig, PlanConfig
+
+    with pytest.raises(ValueError, match="sample_steps"):
+        PlanConfig(sample_steps=-1).validate()
+    cfg = MSTTConfig()
+    cfg.plan.sample_steps = cfg.diffuser.n_steps + 1
+    with pytest.raises(ValueError, match="must not exceed the trained diffuser.n_steps"):
+        cfg.validate()

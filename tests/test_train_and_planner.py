@@ -302,3 +302,19 @@ def test_bfloat16_sampling_plans_nearly_the_same(tiny_artifacts):
     pa, pb = a.plan(s, mask, seed=3, n_candidates=1), b.plan(s, mask, seed=3, n_candidates=1)
     assert np.abs(pa["observations"] - pb["observations"]).max() < 0.1
     assert np.array_equal(pb["observations"], b.plan(s, mask, seed=3, n_candidates=1)["observations"])
+
+
+def test_sample_steps_override_plans_and_is_checked(tiny_artifacts):
+    """``plan.sample_steps`` at load time: fewer denoising steps than trained, reported in ``info``,
+    deterministic per seed; more than trained is refused with the trained count in the message."""
+    full = load_planner(tiny_artifacts)
+    n = full.diffuser.n_steps
+    half = load_planner(tiny_artifacts, plan_overrides={"sample_steps": max(1, n // 2)})
+    assert full.info()["sample_steps"] == n and half.info()["sample_steps"] == max(1, n // 2)
+    mask = full.infer_mask(maze2d_demo("T2"))
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    a, b = half.plan(s, mask, seed=4), half.plan(s, mask, seed=4)
+    assert np.array_equal(a["observations"], b["observations"]) and np.isfinite(a["q"])
+    assert not np.array_equal(a["observations"], full.plan(s, mask, seed=4)["observations"])
+    with pytest.raises(ValueError, match="diffuser.n_steps"):
+        load_planner(tiny_artifacts, plan_overrides={"sample_steps": n + 1})

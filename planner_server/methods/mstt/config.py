@@ -135,6 +135,10 @@ class PlanConfig:
     # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world
     # (docs/method.md, "Speed of one decision").
     sample_dtype: str = "float32"
+    # Denoising steps per candidate at test time: 0 = the diffuser's trained schedule (diffuser.n_steps,
+    # 16 in the paper); fewer visit that many of its timesteps, evenly spread, by the DDPM posterior
+    # between them (training is unchanged). Measured per world (docs/method.md, "Speed of one decision").
+    sample_steps: int = 0
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -150,6 +154,7 @@ class PlanConfig:
                "plan.progress_weight, plan.progress_off_weight and plan.progress_tube must be >= 0")
         _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
                "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
+        _check(self.sample_steps >= 0, "plan.sample_steps must be >= 0 (0 = the trained diffuser.n_steps)")
 
 
 @dataclass
@@ -166,6 +171,9 @@ class MSTTConfig:
         _check(self.horizon >= 2, "horizon must be >= 2")
         for part in (self.tokenizer, self.diffuser, self.critic, self.plan):
             part.validate()
+        _check(self.plan.sample_steps <= self.diffuser.n_steps,
+               f"plan.sample_steps ({self.plan.sample_steps}) must not exceed the trained diffuser.n_steps "
+               f"({self.diffuser.n_steps}); 0 = all of them")
         return self
 
     def to_dict(self) -> dict:

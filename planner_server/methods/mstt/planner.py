@@ -60,6 +60,7 @@ class Planner:
         from planner_server.devices import resolve_dtype
 
         self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
+        self.sample_steps = int(config.plan.sample_steps or diffuser.n_steps)
 
     def _code_error_threshold(self, q: float) -> float:
         """The distance (normalized MSE) a candidate may lie from its code's trajectory; 0 = unchecked."""
@@ -80,7 +81,8 @@ class Planner:
                 "data_speed": self.data_speed, "code_error_quantile": self.config.plan.code_error_quantile,
                 "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version"),
                 "device": str(self.device),
-                "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32"}
+                "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
+                "sample_steps": self.sample_steps}
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -154,9 +156,9 @@ class Planner:
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
-        """Sampler noise (steps+1, B*n, x_dim): per-request seeded so results do not depend on batching
+        """Sampler noise (sample_steps+1, B*n, x_dim): per-request seeded so results do not depend on batching
         (drawn on the CPU, so a seed gives the same candidates on every device)."""
-        shape = (self.diffuser.n_steps + 1, n, self.diffuser.x_dim)
+        shape = (self.sample_steps + 1, n, self.diffuser.x_dim)
         parts = []
         for sd in seeds:
             g = torch.Generator().manual_seed(int(sd)) if sd is not None else self._rng
@@ -165,8 +167,9 @@ class Planner:
 
     @torch.no_grad()
     def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
-        """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens)."""
-        x = self.diffuser.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype)
+        """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens, code errors)."""
+        x = self.diffuser.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype,
+                                 steps=self.sample_steps)
         obs, act = self.codec.decode(x, states)
         a, b = self.spec.skill_slice
         skill = self.tok_norm(obs[..., a:b])
@@ -215,14 +218,12 @@ class Planner:
             rows = torch.tensor(pending, device=dev)
             rseeds = [None if seeds[i] is None else int(seeds[i]) * 1000 + rnd for i in pending]
             noise = self._noise(rseeds, n)
-            cond = s_n[rows].repeat_interleave(n, 0)
             obs_n, obs, act, tok, code_err = self._candidates(states[rows].repeat_interleave(n, 0), noise)
             feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
             if code_err is not None:          # the token must also describe the candidate well
                 feas &= code_err <= self.max_code_error
             feat = option_features(obs_n, self.spec.skill_slice)
-            e = (emb[0][rows].repeat_interleave(n, 0), emb[1][rows].repeat_interleave(n, 0))
-            q = self.critic.q_min(cond, feat, emb=e)
+            q = self.critic.q_min_grouped(s_n[rows], feat, (emb[0][rows], emb[1][rows]))
             if self.config.critic.known_reward:     # the option's own rewards, from its states
                 q = self.compose_q(q, obs)
             q = q.view(len(pending), n)

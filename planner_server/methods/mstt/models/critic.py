@@ -6,10 +6,10 @@ steps and its end state, so the critic sees where the option goes without its fu
 """
 from __future__ import annotations
 
+from typing import Optional, Tuple
+
 import torch
 import torch.nn as nn
-
-from typing import Optional, Tuple
 
 from planner_server.nn import mlp
 
@@ -69,6 +69,18 @@ class QHead(nn.Module):
             emb = self.embed(mask)
         return self.net(torch.cat([state, option, emb], -1)).squeeze(-1)
 
+    def grouped(self, state: torch.Tensor, option: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        """Q of ``n`` options per state: ``state`` (B, S) and ``emb`` (B, E) once per group, ``option``
+        (B * n, O) grouped by state -> (B * n,). The same function as ``forward`` on the repeated
+        rows (equal up to float rounding): the first layer's state and mask columns are applied once
+        per state, not once per option."""
+        first = self.net[0]
+        s_dim, o_dim = state.shape[-1], option.shape[-1]
+        w_s, w_o, w_e = first.weight.split([s_dim, o_dim, first.weight.shape[1] - s_dim - o_dim], 1)
+        shared = torch.addmm(first.bias, state, w_s.t()) + emb @ w_e.t()            # (B, hidden)
+        h = (option.view(len(state), -1, o_dim) @ w_o.t() + shared[:, None]).flatten(0, 1)
+        return self.net[1:](h).squeeze(-1)
+
 
 class MaskedCritic(nn.Module):
     def __init__(self, state_dim: int, option_dim: int, codebook_size: int, hidden: int = 256,
@@ -84,6 +96,10 @@ class MaskedCritic(nn.Module):
         """min(Q1, Q2); ``emb`` is a pair of precomputed mask embeddings (one per head)."""
         e1, e2 = emb if emb is not None else (self.q1.embed(mask), self.q2.embed(mask))
         return torch.minimum(self.q1(state, option, emb=e1), self.q2(state, option, emb=e2))
+
+    def q_min_grouped(self, state, option, emb):
+        """min(Q1, Q2) of ``n`` options per state (see ``QHead.grouped``); ``emb`` one pair per state."""
+        return torch.minimum(self.q1.grouped(state, option, emb[0]), self.q2.grouped(state, option, emb[1]))
 
 
 def build_critic(cfg, state_dim: int, option_dim: int, codebook_size: int) -> MaskedCritic:

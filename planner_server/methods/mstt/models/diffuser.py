@@ -65,7 +65,8 @@ class OptionDiffuser(nn.Module):
 
     @torch.inference_mode()
     def sample(self, cond: torch.Tensor, generator: Optional[torch.Generator] = None,
-               noise: Optional[torch.Tensor] = None, net_dtype: Optional[torch.dtype] = None) -> torch.Tensor:
+               noise: Optional[torch.Tensor] = None, net_dtype: Optional[torch.dtype] = None,
+               steps: Optional[int] = None) -> torch.Tensor:
         """One trajectory per row of ``cond`` (B, obs_dim) -> (B, x_dim), normalized units.
 
         ``noise`` (n_steps + 1, B, x_dim), if given, supplies every Gaussian draw (reproducible per row).
@@ -74,21 +75,26 @@ class OptionDiffuser(nn.Module):
         directly, which gives the same numbers as calling ``eps`` with less per-step overhead.
         ``net_dtype`` (e.g. ``torch.bfloat16``) runs the denoiser network in that precision (a copy
         of its weights, cached); the posterior arithmetic stays in float32.
+        ``steps`` (default: all ``n_steps``) denoises in that many strided steps of the trained
+        schedule (see :meth:`_schedule`); ``noise`` then holds ``steps + 1`` draws per row.
         """
+        k = self.n_steps if steps is None else int(steps)
         b = len(cond)
         if noise is None:
-            noise = torch.randn(self.n_steps + 1, b, self.x_dim, generator=generator, device=cond.device)
-        sched = self._schedule(cond.device)
+            noise = torch.randn(k + 1, b, self.x_dim, generator=generator, device=cond.device)
+        if tuple(noise.shape[:2]) != (k + 1, b):
+            raise ValueError(f"noise has shape {tuple(noise.shape)}; {k} steps for {b} rows need ({k + 1}, {b}, {self.x_dim})")
+        sched = self._schedule(cond.device, k)
         layers = self._layers(net_dtype)
-        x = noise[self.n_steps]
-        for i in reversed(range(self.n_steps)):
+        x = noise[k]
+        for i in reversed(range(k)):
             temb, sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = sched[i]
             h = torch.cat([x, cond, temb.expand(b, -1)], -1)
             if net_dtype is not None:
                 h = h.to(net_dtype)
-            for k, (w, bias) in enumerate(layers):
+            for j, (w, bias) in enumerate(layers):
                 h = F.linear(h, w, bias)
-                if k < len(layers) - 1:
+                if j < len(layers) - 1:
                     h = F.silu(h)
             h = h.float()
             x0 = h if self.predict == "x0" else (x - sqrt_1m_ab * h) / sqrt_ab
@@ -111,19 +117,43 @@ class OptionDiffuser(nn.Module):
             self.__dict__["_layer_cache"] = cache
         return cache[1]
 
-    def _schedule(self, device) -> list:
+    def sample_timesteps(self, steps: int) -> list:
+        """The trained timesteps a ``steps``-step sampler visits, ascending: all of them when
+        ``steps == n_steps``, else ``steps`` of them evenly spread from 0 to ``n_steps - 1``."""
+        if not 1 <= steps <= self.n_steps:
+            raise ValueError(f"sampling steps must be in [1, {self.n_steps}] (the trained schedule), got {steps}")
+        if steps == self.n_steps:
+            return list(range(self.n_steps))
+        if steps == 1:
+            return [self.n_steps - 1]
+        return [int(round(v)) for v in torch.linspace(0, self.n_steps - 1, steps).tolist()]
+
+    def _schedule(self, device, steps: Optional[int] = None) -> list:
         """Per denoising step: the time embedding (1, t_emb) and the posterior's scalar coefficients,
-        computed with the same operations as the step itself would (cached per device)."""
+        computed with the same operations as the step itself would (cached per device and step count).
+
+        With fewer steps than trained, step j goes from timestep t = tau[j] to s = tau[j - 1] (to the
+        clean trajectory for j = 0) by the DDPM posterior q(x_s | x_t, x0) of that pair:
+        alpha = abar_t / abar_s, beta = 1 - alpha, the same formulas with abar_prev = abar_s."""
+        k = self.n_steps if steps is None else int(steps)
         cache = self.__dict__.setdefault("_sched_cache", {})
-        key = str(device)               # the schedule's buffers are fixed at construction
+        key = (str(device), k)          # the schedule's buffers are fixed at construction
         if key not in cache:
             out = []
-            for i in range(self.n_steps):
-                ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
+            taus = self.sample_timesteps(k)
+            for j, i in enumerate(taus):
                 temb = self._temb(torch.full((1,), i, dtype=torch.long, device=device))
+                if k == self.n_steps:       # the trained chain itself (kept bit-identical)
+                    ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
+                    alpha_sqrt = (1 - beta).sqrt()
+                else:
+                    ab = self.abar[i]
+                    ab_prev = self.abar[taus[j - 1]] if j > 0 else torch.ones((), dtype=ab.dtype)
+                    beta = 1 - ab / ab_prev
+                    alpha_sqrt = (ab / ab_prev).sqrt()
                 out.append((temb, ab.sqrt(), (1 - ab).sqrt(), ab_prev.sqrt() * beta / (1 - ab),
-                            (1 - beta).sqrt() * (1 - ab_prev) / (1 - ab), (beta * (1 - ab_prev) / (1 - ab)).sqrt()))
-            cache.clear()
+                            alpha_sqrt * (1 - ab_prev) / (1 - ab), (beta * (1 - ab_prev) / (1 - ab)).sqrt()))
+            out = [tuple(v.to(device) if torch.is_tensor(v) else v for v in step) for step in out]
             cache[key] = out
         return cache[key]
 

@@ -134,10 +134,11 @@ class SkillTokenizer(nn.Module):
 
     @torch.no_grad()
     def tokens(self, windows: torch.Tensor) -> torch.Tensor:
-        was = self.training
+        if not self.training:             # the planner's case: no mode switch (a walk over the modules)
+            return self.encode(windows).tokens
         self.eval()
         out = self.encode(windows).tokens
-        self.train(was)
+        self.train()
         return out
 
     def decode(self, z_q: torch.Tensor) -> torch.Tensor:
