@@ -37,10 +37,14 @@ MSTT_PRESET = {
     "critic.steps": 12000, "critic.known_reward": True,
     # FSQ tokens and a 384-wide diffuser (VQ measured no better here).
     "tokenizer.quantizer": "fsq", "diffuser.hidden": 384,
-    # A decision every 3 steps, 256 candidates, tracking execution; a candidate must also lie within
+    # A decision every 3 steps, 320 candidates, tracking execution; a candidate must also lie within
     # the 0.9 quantile of the dataset windows' distance to its code's trajectory.
-    "plan.replan_every": 3, "plan.n_candidates": 256, "plan.max_rounds": 4, "plan.execution": "track",
+    "plan.replan_every": 3, "plan.n_candidates": 320, "plan.max_rounds": 4, "plan.execution": "track",
     "plan.code_error_quantile": 0.9,
+    # Candidates denoised in 8 of the trained schedule's 16 steps: with 320 candidates the protocol
+    # (100 % / 0 %, return -21.38 vs -21.23) and every suite demo (>= 98 % vs >= 96 %) hold, at about
+    # 60 % of the decision time of 256 x 16 (docs/method.md, "Speed of one decision").
+    "plan.sample_steps": 8,
     # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA):
     # 100 % / 0 %, return -24.50 vs -24.64 in float32, at about half the decision time
     # (docs/method.md, "Speed of one decision").

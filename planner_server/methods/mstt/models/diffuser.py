@@ -153,7 +153,7 @@ class OptionDiffuser(nn.Module):
                     alpha_sqrt = (ab / ab_prev).sqrt()
                 out.append((temb, ab.sqrt(), (1 - ab).sqrt(), ab_prev.sqrt() * beta / (1 - ab),
                             alpha_sqrt * (1 - ab_prev) / (1 - ab), (beta * (1 - ab_prev) / (1 - ab)).sqrt()))
-            out = [tuple(v.to(device) if torch.is_tensor(v) else v for v in step) for step in out]
+            out = [tuple(v.to(device) for v in step) for step in out]
             cache[key] = out
         return cache[key]
 
