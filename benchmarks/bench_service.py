@@ -5,6 +5,7 @@ without batching.
     python benchmarks/bench_service.py --fake                        # FakePlanner (no torch)
     python benchmarks/bench_service.py --fake --fake-delay-ms 5 --fake-per-row-ms 0.5
     python benchmarks/bench_service.py --artifacts runs/maze2d --torch-threads 1
+    python benchmarks/bench_service.py --artifacts runs/maze2d --torch-threads 1 --server-cpus 1
 
 1. latency: the same plan query answered in-process (``planner.plan``) and over Zenoh
    (``RemotePlanner.plan`` -> ``planner-server`` in another process, which is its own router), one
@@ -65,6 +66,8 @@ def start_server(args, ep, max_batch):
         cmd += ["--artifacts", args.artifacts]
     if args.torch_threads:
         cmd += ["--torch-threads", str(args.torch_threads)]
+    if args.server_cpus:
+        cmd += ["--cpus", args.server_cpus]
     return subprocess.Popen(cmd, cwd=ROOT, env=env)
 
 
@@ -196,6 +199,8 @@ def main(argv=None) -> int:
     p.add_argument("--clients", default="1,4,16")
     p.add_argument("--max-wait-ms", type=float, default=2.0)
     p.add_argument("--torch-threads", type=int, default=None)
+    p.add_argument("--server-cpus", default=None,
+                   help="planner-server --cpus LIST (pin the server; the in-process phase stays unpinned)")
     p.add_argument("--skip-throughput", action="store_true")
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)

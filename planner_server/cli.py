@@ -28,6 +28,7 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -77,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="as a client: seconds to keep trying to reach the router (default: forever)")
     b.add_argument("--torch-threads", type=int, default=1,
                    help="torch.set_num_threads for artifact planners (default 1: measured fastest on 2 cores)")
+    b.add_argument("--cpus", default=None, metavar="LIST",
+                   help="pin the server's threads to these CPUs, e.g. 0 or 0,2 or 0-3 (Linux sched_setaffinity; "
+                        "default: no pinning). One replica per core keeps a decision's weights in that core's "
+                        "cache (docs/deploy.md)")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -152,12 +157,50 @@ def load_planners(args) -> list[tuple[object, str]]:
     return found
 
 
+def parse_cpus(spec: str) -> set:
+    """``0`` | ``0,2`` | ``0-3`` | ``0-1,4`` -> a set of CPU numbers (ValueError with the reason)."""
+    out = set()
+    for part in str(spec).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"{spec!r}: want CPU numbers like 0 or 0,2 or 0-3")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise ValueError(f"{spec!r}: range {part} runs backwards")
+        out.update(range(a, b + 1))
+    if not out:
+        raise ValueError(f"{spec!r}: no CPUs")
+    return out
+
+
+def pin_cpus(spec: str) -> set:
+    """Pin this process's threads (those started from now on inherit it) to ``spec``'s CPUs."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise SystemExit("planner-server: --cpus needs Linux (os.sched_setaffinity)")
+    try:
+        cpus = parse_cpus(spec)
+    except ValueError as e:
+        raise SystemExit(f"planner-server: --cpus {e}") from None
+    allowed = os.sched_getaffinity(0)
+    if not cpus <= allowed:
+        raise SystemExit(f"planner-server: --cpus {spec}: CPUs {sorted(cpus - allowed)} are not available "
+                         f"(this process may use {sorted(allowed)})")
+    os.sched_setaffinity(0, cpus)
+    return cpus
+
+
 def main(argv: Optional[list] = None) -> int:
     args = build_parser().parse_args(argv)
+    cpus = pin_cpus(args.cpus) if args.cpus is not None else None     # before torch and zenoh start threads
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     if logging.getLogger().level > logging.DEBUG:
         logging.getLogger("zenoh").setLevel(logging.WARNING)
+    if cpus is not None:
+        log.info("pinned to CPUs %s", sorted(cpus))
     stop = threading.Event()
 
     def on_signal(signum, frame):

@@ -183,6 +183,11 @@ def test_grouped_critic_equals_the_repeated_rows():
         ref = c.q_min(s.repeat_interleave(7, 0), opt, emb=(emb[0].repeat_interleave(7, 0), emb[1].repeat_interleave(7, 0)))
         got = c.q_min_grouped(s, opt, emb)
     assert got.shape == (21,) and torch.allclose(got, ref, atol=1e-6)
+    # any subset of the options, each with its state's index (the planner's feasible candidates)
+    pick = torch.tensor([0, 3, 8, 9, 20])
+    with torch.no_grad():
+        sub = c.q_min_grouped(s, opt[pick], emb, group=pick // 7)
+    assert torch.allclose(sub, ref[pick], atol=1e-6)
 
 
 def test_sample_steps_setting_is_validated():

@@ -597,3 +597,12 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
         finally:
             for c in clients:
                 c.close()
+def test_planner_server_cpus_flag_is_parsed_and_checked():
+    from planner_server.cli import parse_cpus, pin_cpus
+
+    assert parse_cpus("0") == {0} and parse_cpus("0-2,5") == {0, 1, 2, 5}
+    for bad in ("", "a", "3-1", "1-"):
+        with pytest.raises(ValueError):
+            parse_cpus(bad)
+    with pytest.raises(SystemExit, match="not available"):
+        pin_cpus("100000")

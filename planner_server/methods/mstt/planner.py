@@ -222,12 +222,20 @@ class Planner:
             feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
             if code_err is not None:          # the token must also describe the candidate well
                 feas &= code_err <= self.max_code_error
-            feat = option_features(obs_n, self.spec.skill_slice)
-            q = self.critic.q_min_grouped(s_n[rows], feat, (emb[0][rows], emb[1][rows]))
-            if self.config.critic.known_reward:     # the option's own rewards, from its states
-                q = self.compose_q(q, obs)
-            q = q.view(len(pending), n)
             feas = feas.view(len(pending), n)
+            # Q (and the ranking) only where it can matter: the feasible candidates, and in the last
+            # round every candidate of a row that has none (its fallback ranks them all)
+            need = feas.clone()
+            if rnd == self.config.plan.max_rounds - 1:
+                need[~feas.any(1)] = True
+            sel = need.flatten().nonzero().squeeze(1)
+            feat = option_features(obs_n[sel], self.spec.skill_slice)
+            q_sel = self.critic.q_min_grouped(s_n[rows], feat, (emb[0][rows], emb[1][rows]), group=sel // n)
+            if self.config.critic.known_reward:     # the option's own rewards, from its states
+                q_sel = self.compose_q(q_sel, obs[sel])
+            q = torch.full((len(pending) * n,), float("-inf"), device=dev)
+            q[sel] = q_sel
+            q = q.view(len(pending), n)
             still = []
             for j, i in enumerate(pending):
                 rounds[i] = rnd + 1
@@ -236,7 +244,10 @@ class Planner:
                 n_feasible[i] += nf
                 sl = slice(j * n, (j + 1) * n)
                 # the ranking: Q, plus demo progress where the row has a guide
-                score = q[j] if guides[i] is None else q[j] + self._progress(states[i], obs[sl], guides[i])
+                score = q[j]
+                if guides[i] is not None and bool(need[j].any()):
+                    score = score.clone()
+                    score[need[j]] += self._progress(states[i], obs[sl][need[j]], guides[i])
                 last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl], score)
                 if nf:
                     qj = score.masked_fill(~feas[j], float("-inf"))

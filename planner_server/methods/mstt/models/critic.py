@@ -69,16 +69,20 @@ class QHead(nn.Module):
             emb = self.embed(mask)
         return self.net(torch.cat([state, option, emb], -1)).squeeze(-1)
 
-    def grouped(self, state: torch.Tensor, option: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
-        """Q of ``n`` options per state: ``state`` (B, S) and ``emb`` (B, E) once per group, ``option``
-        (B * n, O) grouped by state -> (B * n,). The same function as ``forward`` on the repeated
-        rows (equal up to float rounding): the first layer's state and mask columns are applied once
-        per state, not once per option."""
+    def grouped(self, state: torch.Tensor, option: torch.Tensor, emb: torch.Tensor,
+                group: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Q of options that share states: ``state`` (B, S) and ``emb`` (B, E) once per state,
+        ``option`` (N, O) and ``group`` (N,) the state of each option (default: N = B * n options
+        in B consecutive groups of n) -> (N,). The same function as ``forward`` on the repeated rows
+        (equal up to float rounding): the first layer's state and mask columns are applied once per
+        state, not once per option."""
         first = self.net[0]
         s_dim, o_dim = state.shape[-1], option.shape[-1]
         w_s, w_o, w_e = first.weight.split([s_dim, o_dim, first.weight.shape[1] - s_dim - o_dim], 1)
         shared = torch.addmm(first.bias, state, w_s.t()) + emb @ w_e.t()            # (B, hidden)
-        h = (option.view(len(state), -1, o_dim) @ w_o.t() + shared[:, None]).flatten(0, 1)
+        if group is None:
+            group = torch.arange(len(state), device=state.device).repeat_interleave(len(option) // len(state))
+        h = torch.addmm(shared[group], option, w_o.t())
         return self.net[1:](h).squeeze(-1)
 
 
@@ -97,9 +101,10 @@ class MaskedCritic(nn.Module):
         e1, e2 = emb if emb is not None else (self.q1.embed(mask), self.q2.embed(mask))
         return torch.minimum(self.q1(state, option, emb=e1), self.q2(state, option, emb=e2))
 
-    def q_min_grouped(self, state, option, emb):
-        """min(Q1, Q2) of ``n`` options per state (see ``QHead.grouped``); ``emb`` one pair per state."""
-        return torch.minimum(self.q1.grouped(state, option, emb[0]), self.q2.grouped(state, option, emb[1]))
+    def q_min_grouped(self, state, option, emb, group: Optional[torch.Tensor] = None):
+        """min(Q1, Q2) of options that share states (see ``QHead.grouped``); ``emb`` one pair per state."""
+        return torch.minimum(self.q1.grouped(state, option, emb[0], group),
+                             self.q2.grouped(state, option, emb[1], group))
 
 
 def build_critic(cfg, state_dim: int, option_dim: int, codebook_size: int) -> MaskedCritic:
