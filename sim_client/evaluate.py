@@ -329,15 +329,23 @@ def _compare_cmd(args) -> int:
                 missing[m] = Path(args.artifacts_root) / args.env / m
                 by_method.pop(m, None)
                 break
-            planner = InProcess(str(path), args.env, args.n_candidates,
-                                plan_overrides=plan_overrides(args.overrides) or None)
+            over = plan_overrides(args.overrides) or None
+            planner = InProcess(str(path), args.env, args.n_candidates, plan_overrides=over)
             info = planner.info()
             infos.setdefault(m, {})[t] = {**info, "artifacts": str(path)}
-            by_method.setdefault(m, {}).update(evaluate(
-                args.env, [t], args.episodes, planner, seed=args.seed, demo_file=args.demo,
-                execution=args.execution or info.get("execution", "open_loop"),
-                png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
-                replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking")))
+            from sim_client.parallel import worker_spec
+
+            spec = worker_spec(in_process=True, env=args.env, n_candidates=args.n_candidates, artifacts=str(path),
+                               plan_overrides=over)
+            try:
+                by_method.setdefault(m, {}).update(evaluate(
+                    args.env, [t], args.episodes, planner, seed=args.seed, demo_file=args.demo,
+                    execution=args.execution or info.get("execution", "open_loop"),
+                    png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
+                    replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
+                    workers=args.workers, worker_spec=spec))
+            finally:
+                planner.close()
     for m, p in missing.items():
         print(f"{m}: no artifacts at {p}; train them with: mstt-train --method {m} --data DATA --out {p} "
               f"(see mstt-train --method {m} --help; a method trained per target has one folder per target, "

@@ -263,3 +263,63 @@ def test_eval_methods_all_is_the_papers_table(trained, tmp_path, capsys):
     res = json.loads(out.read_text())
     assert sorted(res["maze2d"]) == sorted(get_world("maze2d").paper) and res["meta"]["missing"] == []
     assert "(93%)" in capsys.readouterr().out          # the paper's figure beside a cell (BC_ta, DARA on T2)
+
+
+def test_eval_methods_with_workers_is_the_same_table(trained, tmp_path):
+    """``eval --methods ... --workers 2`` runs each method's episodes in worker processes: the same rows."""
+    from sim_client.cli import main
+
+    root = tmp_path / "root" / "maze2d"
+    root.mkdir(parents=True)
+    (root / "bc").symlink_to(trained / "bc")
+    res = []
+    for w in ("1", "2"):
+        out = tmp_path / f"w{w}.json"
+        assert main(["eval", "--env", "maze2d", "--in-process", "--methods", "bc", "--artifacts-root",
+                     str(tmp_path / "root"), "--targets", "T1", "--episodes", "2", "--png-dir", "", "--json", str(out),
+                     "--quiet", "--workers", w]) == 0
+        row = json.loads(out.read_text())["maze2d"]["bc"]["T1"]
+        res.append({k: v for k, v in row.items() if "_ms" not in k})       # timings differ
+    assert res[0] == res[1] and res[0]["episodes"] == 2 and "return_mean" in res[0]
+
+
+@pytest.mark.parametrize("method,section", [("diffuser", "diffuser"), ("dara", "dara")])
+def test_training_speed_fields_are_checked(maze_data_dir, expert_dir, tmp_path, capsys, method, section):
+    """``train_dtype`` must be float32, bfloat16 or auto; ``diffuser.lr_schedule`` constant or cosine."""
+    base = ["--method", method, "--env", "maze2d", "--data", str(maze_data_dir), "--tiny", "--quiet",
+            "--target-data", str(expert_dir), "--out", str(tmp_path / "x")]
+    assert train_main(base + ["--set", f"{section}.train_dtype=float16"]) == 2
+    assert f"{section}.train_dtype must be float32, bfloat16 or auto, got 'float16'" in capsys.readouterr().err
+    if method == "diffuser":
+        assert train_main(base + ["--set", "diffuser.lr_schedule=linear"]) == 2
+        assert "diffuser.lr_schedule must be one of constant, cosine" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("method", ["diffuser", "dara"])
+def test_bfloat16_training_runs_and_float32_is_unchanged(maze_data_dir, expert_dir, tmp_path, method):
+    """The bfloat16 autocast step (with fused Adam; Diffuser also with the cosine schedule) trains to a
+    finite loss and float32 weights, and differs from the float32 run; float32 with the plain Adam
+    is deterministic (the path every earlier artifact was trained on)."""
+    from safetensors.numpy import load_file
+
+    base = ["--method", method, "--env", "maze2d", "--data", str(maze_data_dir), "--tiny", "--quiet",
+            "--target-data", str(expert_dir), "--set", f"{method}.steps=6"]
+    if method == "diffuser":
+        base += ["--set", "diffuser.horizon=16", "--set", "diffuser.stride=2", "--set", "diffuser.ema_start=0"]
+    fast = ["--set", f"{method}.train_dtype=bfloat16", "--set", f"{method}.fused_adam=true"]
+    if method == "diffuser":
+        fast += ["--set", "diffuser.lr_schedule=cosine"]
+    for name, extra in (("a", []), ("b", []), ("bf", fast)):
+        assert train_main(base + extra + ["--out", str(tmp_path / name)]) == 0
+    comp = "diffuser" if method == "diffuser" else "policy"
+    w = {n: load_file(str(tmp_path / n / f"{comp}.safetensors")) for n in ("a", "b", "bf")}
+    assert all(np.array_equal(w["a"][k], w["b"][k]) for k in w["a"])
+    assert all(v.dtype == np.float32 and np.isfinite(v).all() for v in w["bf"].values())
+    assert any(not np.array_equal(w["a"][k], w["bf"][k]) for k in w["a"] if "norm" not in k)
+    stats = json.loads((tmp_path / "bf" / "train_stats.json").read_text())
+    loss = stats["final_loss"] if method == "diffuser" else stats["final_q_loss"]
+    assert np.isfinite(loss)
+    cfg = json.loads((tmp_path / "bf" / "config.json").read_text())[method]
+    assert cfg["train_dtype"] == "bfloat16" and cfg["fused_adam"] is True
+    assert load_planner(tmp_path / "bf").plan(np.zeros(SPEC.state_dim, np.float32), np.ones(1, bool), seed=0)

@@ -179,3 +179,28 @@ def read_demo(path, spec: WorldSpec) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] != spec.skill_dim or not np.isfinite(arr).all() or len(arr) < 2:
         raise ValueError(f"{path}: a demo is (T >= 2, {spec.skill_dim}) finite numbers, got {arr.shape}")
     return arr
+
+
+def train_dtype(name: str, field: str):
+    """A training config's ``train_dtype`` (``float32`` | ``bfloat16`` | ``auto``: bfloat16 where the CPU
+    runs it fast, ``planner_server.devices.fast_bfloat16``) -> None (float32) or ``torch.bfloat16``.
+    ``field`` names the config field in the error message."""
+    from planner_server.devices import DeviceError, resolve_dtype
+
+    try:
+        return resolve_dtype(str(name), "cpu")
+    except DeviceError:
+        raise ValueError(f"{field} must be float32, bfloat16 or auto, got {name!r}") from None
+
+
+def autocast(dtype):
+    """The training step's context: CPU autocast to ``dtype`` (matrix products and convolutions in
+    bfloat16; the weights, gradients and optimizer state stay float32), or nothing for None."""
+    import contextlib
+
+    return torch.autocast("cpu", dtype=dtype) if dtype is not None else contextlib.nullcontext()
+
+
+def adam(params, lr: float, fused: bool) -> torch.optim.Adam:
+    """Adam; ``fused`` = torch's single-kernel CPU Adam (the same update, rounded differently)."""
+    return torch.optim.Adam(params, lr=lr, fused=True) if fused else torch.optim.Adam(params, lr=lr)

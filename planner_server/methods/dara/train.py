@@ -43,6 +43,11 @@ class DARAConfig:
     temperature: float = 3.0
     tau: float = 0.005
     max_weight: float = 100.0
+    # training speed: the dtype of the MLPs' matrix products (float32 | bfloat16 | auto = bfloat16
+    # where the CPU runs it fast; CPU autocast, every network output, loss and target is float32)
+    # and torch's fused CPU Adam
+    train_dtype: str = "float32"
+    fused_adam: bool = False
 
     @classmethod
     def tiny(cls) -> "DARAConfig":
@@ -63,11 +68,11 @@ class Transitions:
 
 
 def _classifiers(src: Transitions, tgt: Transitions, s_norm: Normalizer, cfg: DARAConfig, spec: WorldSpec,
-                 g: torch.Generator, show: bool):
+                 g: torch.Generator, show: bool, dtype=None):
     S, A = spec.state_dim, spec.action_dim
     c_sas = kit.mlp(2 * S + A, cfg.hidden, cfg.depth, 1)
     c_sa = kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
-    opt = torch.optim.Adam(list(c_sas.parameters()) + list(c_sa.parameters()), lr=cfg.lr)
+    opt = kit.adam(list(c_sas.parameters()) + list(c_sa.parameters()), cfg.lr, cfg.fused_adam)
     bce = torch.nn.BCEWithLogitsLoss()
     half = cfg.batch // 2
     bar = kit.progress(cfg.classifier_steps, "dara classifiers", show)
@@ -80,8 +85,9 @@ def _classifiers(src: Transitions, tgt: Transitions, s_norm: Normalizer, cfg: DA
         s2 = s_norm(torch.cat([src.s2[i], tgt.s2[j]]))
         y = torch.cat([torch.zeros(half), torch.ones(half)])
         n = lambda x: x + cfg.classifier_noise * torch.randn(x.shape, generator=g)  # noqa: E731
-        l_sas = c_sas(torch.cat([n(s), a, n(s2)], -1)).squeeze(-1)
-        l_sa = c_sa(torch.cat([n(s), a], -1)).squeeze(-1)
+        with kit.autocast(dtype):
+            l_sas = c_sas(torch.cat([n(s), a, n(s2)], -1)).squeeze(-1).float()
+            l_sa = c_sa(torch.cat([n(s), a], -1)).squeeze(-1).float()
         loss = bce(l_sas, y) + bce(l_sa, y)
         opt.zero_grad()
         loss.backward()
@@ -105,13 +111,14 @@ def delta_r(c_sas, c_sa, tr: Transitions, s_norm: Normalizer, clip: float) -> to
 def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
     cfg = kit.configure(DARAConfig, "dara", args, world_preset)
+    dtype = kit.train_dtype(cfg.train_dtype, "dara.train_dtype")
     target = kit.load_target_data(getattr(args, "target_data", None), spec)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     g = torch.Generator().manual_seed(args.seed)
     src, tgt = Transitions(data, spec), Transitions(target, spec)
     s_norm = Normalizer.fit(torch.cat([src.s, tgt.s]))
     show = not args.quiet
-    c_sas, c_sa, acc = _classifiers(src, tgt, s_norm, cfg, spec, g, show)
+    c_sas, c_sa, acc = _classifiers(src, tgt, s_norm, cfg, spec, g, show, dtype)
     dr = delta_r(c_sas, c_sa, src, s_norm, cfg.clip)
     r_src = src.r + cfg.eta * dr
     S, A = spec.state_dim, spec.action_dim
@@ -121,9 +128,15 @@ def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
     q2t.load_state_dict(q2.state_dict())
     v = kit.mlp(S, cfg.hidden, cfg.depth, 1)
     pi = kit.mlp(S, cfg.hidden, cfg.depth, A)
-    opt_q = torch.optim.Adam(list(q1.parameters()) + list(q2.parameters()), lr=cfg.lr)
-    opt_v = torch.optim.Adam(v.parameters(), lr=cfg.lr)
-    opt_pi = torch.optim.Adam(pi.parameters(), lr=cfg.lr)
+    opt_q = kit.adam(list(q1.parameters()) + list(q2.parameters()), cfg.lr, cfg.fused_adam)
+    opt_v = kit.adam(v.parameters(), cfg.lr, cfg.fused_adam)
+    opt_pi = kit.adam(pi.parameters(), cfg.lr, cfg.fused_adam)
+
+    def out(net, x):               # a network's output in float32 (its products in ``dtype``)
+        with kit.autocast(dtype):
+            return net(x).float()
+
+    q_params = [(list(q1.parameters()), list(q1t.parameters())), (list(q2.parameters()), list(q2t.parameters()))]
     half = cfg.batch // 2
     bar = kit.progress(cfg.steps, "dara iql", show)
     log = {"q": [], "v": [], "pi": []}
@@ -136,9 +149,9 @@ def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
         r = torch.cat([r_src[i], tgt.r[j]])
         sa = torch.cat([s, a], -1)
         with torch.no_grad():
-            qt = torch.min(q1t(sa), q2t(sa)).squeeze(-1)
+            qt = torch.min(out(q1t, sa), out(q2t, sa)).squeeze(-1)
         # V: expectile regression toward the target Q
-        diff = qt - v(s).squeeze(-1)
+        diff = qt - out(v, s).squeeze(-1)
         w = torch.where(diff > 0, cfg.expectile, 1 - cfg.expectile)
         loss_v = (w * diff ** 2).mean()
         opt_v.zero_grad()
@@ -146,23 +159,23 @@ def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
         opt_v.step()
         # Q: one-step backup through V (no terminations: the worlds never end an episode early)
         with torch.no_grad():
-            y = r + cfg.gamma * v(s2).squeeze(-1)
-        loss_q = ((q1(sa).squeeze(-1) - y) ** 2).mean() + ((q2(sa).squeeze(-1) - y) ** 2).mean()
+            y = r + cfg.gamma * out(v, s2).squeeze(-1)
+        loss_q = ((out(q1, sa).squeeze(-1) - y) ** 2).mean() + ((out(q2, sa).squeeze(-1) - y) ** 2).mean()
         opt_q.zero_grad()
         loss_q.backward()
         opt_q.step()
         # policy: advantage-weighted regression
         with torch.no_grad():
-            adv = qt - v(s).squeeze(-1)
+            adv = qt - out(v, s).squeeze(-1)
             wt = torch.exp(cfg.temperature * adv).clamp(max=cfg.max_weight)
-        loss_pi = (wt * ((torch.tanh(pi(s)) - a) ** 2).sum(-1)).mean()
+        loss_pi = (wt * ((torch.tanh(out(pi, s)) - a) ** 2).sum(-1)).mean()
         opt_pi.zero_grad()
         loss_pi.backward()
         opt_pi.step()
-        with torch.no_grad():
-            for net, tn in ((q1, q1t), (q2, q2t)):
-                for p, pt in zip(net.parameters(), tn.parameters()):
-                    pt.mul_(1 - cfg.tau).add_(cfg.tau * p)
+        with torch.no_grad():                # Polyak averaging of the target Qs
+            for ps, pts in q_params:
+                torch._foreach_mul_(pts, 1 - cfg.tau)
+                torch._foreach_add_(pts, torch._foreach_mul(ps, cfg.tau))
         if it % 200 == 0:
             log["q"].append(loss_q.item())
             log["v"].append(loss_v.item())
@@ -172,7 +185,8 @@ def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
     bar.close()
     with torch.no_grad():
         v_start = float(v(s_norm(src.s[:1])).squeeze())
-    stats = {"seconds": round(time.perf_counter() - t0, 1), "classifier_accuracy_sas": acc,
+    stats = {"seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1),
+             "classifier_accuracy_sas": acc,
              "delta_r_mean": float(dr.mean()), "delta_r_std": float(dr.std()),
              "delta_r_clipped_share": float((dr.abs() >= cfg.clip).float().mean()),
              "final_q_loss": log["q"][-1] if log["q"] else None, "v_first_state": v_start,

@@ -122,7 +122,7 @@ class GaussianDiffusion(nn.Module):
         noise = torch.randn_like(x0)
         xt = self.sqrt_ac[t][:, None, None] * x0 + self.sqrt_1mac[t][:, None, None] * noise
         xt = self.inpaint(xt, cond)
-        pred = self.inpaint(self.net(xt, t), cond)
+        pred = self.inpaint(self.net(xt, t).float(), cond)     # float32 under a bfloat16 autocast
         err = (pred - x0) ** 2
         if weight is not None:
             w = weight.expand_as(err)

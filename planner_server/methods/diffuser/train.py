@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import time
 import dataclasses
 from dataclasses import asdict, dataclass
@@ -40,6 +41,13 @@ class DiffuserConfig:
     ema_decay: float = 0.999    # the planner samples with an exponential moving average of the weights
     ema_start: int = 500        # EMA = the weights until this step, then updated every step
     sample_steps: int = 0       # 0 = all n_diffusion steps at planning time
+    # training speed: the dtype of the step's convolutions and matrix products (float32 | bfloat16 |
+    # auto = bfloat16 where the CPU runs it fast; CPU autocast, the weights, Adam and the average
+    # stay float32), torch's fused CPU Adam, and the learning rate over the run (constant | cosine:
+    # from lr down to 0 at the last step)
+    train_dtype: str = "float32"
+    fused_adam: bool = False
+    lr_schedule: str = "constant"
     # the tracking controller: keyword arguments of the world's tracker (JSON), sent as
     # info()["tracking"]; each world's preset gives Diffuser's controller in its tracker's terms
     tracking: str = "{}"
@@ -64,9 +72,28 @@ def _config(args, world_preset=None) -> DiffuserConfig:
     cfg = kit.configure(DiffuserConfig, "diffuser", args, world_preset)
     cfg.dim_mults = tuple(int(m) for m in cfg.dim_mults)
     tracking_kwargs(cfg)
+    _check_speed_fields(cfg)
     if cfg.horizon % cfg.stride:
         raise ValueError(f"horizon {cfg.horizon} must be a multiple of stride {cfg.stride}")
     return cfg
+
+
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def _check_speed_fields(cfg: DiffuserConfig):
+    """The training-speed fields: the autocast dtype (None = float32) after validating the schedule."""
+    if cfg.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"diffuser.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {cfg.lr_schedule!r}")
+    return kit.train_dtype(cfg.train_dtype, "diffuser.train_dtype")
+
+
+def _scheduler(opt, cfg: DiffuserConfig, steps: int):
+    """None (constant lr) or a cosine decay from lr to 0 over ``steps`` optimizer steps."""
+    if cfg.lr_schedule == "constant":
+        return None
+    n = max(1, steps)
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1.0 + math.cos(math.pi * min(i, n) / n)))
 
 
 def tracking_kwargs(cfg: DiffuserConfig) -> dict:
@@ -111,7 +138,7 @@ def _cond(x: torch.Tensor, a: int):
 def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
     cfg = _config(args, world_preset)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     obs = torch.from_numpy(data.observations).float()
     act = torch.from_numpy(data.actions).float()
     starts = torch.from_numpy(data.window_starts(cfg.horizon)).long()
@@ -123,14 +150,17 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     if init:            # continue training a diffuser artifact (its config; --set steps=N more steps)
         cfg_i, t_i, _ = kit.read_method_artifacts(init, "diffuser", ["diffuser"])
         steps = cfg.steps
-        cfg = kit.dataclass_from(DiffuserConfig, cfg_i["diffuser"])
+        cfg = kit.with_overrides(kit.dataclass_from(DiffuserConfig, cfg_i["diffuser"]), "diffuser", args)
         cfg.dim_mults, cfg.steps = tuple(cfg.dim_mults), steps
+        _check_speed_fields(cfg)
         lim = Limits.from_state(t_i["diffuser"], "norm.traj")
         steps_before = int(json.loads((Path(init) / "train_stats.json").read_text()).get("steps_total", cfg_i["diffuser"]["steps"]))
     model = build(cfg, spec)
     if init:
         model.net.load_state_dict(kit.sub(t_i["diffuser"], "model"))
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = kit.adam(model.parameters(), cfg.lr, cfg.fused_adam)
+    sched = _scheduler(opt, cfg, cfg.steps)
+    dtype = _check_speed_fields(cfg)
     ema = copy.deepcopy(model.net).requires_grad_(False)
     chan_w = torch.cat([torch.full((spec.action_dim,), float(cfg.action_weight)), torch.ones(spec.state_dim)])
     idx = torch.arange(0, cfg.horizon, cfg.stride)
@@ -141,10 +171,13 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
     for i in range(cfg.steps):
         t = starts[torch.randint(len(starts), (cfg.batch,), generator=g)]
         x0 = lim(traj[t[:, None] + idx[None]])
-        loss = model.loss(x0, _cond(x0, spec.action_dim), weight=chan_w)
+        with kit.autocast(dtype):
+            loss = model.loss(x0, _cond(x0, spec.action_dim), weight=chan_w)
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if sched is not None:
+            sched.step()
         _ema_update(ema, model.net, cfg.ema_decay if i >= cfg.ema_start else 0.0)
         losses.append(loss.item())
         if i % 100 == 0:
@@ -152,7 +185,9 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
         bar.update(1)
     bar.close()
     stats = {"final_loss": float(np.mean(losses[-100:])), "seconds": round(time.perf_counter() - t0, 1),
-             "windows": int(len(starts)), "steps_total": steps_before + cfg.steps, "init": init}
+             "cpu_seconds": round(time.process_time() - c0, 1), "windows": int(len(starts)),
+             "steps_total": steps_before + cfg.steps, "init": init,
+             "loss_curve": [round(float(np.mean(losses[k:k + 500])), 5) for k in range(0, len(losses), 500)]}
     tensors = {"diffuser": {**kit.prefixed("model", ema.state_dict()), **lim.state_dict("norm.traj")}}
     kit.write_method_artifacts(args.out, "diffuser", spec, {"diffuser": asdict(cfg)}, tensors, stats, data.meta,
                                args.seed)
@@ -161,8 +196,9 @@ def train_diffuser(args, spec: WorldSpec, data, world_preset=None) -> dict:
 
 @torch.no_grad()
 def _ema_update(ema: torch.nn.Module, net: torch.nn.Module, decay: float) -> None:
-    for e, p in zip(ema.parameters(), net.parameters()):
-        e.mul_(decay).add_(p.detach(), alpha=1.0 - decay)
+    e_p, n_p = list(ema.parameters()), [p.detach() for p in net.parameters()]
+    torch._foreach_mul_(e_p, decay)
+    torch._foreach_add_(e_p, n_p, alpha=1.0 - decay)
     for e, b in zip(ema.buffers(), net.buffers()):
         e.copy_(b)
 
@@ -231,7 +267,8 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     seen[spec.skill_slice[0]:spec.skill_slice[1]] = 1.0
     seen[vel_dims] = 1.0
     weight = torch.cat([torch.zeros(a_dim), seen])
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.finetune_lr)
+    opt = kit.adam(model.parameters(), cfg.finetune_lr, cfg.fused_adam)
+    dtype = _check_speed_fields(cfg)
     g = torch.Generator().manual_seed(args.seed + 1)
     bar = kit.progress(cfg.finetune_steps, "diffuser_t", not args.quiet)
     losses = []
@@ -239,7 +276,8 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
         st = torch.randint(len(states), (cfg.batch,), generator=g)
         x0 = lim(traj[st[:, None] + idx[None]])
         x0[..., :a_dim] = 0.0
-        loss = model.loss(x0, _cond(x0, a_dim), weight=weight)
+        with kit.autocast(dtype):
+            loss = model.loss(x0, _cond(x0, a_dim), weight=weight)
         opt.zero_grad()
         loss.backward()
         opt.step()
