@@ -111,7 +111,7 @@ def _fit(policy, sampler, s_norm, g_norm, spec, steps, batch, lr, desc, show):
 def train_bc(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
     cfg = kit.configure(BCConfig, "bc", args, world_preset)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     obs = torch.from_numpy(data.observations).float()
     s_norm = Normalizer.fit(obs)
     a, b = spec.skill_slice
@@ -122,7 +122,7 @@ def train_bc(args, spec: WorldSpec, data, world_preset=None) -> dict:
     secs = round(time.perf_counter() - t0, 1)
     tensors = {"policy": {**kit.prefixed("model", policy.state_dict()), **s_norm.state_dict("norm.state"),
                           **g_norm.state_dict("norm.goal")}}
-    stats = {"final_loss": loss, "seconds": secs, "source_steps": int(data.n_steps)}
+    stats = {"final_loss": loss, "seconds": secs, "cpu_seconds": round(time.process_time() - c0, 1), "source_steps": int(data.n_steps)}
     kit.write_method_artifacts(args.out, "bc", spec, {"bc": asdict(cfg)}, tensors, stats, data.meta, args.seed)
     return {"out": str(args.out), "method": "bc", **stats}
 
@@ -133,7 +133,7 @@ def train_bc_ta(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
     cfg = kit.configure(BCConfig, "bc", args, world_preset)
     target = kit.load_target_data(getattr(args, "target_data", None), spec)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     init = getattr(args, "init", None)
     if init:
         cfg_init, t, _ = kit.read_method_artifacts(init, "bc", ["policy"])
@@ -156,7 +156,7 @@ def train_bc_ta(args, spec: WorldSpec, data, world_preset=None) -> dict:
     secs = round(time.perf_counter() - t0, 1)
     tensors = {"policy": {**kit.prefixed("model", policy.state_dict()), **s_norm.state_dict("norm.state"),
                           **g_norm.state_dict("norm.goal")}}
-    stats = {"final_loss": loss, "seconds": secs, "target_steps": int(target.n_steps),
+    stats = {"final_loss": loss, "seconds": secs, "cpu_seconds": round(time.process_time() - c0, 1), "target_steps": int(target.n_steps),
              "target_dataset": target.meta.get("dataset_id"), "target_variant": target.meta.get("variant")}
     kit.write_method_artifacts(args.out, "bc_ta", spec, {"bc": asdict(cfg)}, tensors, stats, data.meta, args.seed,
                                {"init": str(init), "target_dataset_id": target.meta.get("dataset_id"),

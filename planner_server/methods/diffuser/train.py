@@ -242,7 +242,7 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
         raise ValueError("diffuser_t needs the target's observation-only demo: --demo FILE "
                          "(written by 'sim-client demo --env ENV --target T --out FILE')")
     demo = kit.read_demo(demo_path, spec)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     init = getattr(args, "init", None)
     if not init:
         init = str(args.out) + ".diffuser-init"
@@ -285,7 +285,8 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
         bar.update(1)
     bar.close()
     stats = {"final_loss": float(np.mean(losses[-100:])) if losses else None,
-             "seconds": round(time.perf_counter() - t0, 1), "demo_points": int(len(demo)), "velocity_scale": vs}
+             "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1),
+             "demo_points": int(len(demo)), "velocity_scale": vs}
     tensors = {"diffuser": {**kit.prefixed("model", model.net.state_dict()), **lim.state_dict("norm.traj")}}
     kit.write_method_artifacts(args.out, "diffuser_t", spec, {"diffuser": asdict(cfg)}, tensors, stats, data.meta,
                                args.seed, {"init": str(init), "demo": str(Path(demo_path).resolve()),
