@@ -37,7 +37,7 @@ def demo_file(tmp_path_factory):
 def trained(maze_data_dir, expert_dir, demo_file, tmp_path_factory):
     root = tmp_path_factory.mktemp("baselines")
     base = ["--env", "maze2d", "--data", str(maze_data_dir), "--tiny", "--quiet"]
-    extra = {"bc": [], "diffuser": [],
+    extra = {"bc": [], "diffuser": ["--set", "diffuser.steps=4"],       # the world preset's steps apply over --tiny
              "bc_ta": ["--target-data", str(expert_dir), "--init", str(root / "bc")],
              "diffuser_t": ["--demo", str(demo_file), "--init", str(root / "diffuser"), "--target", "T2"],
              "dara": ["--target-data", str(expert_dir)]}

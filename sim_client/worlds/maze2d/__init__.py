@@ -33,9 +33,12 @@ FLOORS = {"T1": 120, "T2": 120, "T3": 160}      # physical floor of Steps (route
 # Diffuser on this world (docs/baselines.md): its Maze2D controller a = (plan[t+1][:2] - pos) +
 # (plan[t+1][2:] - vel) in this world's tracker (control.py), and (vx, vy) = d(x, y)/dt for the
 # observation-only demo of Diffuser_t; a horizon of 192 steps (the source data's start-to-goal
-# transits take 166 steps at the median; route C's 8 cells fit at 0.042/step), 32 knots.
+# transits take 166 steps at the median; route C's 8 cells fit at 0.042/step), 32 knots; for the
+# 10-minute budget on one core, a U-Net of dims 32·(1, 2, 2) trained 14k steps with the fused Adam
+# (81 % / 73 % goal over 100 source episodes, seeds 0 / 1000; 32·(1, 2, 4) at 10k steps: 72 %).
 DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": false}',
-                   "diffuser.velocity_dims": [2, 3], "diffuser.horizon": 192, "diffuser.stride": 6}
+                   "diffuser.velocity_dims": [2, 3], "diffuser.horizon": 192, "diffuser.stride": 6,
+                   "diffuser.dim_mults": [1, 2, 2], "diffuser.steps": 14000, "diffuser.fused_adam": True}
 
 WORLD = World(
     spec=SPEC,
