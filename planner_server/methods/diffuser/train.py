@@ -230,6 +230,29 @@ def demo_states(demo: np.ndarray, spec: WorldSpec, fill: np.ndarray, vel_dims: S
     return s
 
 
+def finetune_on_demo(model, opt, lim, traj: torch.Tensor, idx: torch.Tensor, n_starts: int, a_dim: int,
+                     weight: torch.Tensor, steps: int, batch: int, g: torch.Generator, label: str, show: bool,
+                     dtype=None) -> list:
+    """Diffuser_t's fine-tuning loop: ``steps`` batches of windows ``traj[start + idx]`` (normalized
+    by ``lim``) of the demo's trajectory, whose first ``a_dim`` channels (the actions a demo does not
+    have) are set to mid-range and weighted out of the loss by ``weight``; returns the losses."""
+    bar = kit.progress(steps, label, show)
+    losses = []
+    for _ in range(steps):
+        st = torch.randint(n_starts, (batch,), generator=g)
+        x0 = lim(traj[st[:, None] + idx[None]])
+        x0[..., :a_dim] = 0.0
+        with kit.autocast(dtype):
+            loss = model.loss(x0, _cond(x0, a_dim), weight=weight)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        bar.update(1)
+    bar.close()
+    return losses
+
+
 def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     """Fine-tune a ``diffuser`` artifact (``--init``; trained here when not given) on one target
     observation-only demo (``--demo FILE``): every suffix of the demo, padded with its last point
@@ -270,20 +293,8 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     opt = kit.adam(model.parameters(), cfg.finetune_lr, cfg.fused_adam)
     dtype = _check_speed_fields(cfg)
     g = torch.Generator().manual_seed(args.seed + 1)
-    bar = kit.progress(cfg.finetune_steps, "diffuser_t", not args.quiet)
-    losses = []
-    for i in range(cfg.finetune_steps):
-        st = torch.randint(len(states), (cfg.batch,), generator=g)
-        x0 = lim(traj[st[:, None] + idx[None]])
-        x0[..., :a_dim] = 0.0
-        with kit.autocast(dtype):
-            loss = model.loss(x0, _cond(x0, a_dim), weight=weight)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(loss.item())
-        bar.update(1)
-    bar.close()
+    losses = finetune_on_demo(model, opt, lim, traj, idx, len(states), a_dim, weight, cfg.finetune_steps,
+                              cfg.batch, g, "diffuser_t", not args.quiet, dtype)
     stats = {"final_loss": float(np.mean(losses[-100:])) if losses else None,
              "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1),
              "demo_points": int(len(demo)), "velocity_scale": vs}

@@ -36,7 +36,7 @@ import torch
 from planner_server import artifacts as art
 from planner_server.methods import kit
 from planner_server.methods.diffuser.model import GaussianDiffusion, TemporalUnet
-from planner_server.methods.diffuser.train import Limits, _ema_update
+from planner_server.methods.diffuser.train import Limits, _cond, _ema_update, finetune_on_demo
 from planner_server.methods.mstt_visual.models import FrameEncoder, encode_frames
 from planner_server.methods.mstt_visual.train import EncoderConfig, train_encoder
 from shared.specs import WorldSpec
@@ -99,10 +99,6 @@ def _configs(args, world_preset=None) -> Tuple[VisualDiffuserConfig, EncoderConf
 def build(cfg: VisualDiffuserConfig, action_dim: int, latent_dim: int) -> GaussianDiffusion:
     net = TemporalUnet(cfg.horizon, action_dim + latent_dim, cfg.dim, cfg.dim_mults)
     return GaussianDiffusion(net, action_dim, cfg.n_diffusion)
-
-
-def _cond(x: torch.Tensor, a: int) -> dict:
-    return {0: x[:, 0, a:], x.shape[1] - 1: x[:, -1, a:]}
 
 
 def as_frames(a, state_dim: int) -> np.ndarray:
@@ -261,20 +257,9 @@ def train_diffuser_t_visual(args, spec: WorldSpec, data, world_preset=None) -> d
     weight = torch.cat([torch.zeros(A), torch.ones(enc_cfg.latent_dim)])
     opt = torch.optim.Adam(model.parameters(), lr=cfg.finetune_lr)
     g = torch.Generator().manual_seed(seed + 1)
-    ar = torch.arange(H)
-    bar = kit.progress(cfg.finetune_steps, "diffuser_t_visual", not getattr(args, "quiet", False))
-    losses = []
-    for i in range(cfg.finetune_steps):
-        st = torch.randint(len(zd), (cfg.batch,), generator=g)
-        x0 = lim(traj[st[:, None] + ar])
-        x0[..., :A] = 0.0                      # no actions in the demo: mid-range, out of the loss
-        loss = model.loss(x0, _cond(x0, A), weight=weight)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(loss.item())
-        bar.update(1)
-    bar.close()
+    # no actions in the demo: its action channels are mid-range and out of the loss
+    losses = finetune_on_demo(model, opt, lim, traj, torch.arange(H), len(zd), A, weight, cfg.finetune_steps,
+                              cfg.batch, g, "diffuser_t_visual", not getattr(args, "quiet", False))
     stats = {"final_loss": float(np.mean(losses[-100:])) if losses else None,
              "seconds": round(time.perf_counter() - t0, 1), "demo_frames": int(len(demo))}
     tensors = {"encoder": dict(t["encoder"]),
