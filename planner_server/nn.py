@@ -15,3 +15,43 @@ def mlp(d_in: int, d_hidden: int, d_out: int, n_layers: int = 3, act=nn.SiLU) ->
         d = d_hidden
     layers.append(nn.Linear(d, d_out))
     return nn.Sequential(*layers)
+
+
+class Scripted:
+    """``fn`` compiled by TorchScript on first use (once per process), else ``fn`` itself.
+
+    For the planner's per-decision tensor code: TorchScript runs the same operations in the same
+    order without Python's per-operation overhead (the numbers are the same; tested per use).
+    torch 2.13 marks ``torch.jit.script`` deprecated; ``torch.compile`` took 58 s to compile the
+    denoiser here and was no faster (docs/method.md, "Speed of one decision"). So the warning is
+    silenced, and where scripting is gone or fails the Python function runs instead (logged once)."""
+
+    def __init__(self, fn):
+        self.fn, self._compiled = fn, None
+        self.__doc__ = fn.__doc__
+
+    def _compile(self):
+        import warnings
+
+        import torch
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                self._compiled = torch.jit.script(self.fn)
+        except Exception as e:           # no TorchScript in this torch: the same function, run by Python
+            import logging
+
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            logging.getLogger(__name__).warning("TorchScript could not compile %s (%s); it runs in Python",
+                                                self.fn.__name__, first)
+            self._compiled = self.fn
+        return self._compiled
+
+    def __call__(self, *args):
+        return (self._compiled or self._compile())(*args)
+
+    @property
+    def scripted(self) -> bool:
+        """Whether calls run compiled (compiling now if that was not tried yet)."""
+        return (self._compiled or self._compile()) is not self.fn

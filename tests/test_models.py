@@ -153,24 +153,82 @@ def test_strided_sampling_schedule():
     assert len(taus) == 8 and taus[0] == 0 and taus[-1] == 15 and taus == sorted(set(taus))
     with pytest.raises(ValueError, match="sampling steps"):
         d.sample_timesteps(17)
-    full = d._schedule("cpu", 16)
+    full = d._schedule("cpu", 16)[1]
     # the general pair formula (abar_prev = abar of the previous visited step) gives the same chain
     for i, step in enumerate(full):
         ab = d.abar[i]
         ab_prev = d.abar[i - 1] if i > 0 else torch.ones(())
         beta = 1 - ab / ab_prev
-        assert torch.allclose(step[3], ab_prev.sqrt() * beta / (1 - ab), atol=1e-6)
-        assert torch.allclose(step[4], (ab / ab_prev).sqrt() * (1 - ab_prev) / (1 - ab), atol=1e-6)
-        assert torch.allclose(step[5], (beta * (1 - ab_prev) / (1 - ab)).sqrt(), atol=1e-6)
+        assert torch.allclose(step[2], ab_prev.sqrt() * beta / (1 - ab), atol=1e-6)
+        assert torch.allclose(step[3], (ab / ab_prev).sqrt() * (1 - ab_prev) / (1 - ab), atol=1e-6)
+        assert torch.allclose(step[4], (beta * (1 - ab_prev) / (1 - ab)).sqrt(), atol=1e-6)
     # the last step of a strided chain lands on the clean trajectory: x = the x0 prediction
-    last = d._schedule("cpu", 8)[0]
-    assert float(last[4]) == pytest.approx(0.0, abs=1e-7) and float(last[5]) == pytest.approx(0.0, abs=1e-7)
+    last = d._schedule("cpu", 8)[1][0]
+    assert float(last[3]) == pytest.approx(0.0, abs=1e-7) and float(last[4]) == pytest.approx(0.0, abs=1e-7)
     cond = torch.randn(6, 4)
     noise = torch.randn(9, 6, 48, generator=torch.Generator().manual_seed(2))
     a = d.sample(cond, noise=noise, steps=8)
     assert a.shape == (6, 48) and torch.isfinite(a).all() and torch.equal(a, d.sample(cond, noise=noise, steps=8))
     with pytest.raises(ValueError, match="noise has shape"):
         d.sample(cond, noise=noise, steps=16)
+
+
+def test_ddim_sampler_is_deterministic_given_its_start_and_lands_on_x0():
+    """``sampler="ddim"``: one draw per row (x_T), the eta = 0 update (sigma 0), and the last step
+    lands on the x0 prediction; with every trained step it is a different chain from DDPM's."""
+    torch.manual_seed(0)
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=32, n_layers=3, n_steps=16).eval()
+    assert d.noise_slices(16, "ddim") == 1 and d.noise_slices(8, "ddpm") == 9
+    with pytest.raises(ValueError, match="sampler"):
+        d.noise_slices(8, "euler")
+    tembs, coefs = d._schedule("cpu", 16, "ddim")
+    assert len(tembs) == len(coefs) == 16
+    for i, (sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma) in enumerate(coefs):
+        ab = d.abar[i]
+        ab_s = d.abar[i - 1] if i > 0 else torch.ones(())
+        assert float(sigma) == 0.0
+        # x_s = sqrt(ab_s) x0 + sqrt(1 - ab_s) eps_hat, eps_hat = (x_t - sqrt(ab_t) x0) / sqrt(1 - ab_t)
+        assert torch.allclose(c_x, ((1 - ab_s) / (1 - ab)).sqrt(), atol=1e-6)
+        assert torch.allclose(c_x0 + sqrt_ab * c_x, ab_s.sqrt(), atol=1e-6)
+    assert float(coefs[0][3]) == 0.0 and float(coefs[0][2]) == pytest.approx(1.0)
+    cond = torch.randn(6, 4)
+    x_t = torch.randn(1, 6, 48, generator=torch.Generator().manual_seed(3))
+    a = d.sample(cond, noise=x_t, sampler="ddim")
+    assert torch.equal(a, d.sample(cond, noise=x_t, sampler="ddim", steps=16))
+    # the chain written out through ``eps``: the same numbers up to float rounding
+    x = x_t[0]
+    for i in reversed(range(16)):
+        x0 = d.eps(x, cond, torch.full((6,), i, dtype=torch.long)).clamp(-6, 6)
+        ab, ab_s = d.abar[i], (d.abar[i - 1] if i > 0 else torch.ones(()))
+        x = ab_s.sqrt() * x0 + (1 - ab_s).sqrt() * (x - ab.sqrt() * x0) / (1 - ab).sqrt()
+    assert torch.allclose(a, x, atol=1e-5)
+    with pytest.raises(ValueError, match="noise has shape"):
+        d.sample(cond, noise=torch.randn(17, 6, 48), sampler="ddim")
+    # fewer steps are allowed and deterministic too
+    b = d.sample(cond, noise=x_t, sampler="ddim", steps=6)
+    assert torch.isfinite(b).all() and torch.equal(b, d.sample(cond, noise=x_t, sampler="ddim", steps=6))
+
+
+def test_prepacked_bfloat16_sampling_equals_plain_linear_bit_for_bit():
+    """On a CPU with native bfloat16 the denoiser's weights are prepacked for oneDNN: the same
+    numbers as ``F.linear`` on the plain bfloat16 weights, through the scripted loop and in Python."""
+    from planner_server.methods.mstt.models import diffuser as dm
+
+    assert dm._chain.scripted
+    torch.manual_seed(0)
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=64, n_layers=3, n_steps=6).eval()
+    w, b, packed = d._layers(torch.bfloat16, rows=16)
+    if not packed:
+        pytest.skip("this CPU / torch has no native bfloat16 oneDNN path")
+    plain_w = [m.weight.detach().bfloat16() for m in d.net if isinstance(m, torch.nn.Linear)]
+    tembs, coefs = d._schedule("cpu", 6)
+    for rows in (1, 16, 37):        # any batch size, not only the one the packing was tuned for
+        cond = torch.randn(rows, 4)
+        noise = torch.randn(7, rows, 48, generator=torch.Generator().manual_seed(rows))
+        got = d.sample(cond, noise=noise, net_dtype=torch.bfloat16)
+        ref = dm._chain_impl(noise[-1], cond, noise, tembs, coefs, plain_w, b, True, False, True)
+        assert torch.equal(got, ref)
+        assert torch.equal(dm._chain_impl(noise[-1], cond, noise, tembs, coefs, w, b, True, True, True), ref)
 
 
 def test_grouped_critic_equals_the_repeated_rows():

@@ -46,6 +46,20 @@ def test_progress_bonus_prefers_forward_and_on_the_demo():
     assert int(b_end.argmax()) == 0 and b_end[0].item() == pytest.approx(0.0, abs=1e-5)
 
 
+def test_scripted_progress_equals_the_python_function():
+    """``progress_bonus`` runs as TorchScript: the same numbers as the plain function."""
+    from planner_server.methods.mstt import progress as pg
+
+    assert pg._bonus_scripted.scripted
+    g = torch.from_numpy(demo_guide(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.2, 1.3]]), 0.05))
+    gen = torch.Generator().manual_seed(0)
+    ends = torch.rand(200, 2, generator=gen) * 1.4 - 0.2
+    for state, tube in ((torch.tensor([0.5, 0.1]), 0.0), (torch.tensor([1.1, 0.6]), 0.1)):
+        got = progress_bonus(state, ends, g, 0.05, 0.8, 0.5, tube)
+        ref = pg._bonus(state, ends, g, 0.05, 0.8, 0.5, tube, pg.TUBE_STEPS)
+        assert torch.equal(got, ref)
+
+
 def test_demo_guide_is_the_resampled_polyline():
     g = demo_guide(np.array([[0.0, 0.0], [1.0, 0.0]]), 0.25)
     assert g.dtype == np.float32 and g.shape == (5, 2) and np.allclose(g[-1], [1.0, 0.0])

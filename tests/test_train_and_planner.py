@@ -318,3 +318,22 @@ def test_sample_steps_override_plans_and_is_checked(tiny_artifacts):
     assert not np.array_equal(a["observations"], full.plan(s, mask, seed=4)["observations"])
     with pytest.raises(ValueError, match="diffuser.n_steps"):
         load_planner(tiny_artifacts, plan_overrides={"sample_steps": n + 1})
+
+
+def test_ddim_sampler_override_plans_from_one_draw(tiny_artifacts):
+    """``plan.sampler=ddim`` at load time: reported in ``info``, one Gaussian draw per candidate,
+    deterministic per seed and independent of batching; an unknown sampler is refused."""
+    ddpm = load_planner(tiny_artifacts, plan_overrides={"sampler": "ddpm"})
+    ddim = load_planner(tiny_artifacts, plan_overrides={"sampler": "ddim"})
+    assert ddpm.info()["sampler"] == "ddpm" and ddim.info()["sampler"] == "ddim"
+    assert ddim._noise([1], 5).shape == (1, 5, ddim.diffuser.x_dim)
+    assert ddpm._noise([1], 5).shape[0] == ddpm.sample_steps + 1
+    mask = ddim.infer_mask(maze2d_demo("T2"))
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    a = ddim.plan(s, mask, seed=4)
+    assert np.array_equal(a["observations"], ddim.plan(s, mask, seed=4)["observations"]) and np.isfinite(a["q"])
+    batch = ddim.plan_batch(np.stack([s, s + 0.5]), np.stack([mask, mask]), seeds=[4, 5])
+    assert np.array_equal(batch[0]["observations"], a["observations"])
+    assert not np.array_equal(a["observations"], ddpm.plan(s, mask, seed=4)["observations"])
+    with pytest.raises(ValueError, match="plan.sampler"):
+        load_planner(tiny_artifacts, plan_overrides={"sampler": "euler"})

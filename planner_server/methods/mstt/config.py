@@ -131,14 +131,18 @@ class PlanConfig:
     # inside (corner cutting stays within the tube); 0 = no tube
     progress_tube: float = 0.0
     # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
-    # (the posterior arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
+    # (the update arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
     # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world
     # (docs/method.md, "Speed of one decision").
     sample_dtype: str = "float32"
     # Denoising steps per candidate at test time: 0 = the diffuser's trained schedule (diffuser.n_steps,
-    # 16 in the paper); fewer visit that many of its timesteps, evenly spread, by the DDPM posterior
+    # 16 in the paper); fewer visit that many of its timesteps, evenly spread, by ``sampler``'s update
     # between them (training is unchanged). Measured per world (docs/method.md, "Speed of one decision").
     sample_steps: int = 0
+    # The sampler those steps take: "ddpm", the (strided) DDPM posterior, drawing fresh noise at
+    # every step; "ddim", its deterministic eta = 0 update, whose only draw is the start x_T
+    # (training is unchanged; measured per world in docs/method.md, "Speed of one decision").
+    sampler: str = "ddpm"
 
     def validate(self):
         _check(1 <= self.n_candidates <= 4096, "plan.n_candidates must be in [1, 4096]")
@@ -155,6 +159,7 @@ class PlanConfig:
         _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
                "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
         _check(self.sample_steps >= 0, "plan.sample_steps must be >= 0 (0 = the trained diffuser.n_steps)")
+        _check(self.sampler in ("ddpm", "ddim"), f"plan.sampler must be 'ddpm' or 'ddim', got {self.sampler!r}")
 
 
 @dataclass

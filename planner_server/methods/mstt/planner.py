@@ -82,7 +82,7 @@ class Planner:
                 "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version"),
                 "device": str(self.device),
                 "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
-                "sample_steps": self.sample_steps}
+                "sample_steps": self.sample_steps, "sampler": self.config.plan.sampler}
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -156,9 +156,10 @@ class Planner:
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
-        """Sampler noise (sample_steps+1, B*n, x_dim): per-request seeded so results do not depend on batching
+        """Sampler noise (draws, B*n, x_dim), as many draws per row as ``plan.sampler`` takes
+        (``OptionDiffuser.noise_slices``): per-request seeded so results do not depend on batching
         (drawn on the CPU, so a seed gives the same candidates on every device)."""
-        shape = (self.sample_steps + 1, n, self.diffuser.x_dim)
+        shape = (self.diffuser.noise_slices(self.sample_steps, self.config.plan.sampler), n, self.diffuser.x_dim)
         parts = []
         for sd in seeds:
             g = torch.Generator().manual_seed(int(sd)) if sd is not None else self._rng
@@ -169,7 +170,7 @@ class Planner:
     def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
         """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens, code errors)."""
         x = self.diffuser.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype,
-                                 steps=self.sample_steps)
+                                 steps=self.sample_steps, sampler=self.config.plan.sampler)
         obs, act = self.codec.decode(x, states)
         a, b = self.spec.skill_slice
         skill = self.tok_norm(obs[..., a:b])

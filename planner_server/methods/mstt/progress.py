@@ -24,10 +24,13 @@ Shapes: ``guide`` (P, d) the demo polyline (skill units), ``points`` (N, d).
 """
 from __future__ import annotations
 
+import math
 from typing import Optional, Tuple
 
 import numpy as np
 import torch
+
+from planner_server.nn import Scripted
 
 
 def demo_guide(demo: np.ndarray, spacing: float) -> np.ndarray:
@@ -42,19 +45,16 @@ def demo_guide(demo: np.ndarray, spacing: float) -> np.ndarray:
     return g.astype(np.float32)
 
 
-def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor] = None,
-            reach: float = float("inf")) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Arc length ``s`` (N,) of each point's nearest point on the polyline ``guide`` and the
-    distance ``off`` (N,) to it. With ``s0`` (N,), only the part of the polyline within ``reach``
-    arc length of ``s0`` counts (the segment holding ``s0`` always does)."""
+def _project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor],
+             reach: float) -> Tuple[torch.Tensor, torch.Tensor]:
     a, b = guide[:-1], guide[1:]                                     # (M, d)
     ab = b - a
-    seg = ab.norm(dim=-1)                                            # (M,)
+    seg = torch.linalg.vector_norm(ab, dim=-1)                       # (M,)
     cum = torch.cat([seg.new_zeros(1), seg.cumsum(0)])[:-1]          # arc length at each segment's start
     safe = seg.clamp_min(1e-9)
     t = ((points[:, None] - a[None]) * ab[None]).sum(-1) / (safe ** 2)[None]   # (N, M)
-    outside = None
-    if s0 is not None and np.isfinite(reach):
+    outside: Optional[torch.Tensor] = None
+    if s0 is not None and math.isfinite(reach):
         lo = ((s0[:, None] - reach - cum[None]) / safe[None]).clamp(0, 1)
         hi = ((s0[:, None] + reach - cum[None]) / safe[None]).clamp(0, 1)
         t = torch.minimum(torch.maximum(t, lo), hi)
@@ -63,7 +63,7 @@ def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor
     else:
         t = t.clamp(0, 1)
     proj = a[None] + t[..., None] * ab[None]
-    d = (points[:, None] - proj).norm(dim=-1)
+    d = torch.linalg.vector_norm(points[:, None] - proj, dim=-1)
     if outside is not None:
         d = d.masked_fill(outside, float("inf"))
     k = d.argmin(1, keepdim=True)
@@ -71,18 +71,36 @@ def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor
     return s, d.gather(1, k).squeeze(1)
 
 
+def _bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, max_step: float,
+           reach: float, off_weight: float, tube: float, tube_steps: float) -> torch.Tensor:
+    s0, _ = _project(state_pt[None], guide, None, math.inf)
+    s, off = _project(end_pts, guide, s0.expand(end_pts.shape[0]), reach)
+    b = (s - s0 - off_weight * off) / max_step
+    if tube > 0:
+        b = b - tube_steps * (off > tube).to(b.dtype)
+    return b
+
+
+_bonus_scripted = Scripted(_bonus)
+
+
+def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor] = None,
+            reach: float = float("inf")) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Arc length ``s`` (N,) of each point's nearest point on the polyline ``guide`` and the
+    distance ``off`` (N,) to it. With ``s0`` (N,), only the part of the polyline within ``reach``
+    arc length of ``s0`` counts (the segment holding ``s0`` always does)."""
+    return _project(points, guide, s0, float(reach))
+
+
 def progress_bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, max_step: float,
                    reach: float, off_weight: float, tube: float = 0.0) -> torch.Tensor:
     """``(s(end) - s(state) - off_weight * off(end)) / max_step`` for one state (d,) and its
     candidates' end points (N, d): demo progress in steps at full speed. With ``tube`` > 0, a
     point farther than ``tube`` from the demo loses ``TUBE_STEPS`` more steps (it ranks below
-    every candidate inside the tube that does not go back that far)."""
-    s0, _ = project(state_pt[None], guide)
-    s, off = project(end_pts, guide, s0.expand(len(end_pts)), reach)
-    b = (s - s0 - off_weight * off) / float(max_step)
-    if tube > 0:
-        b = b - TUBE_STEPS * (off > tube).to(b.dtype)
-    return b
+    every candidate inside the tube that does not go back that far). Runs as TorchScript (the
+    same operations as :func:`project` twice)."""
+    return _bonus_scripted(state_pt, end_pts, guide, float(max_step), float(reach), float(off_weight),
+                           float(tube), TUBE_STEPS)
 
 
 TUBE_STEPS = 1000.0

@@ -41,10 +41,11 @@ MSTT_PRESET = {
     # the 0.9 quantile of the dataset windows' distance to its code's trajectory.
     "plan.replan_every": 3, "plan.n_candidates": 320, "plan.max_rounds": 4, "plan.execution": "track",
     "plan.code_error_quantile": 0.9,
-    # Candidates denoised in 8 of the trained schedule's 16 steps: with 320 candidates the protocol
-    # (100 % / 0 %, return -21.38 vs -21.23) and every suite demo (>= 98 % vs >= 96 %) hold, at about
-    # 60 % of the decision time of 256 x 16 (docs/method.md, "Speed of one decision").
-    "plan.sample_steps": 8,
+    # Candidates denoised in 6 of the trained schedule's 16 steps by the deterministic DDIM update
+    # (one Gaussian draw per candidate): with 320 candidates the protocol (100 % / 0 %, return
+    # -21.46 vs -21.38 with 8 DDPM steps) and every suite demo (>= 98 %) hold, at about 70 % of the
+    # decision time of 8 DDPM steps (docs/method.md, "Speed of one decision").
+    "plan.sample_steps": 6, "plan.sampler": "ddim",
     # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA):
     # 100 % / 0 %, return -24.50 vs -24.64 in float32, at about half the decision time
     # (docs/method.md, "Speed of one decision").

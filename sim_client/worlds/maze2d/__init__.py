@@ -61,8 +61,11 @@ WORLD = World(
     # 48 candidates with the diffuser's network in bfloat16 where the CPU runs it fast
     # (plan.sample_dtype=auto): return 218/210/173, first arrival 129/138/171 over 100 episodes,
     # against 218/202/167 and 130/142/173 with 32 in float32, for about 1 ms more per decision.
+    # Its 16 steps by the deterministic DDIM update (plan.sampler=ddim, one draw per candidate):
+    # return 221/211/178 against 218/210/173 with DDPM's, about 1 ms less per decision
+    # (docs/method.md, "Speed of one decision").
     train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
-                            "plan.n_candidates": 48, "plan.sample_dtype": "auto"},
+                            "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "ddim"},
                    "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),

@@ -9,13 +9,13 @@ planner's business (see ``planner_server.normalize.TrajCodec``).
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import List, Optional, Union
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from planner_server.nn import mlp
+from planner_server.nn import Scripted, mlp
 
 
 def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:
@@ -66,54 +66,61 @@ class OptionDiffuser(nn.Module):
     @torch.inference_mode()
     def sample(self, cond: torch.Tensor, generator: Optional[torch.Generator] = None,
                noise: Optional[torch.Tensor] = None, net_dtype: Optional[torch.dtype] = None,
-               steps: Optional[int] = None) -> torch.Tensor:
+               steps: Optional[int] = None, sampler: str = "ddpm") -> torch.Tensor:
         """One trajectory per row of ``cond`` (B, obs_dim) -> (B, x_dim), normalized units.
 
-        ``noise`` (n_steps + 1, B, x_dim), if given, supplies every Gaussian draw (reproducible per row).
-        The arithmetic is the DDPM posterior step; the per-step constants (time embedding, posterior
-        coefficients) come precomputed from :meth:`_schedule` and the network's layers are applied
-        directly, which gives the same numbers as calling ``eps`` with less per-step overhead.
+        ``noise`` (:meth:`noise_slices` draws, B, x_dim), if given, supplies every Gaussian draw
+        (reproducible per row): the start x_T is ``noise[-1]``; DDPM adds ``noise[i]`` at step i > 0.
+        ``sampler``: ``ddpm``, the posterior q(x_s | x_t, x0) of the trained chain (``steps + 1``
+        draws, of which ``noise[0]`` is unused, kept so seeds keep their candidates); ``ddim``, its
+        deterministic update with eta = 0 (one draw: x_T).
+        The per-step constants (time embedding, update coefficients) come precomputed from
+        :meth:`_schedule`, and the loop runs as one TorchScript function (:func:`_chain_impl`): the same
+        operations, in the same order, as calling ``eps`` step by step (tested bit for bit).
         ``net_dtype`` (e.g. ``torch.bfloat16``) runs the denoiser network in that precision (a copy
-        of its weights, cached); the posterior arithmetic stays in float32.
+        of its weights, cached; on a CPU, prepacked for oneDNN, which gives the same numbers as
+        ``F.linear`` faster); the update arithmetic stays in float32.
         ``steps`` (default: all ``n_steps``) denoises in that many strided steps of the trained
-        schedule (see :meth:`_schedule`); ``noise`` then holds ``steps + 1`` draws per row.
+        schedule (see :meth:`_schedule`).
         """
         k = self.n_steps if steps is None else int(steps)
         b = len(cond)
+        need = self.noise_slices(k, sampler)
         if noise is None:
-            noise = torch.randn(k + 1, b, self.x_dim, generator=generator, device=cond.device)
-        if tuple(noise.shape[:2]) != (k + 1, b):
-            raise ValueError(f"noise has shape {tuple(noise.shape)}; {k} steps for {b} rows need ({k + 1}, {b}, {self.x_dim})")
-        sched = self._schedule(cond.device, k)
-        layers = self._layers(net_dtype)
-        x = noise[k]
-        for i in reversed(range(k)):
-            temb, sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = sched[i]
-            h = torch.cat([x, cond, temb.expand(b, -1)], -1)
-            if net_dtype is not None:
-                h = h.to(net_dtype)
-            for j, (w, bias) in enumerate(layers):
-                h = F.linear(h, w, bias)
-                if j < len(layers) - 1:
-                    h = F.silu(h)
-            h = h.float()
-            x0 = h if self.predict == "x0" else (x - sqrt_1m_ab * h) / sqrt_ab
-            x0 = x0.clamp(-6, 6)
-            mean = c_x0 * x0 + c_x * x
-            x = mean + sigma * noise[i] if i > 0 else mean
-        return x
+            noise = torch.randn(need, b, self.x_dim, generator=generator, device=cond.device)
+        if tuple(noise.shape[:2]) != (need, b):
+            raise ValueError(f"noise has shape {tuple(noise.shape)}; {sampler} with {k} steps for {b} rows "
+                             f"needs ({need}, {b}, {self.x_dim})")
+        sched = self._schedule(cond.device, k, sampler)
+        weights, biases, packed = self._layers(net_dtype, rows=b)
+        return _chain(noise[-1], cond, noise, sched[0], sched[1], weights, biases,
+                        net_dtype is not None, packed, self.predict == "x0")
 
-    def _layers(self, dtype: Optional[torch.dtype]) -> list:
-        """The denoiser's (weight, bias) pairs, as they are (``dtype`` None) or as a cached copy in
-        ``dtype`` (dropped whenever the parameters change device, dtype or version)."""
+    @staticmethod
+    def noise_slices(steps: int, sampler: str = "ddpm") -> int:
+        """How many (B, x_dim) Gaussian draws a ``steps``-step ``sampler`` run takes."""
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        return steps + 1 if sampler == "ddpm" else 1
+
+    def _layers(self, dtype: Optional[torch.dtype], rows: int = 0) -> tuple:
+        """The denoiser's weights and biases, as they are (``dtype`` None) or as a cached copy in
+        ``dtype`` (dropped whenever the parameters change device, dtype or version), and whether
+        the weights are prepacked for ``mkldnn._linear_pointwise`` (bfloat16 on a CPU whose torch
+        has oneDNN; ``rows`` is the batch size the packing is tuned for, any size runs)."""
         lin = [m for m in self.net if isinstance(m, nn.Linear)]
         if dtype is None:
-            return [(m.weight, m.bias) for m in lin]
+            return [m.weight for m in lin], [m.bias for m in lin], False
         key = (dtype, lin[0].weight.device, tuple(p._version for m in lin for p in (m.weight, m.bias)))
         cache = self.__dict__.get("_layer_cache")
         if cache is None or cache[0] != key:
             with torch.no_grad():
-                cache = (key, [(m.weight.detach().to(dtype), m.bias.detach().to(dtype)) for m in lin])
+                ws = [m.weight.detach().to(dtype) for m in lin]
+                bs = [m.bias.detach().to(dtype) for m in lin]
+                packed = _can_prepack(ws[0])
+                if packed:
+                    ws = [torch.ops.mkldnn._reorder_linear_weight(w, max(1, rows)) for w in ws]
+            cache = (key, (ws, bs, packed))
             self.__dict__["_layer_cache"] = cache
         return cache[1]
 
@@ -128,34 +135,99 @@ class OptionDiffuser(nn.Module):
             return [self.n_steps - 1]
         return [int(round(v)) for v in torch.linspace(0, self.n_steps - 1, steps).tolist()]
 
-    def _schedule(self, device, steps: Optional[int] = None) -> list:
-        """Per denoising step: the time embedding (1, t_emb) and the posterior's scalar coefficients,
-        computed with the same operations as the step itself would (cached per device and step count).
+    def _schedule(self, device, steps: Optional[int] = None, sampler: str = "ddpm") -> tuple:
+        """Per denoising step i (0 = the last): the time embedding (1, t_emb) and the update's scalar
+        coefficients [sqrt(abar_t), sqrt(1 - abar_t), c_x0, c_x, sigma] (0-d tensors), computed with
+        the same operations as the step itself would (cached per device, step count and sampler).
+        Step i maps x_t to c_x0 * x0_hat + c_x * x_t (+ sigma * noise[i] for i > 0).
 
         With fewer steps than trained, step j goes from timestep t = tau[j] to s = tau[j - 1] (to the
-        clean trajectory for j = 0) by the DDPM posterior q(x_s | x_t, x0) of that pair:
-        alpha = abar_t / abar_s, beta = 1 - alpha, the same formulas with abar_prev = abar_s."""
+        clean trajectory for j = 0). ``ddpm``: the posterior q(x_s | x_t, x0) of that pair,
+        alpha = abar_t / abar_s, beta = 1 - alpha, the same formulas with abar_prev = abar_s.
+        ``ddim`` (eta = 0): x_s = sqrt(abar_s) x0_hat + sqrt(1 - abar_s) eps_hat, with eps_hat
+        from x_t and x0_hat, so c_x = sqrt((1 - abar_s) / (1 - abar_t)) and sigma = 0."""
         k = self.n_steps if steps is None else int(steps)
+        self.noise_slices(k, sampler)               # validates the sampler
         cache = self.__dict__.setdefault("_sched_cache", {})
-        key = (str(device), k)          # the schedule's buffers are fixed at construction
+        key = (str(device), k, sampler)          # the schedule's buffers are fixed at construction
         if key not in cache:
-            out = []
+            tembs, coefs = [], []
             taus = self.sample_timesteps(k)
+            one = torch.ones((), dtype=self.abar.dtype)
             for j, i in enumerate(taus):
-                temb = self._temb(torch.full((1,), i, dtype=torch.long, device=device))
+                tembs.append(self._temb(torch.full((1,), i, dtype=torch.long, device=device)))
+                ab = self.abar[i]
+                if sampler == "ddim":
+                    ab_prev = self.abar[taus[j - 1]] if j > 0 else one
+                    c_x = ((1 - ab_prev) / (1 - ab)).sqrt()
+                    coefs.append((ab.sqrt(), (1 - ab).sqrt(), ab_prev.sqrt() - ab.sqrt() * c_x, c_x,
+                                  torch.zeros((), dtype=ab.dtype)))
+                    continue
                 if k == self.n_steps:       # the trained chain itself (kept bit-identical)
-                    ab, ab_prev, beta = self.abar[i], self.abar_prev[i], self.betas[i]
+                    ab_prev, beta = self.abar_prev[i], self.betas[i]
                     alpha_sqrt = (1 - beta).sqrt()
                 else:
-                    ab = self.abar[i]
-                    ab_prev = self.abar[taus[j - 1]] if j > 0 else torch.ones((), dtype=ab.dtype)
+                    ab_prev = self.abar[taus[j - 1]] if j > 0 else one
                     beta = 1 - ab / ab_prev
                     alpha_sqrt = (ab / ab_prev).sqrt()
-                out.append((temb, ab.sqrt(), (1 - ab).sqrt(), ab_prev.sqrt() * beta / (1 - ab),
-                            alpha_sqrt * (1 - ab_prev) / (1 - ab), (beta * (1 - ab_prev) / (1 - ab)).sqrt()))
-            out = [tuple(v.to(device) for v in step) for step in out]
-            cache[key] = out
+                coefs.append((ab.sqrt(), (1 - ab).sqrt(), ab_prev.sqrt() * beta / (1 - ab),
+                              alpha_sqrt * (1 - ab_prev) / (1 - ab), (beta * (1 - ab_prev) / (1 - ab)).sqrt()))
+            cache[key] = ([t.to(device) for t in tembs], [[v.to(device) for v in c] for c in coefs])
         return cache[key]
+
+
+SAMPLERS = ("ddpm", "ddim")
+
+
+def _can_prepack(w: torch.Tensor) -> bool:
+    """Whether ``w`` (a bfloat16 CPU weight) can be prepacked for oneDNN's linear: torch built with
+    mkldnn, on a CPU that runs bfloat16 products natively (elsewhere F.linear is left to choose)."""
+    if w.device.type != "cpu" or w.dtype != torch.bfloat16 or not torch.backends.mkldnn.is_available():
+        return False
+    ops = torch.ops.mkldnn
+    if not (hasattr(ops, "_reorder_linear_weight") and hasattr(ops, "_linear_pointwise")):
+        return False
+    from planner_server.devices import fast_bfloat16
+
+    return fast_bfloat16("cpu")
+
+
+def _chain_impl(x: torch.Tensor, cond: torch.Tensor, noise: torch.Tensor, tembs: List[torch.Tensor],
+                coefs: List[List[torch.Tensor]], weights: List[torch.Tensor], biases: List[torch.Tensor],
+                low_precision: bool, packed: bool, predict_x0: bool) -> torch.Tensor:
+    """Denoise x (B, x_dim) from step len(tembs) - 1 down to 0; the network is the MLP
+    (weights, biases) with SiLU between layers, in the weights' dtype when ``low_precision``."""
+    b = cond.shape[0]
+    n_layers = len(weights)
+    no_scalars: List[Optional[Union[int, float, complex]]] = []
+    for jj in range(len(tembs)):
+        i = len(tembs) - 1 - jj
+        sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = coefs[i][0], coefs[i][1], coefs[i][2], coefs[i][3], coefs[i][4]
+        h = torch.cat([x, cond, tembs[i].expand(b, -1)], -1)
+        if low_precision:
+            h = h.to(weights[0].dtype)
+        for j in range(n_layers):
+            if packed:
+                h = torch.ops.mkldnn._linear_pointwise(h, weights[j], biases[j], "none", no_scalars, "")
+            else:
+                h = F.linear(h, weights[j], biases[j])
+            if j < n_layers - 1:
+                h = F.silu(h)
+        h = h.float()
+        if predict_x0:
+            x0 = h
+        else:
+            x0 = (x - sqrt_1m_ab * h) / sqrt_ab
+        x0 = x0.clamp(-6.0, 6.0)
+        mean = c_x0 * x0 + c_x * x
+        if i > 0 and noise.shape[0] > 1:
+            x = mean + sigma * noise[i]
+        else:
+            x = mean
+    return x
+
+
+_chain = Scripted(_chain_impl)
 
 
 def build_diffuser(cfg, horizon: int, state_dim: int, action_dim: int) -> OptionDiffuser:

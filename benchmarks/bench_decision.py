@@ -1,0 +1,146 @@
+"""Where one MSTT decision spends its time, and what the sampling loop's variants cost.
+
+    python benchmarks/bench_decision.py --env maze2d|fetch [--artifacts DIR] [--plans 300]
+        [--set plan.FIELD=VALUE] [--calls 200]
+
+1. stages: ``Planner.plan`` back to back from one start state with the world's built-in demo
+   (seeds 0..N-1), with each stage timed by a wrapper: the Gaussian draws, the sampling loop, the
+   decoding, the tokens, the critic, the known-reward rule, the demo-progress ranking and the rest
+   (the wrappers add their own small overhead, so the stages sum to slightly more than a plain
+   decision).
+2. sampler: the denoising loop alone at the planner's candidates and steps, with the same noise,
+   in four variants alternated call by call (medians of ``--calls``, and each variant's median
+   ratio to the first): the Python loop on the plain weights (the code before the TorchScript
+   loop), the Python loop on prepacked weights, the TorchScript loop (what the planner runs) and,
+   for comparison, the same with the other sampler. The first three give the same numbers (checked
+   here with ``torch.equal``). The prepacked variants need bfloat16 sampling on a CPU that runs it
+   natively; elsewhere they are skipped.
+
+One torch thread. The host's speed moves from run to run: compare figures from one run only.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+
+import numpy as np
+import torch
+
+
+def _start(env: str):
+    """A start state of the world's first target and its built-in demo."""
+    from sim_client.worlds import get_world
+
+    world = get_world(env)
+    demo = world.demo(world.spec.targets[0])
+    state = {"maze2d": [1.0, 1.0, 0.0, 0.0], "fetch": [1.3, 0.75, 0.53, 0, 0, 0, 0, 0, 0, 0]}[env]
+    return np.asarray(state, np.float32), demo
+
+
+def stages(p, state, demo, n: int) -> dict:
+    mask, guide = p.infer_mask(demo), p.demo_guide(demo)
+    acc = collections.defaultdict(float)
+
+    def wrap(obj, name, label):
+        f = getattr(obj, name)
+
+        def g(*a, **k):
+            t = time.perf_counter()
+            r = f(*a, **k)
+            acc[label] += time.perf_counter() - t
+            return r
+
+        setattr(obj, name, g)
+
+    for obj, name, label in ((p, "_noise", "draws"), (p.diffuser, "sample", "sampling"),
+                             (p.codec, "decode", "decoding"), (p.tokenizer, "tokens", "tokens"),
+                             (p.critic, "q_min_grouped", "critic"), (p, "compose_q", "known reward"),
+                             (p, "_progress", "progress")):
+        wrap(obj, name, label)
+    for i in range(20):
+        p.plan(state, mask, seed=i, guide=guide)
+    acc.clear()
+    t0 = time.perf_counter()
+    for i in range(n):
+        p.plan(state, mask, seed=i, guide=guide)
+    total = (time.perf_counter() - t0) / n * 1e3
+    out = {"decision": total}
+    out.update({k: v / n * 1e3 for k, v in acc.items()})
+    out["rest"] = total - sum(v for k, v in out.items() if k != "decision")
+    return out
+
+
+def sampler_variants(p, state, calls: int) -> dict:
+    from planner_server.methods.mstt.models import diffuser as dm
+
+    d, k, n = p.diffuser, p.sample_steps, p.config.plan.n_candidates
+    low = p._net_dtype
+    cond = p.obs_norm(torch.as_tensor(state)[None].repeat(n, 1))
+    sampler = p.config.plan.sampler
+    other = "ddpm" if sampler == "ddim" else "ddim"
+    gen = torch.Generator().manual_seed(0)
+    noise = torch.randn(d.noise_slices(k, sampler), n, d.x_dim, generator=gen)
+    noise_other = torch.randn(d.noise_slices(k, other), n, d.x_dim, generator=gen)
+    tembs, coefs = d._schedule(cond.device, k, sampler)
+    ws, bs, packed = d._layers(low, rows=n)
+    lin = [m for m in d.net if isinstance(m, torch.nn.Linear)]
+    plain_w = [m.weight.detach().to(low) if low is not None else m.weight for m in lin]
+    plain_b = [m.bias.detach().to(low) if low is not None else m.bias for m in lin]
+    x0 = p.config.diffuser.predict == "x0"
+    fs = {"python loop, plain weights": lambda: dm._chain_impl(noise[-1], cond, noise, tembs, coefs, plain_w,
+                                                               plain_b, low is not None, False, x0)}
+    if packed:
+        fs["python loop, prepacked"] = lambda: dm._chain_impl(noise[-1], cond, noise, tembs, coefs, ws, bs,
+                                                             True, True, x0)
+    fs[f"TorchScript loop{', prepacked' if packed else ''} (planner)"] = (
+        lambda: d.sample(cond, noise=noise, net_dtype=low, steps=k, sampler=sampler))
+    fs[f"the same, sampler={other}"] = lambda: d.sample(cond, noise=noise_other, net_dtype=low, steps=k,
+                                                       sampler=other)
+    ref = d.sample(cond, noise=noise, net_dtype=low, steps=k, sampler=sampler)
+    same = {name: bool(torch.equal(f(), ref)) for name, f in list(fs.items())[:-1]}
+    for f in fs.values():
+        for _ in range(10):
+            f()
+    ts = {name: [] for name in fs}
+    for _ in range(calls):
+        for name, f in fs.items():
+            t = time.perf_counter()
+            f()
+            ts[name].append(time.perf_counter() - t)
+    base = np.asarray(ts[next(iter(ts))])
+    return {name: {"p50_ms": float(np.median(v)) * 1e3, "ratio": float(np.median(np.asarray(v) / base)),
+                   "same_numbers": same.get(name)} for name, v in ts.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", required=True, choices=["maze2d", "fetch"])
+    ap.add_argument("--artifacts", default=None, help="artifact folder (default: the embedded one)")
+    ap.add_argument("--plans", type=int, default=300)
+    ap.add_argument("--calls", type=int, default=200)
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="plan.FIELD=VALUE")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    from planner_server.methods import embedded_artifacts, load_planner
+    from sim_client.evaluate import plan_overrides
+
+    path = args.artifacts or str([q for q in embedded_artifacts() if q.name == args.env][0])
+    p = load_planner(path, plan_overrides=plan_overrides(args.sets) or None)
+    state, demo = _start(args.env)
+    info = p.info()
+    print(f"{args.env}: {info['n_candidates']} candidates x {info['sample_steps']} {info['sampler']} steps, "
+          f"{info['sample_dtype']} sampling, one torch thread")
+    st = stages(p, state, demo, args.plans)
+    print(f"stages ({args.plans} decisions back to back, ms per decision):")
+    for k, v in st.items():
+        print(f"  {k:14s} {v:7.3f}")
+    print(f"sampling loop variants ({args.calls} calls each, alternated):")
+    for name, r in sampler_variants(p, state, args.calls).items():
+        same = "" if r["same_numbers"] is None else ("  same numbers" if r["same_numbers"] else "  DIFFERENT numbers")
+        print(f"  {name:44s} {r['p50_ms']:7.3f} ms  x{r['ratio']:.3f}{same}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
