@@ -12,7 +12,8 @@ Every process is separate: a zenoh router (``python -c`` an in-process router), 
 throughput: in one run, ``--clients`` client threads (one zenoh session and one ``PlannerClient``
 each) send plan requests back to back for ``--duration`` seconds against one replica, then, after
 a second replica has come up, against both (fresh clients, which discover both and balance by
-power-of-two-choices). Reports plans/s, p50/p99 and the ratio.
+power-of-two-choices). Reports plans/s, p50/p99 and the ratio. ``--pin`` gives each replica its own
+core (``planner-server --cpus``), leaving the router and the clients free to move.
 
 kill: runs ``sim-client eval`` over Zenoh twice against two replicas with the same seeds: once
 undisturbed, once with one replica SIGKILLed ``--kill-after`` seconds into the run. Reports both
@@ -66,6 +67,9 @@ def start_replica(args, ep, rid, prefix):
         cmd += ["--planner-factory", f"tests.fakes:fake_{args.env}"]
     else:
         cmd += ["--artifacts", args.artifacts, "--torch-threads", "1"]
+    if args.pin:        # replica k on core k-1 (of the cores this process may use), round robin
+        cores = sorted(os.sched_getaffinity(0))
+        cmd += ["--cpus", str(cores[(int(rid.removeprefix("rep") or 1) - 1) % len(cores)])]
     return subprocess.Popen(cmd, cwd=ROOT, env=penv(args))
 
 
@@ -170,7 +174,7 @@ def cmd_throughput(args) -> dict:
     res = {"one_replica": one, "two_replicas": two, "ratio": two["plans_per_s"] / one["plans_per_s"],
            "loadavg_before_after": [load0, load1]}
     print(f"{args.clients} clients, {args.duration:.0f} s each, planner {'fake' if args.fake else args.artifacts}, "
-          f"max_batch {args.max_batch}, load average {load0} -> {load1} on {os.cpu_count()} CPUs")
+          f"max_batch {args.max_batch}{', replicas pinned one per core' if args.pin else ''}, load average {load0} -> {load1} on {os.cpu_count()} CPUs")
     for name, r in (("1 replica ", one), ("2 replicas", two)):
         print(f"  {name}: {r['plans_per_s']:8.1f} plans/s   p50 {r['p50_ms']:7.2f} ms   p99 {r['p99_ms']:7.2f} ms   "
               f"per replica {r['by_replica_incl_warmup']}")
@@ -251,6 +255,8 @@ def main(argv=None) -> int:
     p.add_argument("--targets", default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--kill-after", type=float, default=8.0)
+    p.add_argument("--pin", action="store_true",
+                   help="pin replica k to core k-1 (planner-server --cpus); the router and clients stay free")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     if args.artifacts is None and not args.fake:

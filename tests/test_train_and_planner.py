@@ -337,3 +337,20 @@ def test_ddim_sampler_override_plans_from_one_draw(tiny_artifacts):
     assert not np.array_equal(a["observations"], ddpm.plan(s, mask, seed=4)["observations"])
     with pytest.raises(ValueError, match="plan.sampler"):
         load_planner(tiny_artifacts, plan_overrides={"sampler": "euler"})
+
+
+def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys):
+    """``benchmarks/bench_decision.py`` on tiny artifacts: the stage table and the sampling-loop
+    variants, the scripted loop giving the same numbers as the Python one."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_decision.py"
+    spec = importlib.util.spec_from_file_location("bench_decision", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--env", "maze2d", "--artifacts", str(tiny_artifacts), "--plans", "3", "--calls", "3",
+                     "--set", "plan.sample_dtype=bfloat16"]) == 0
+    out = capsys.readouterr().out
+    assert "stages" in out and "sampling" in out and "TorchScript loop" in out
+    assert "DIFFERENT numbers" not in out and "same numbers" in out
