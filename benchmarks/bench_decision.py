@@ -3,8 +3,8 @@
     python benchmarks/bench_decision.py --env maze2d|fetch [--artifacts DIR] [--plans 300]
         [--set plan.FIELD=VALUE] [--calls 200]
 
-1. stages: ``Planner.plan`` back to back from one start state with the world's built-in demo
-   (seeds 0..N-1), with each stage timed by a wrapper: the Gaussian draws, the sampling loop, the
+1. stages: ``Planner.plan`` back to back from a state resting at the start of the world's built-in
+   demo (seeds 0..N-1), with each stage timed by a wrapper: the Gaussian draws, the sampling loop, the
    decoding, the tokens, the critic, the known-reward rule, the demo-progress ranking and the rest
    (the wrappers add their own small overhead, so the stages sum to slightly more than a plain
    decision).
@@ -29,13 +29,15 @@ import torch
 
 
 def _start(env: str):
-    """A start state of the world's first target and its built-in demo."""
+    """The world's built-in demo of its first target, and a state resting at the demo's start."""
     from sim_client.worlds import get_world
 
     world = get_world(env)
-    demo = world.demo(world.spec.targets[0])
-    state = {"maze2d": [1.0, 1.0, 0.0, 0.0], "fetch": [1.3, 0.75, 0.53, 0, 0, 0, 0, 0, 0, 0]}[env]
-    return np.asarray(state, np.float32), demo
+    demo = np.asarray(world.demo(world.spec.targets[0]), np.float32)
+    state = np.zeros(world.spec.state_dim, np.float32)
+    a, b = world.spec.skill_slice
+    state[a:b] = demo[0]
+    return state, demo
 
 
 def stages(p, state, demo, n: int) -> dict:
@@ -115,7 +117,8 @@ def sampler_variants(p, state, calls: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", required=True, choices=["maze2d", "fetch"])
+    ap.add_argument("--env", required=True, help="a world with embedded MSTT artifacts (maze2d, fetch), or "
+                    "any world with --artifacts")
     ap.add_argument("--artifacts", default=None, help="artifact folder (default: the embedded one)")
     ap.add_argument("--plans", type=int, default=300)
     ap.add_argument("--calls", type=int, default=200)
@@ -125,7 +128,10 @@ def main(argv=None) -> int:
     from planner_server.methods import embedded_artifacts, load_planner
     from sim_client.evaluate import plan_overrides
 
-    path = args.artifacts or str([q for q in embedded_artifacts() if q.name == args.env][0])
+    found = [q for q in embedded_artifacts() if q.name == args.env]
+    if not args.artifacts and not found:
+        ap.error(f"no embedded artifacts for {args.env!r}: give --artifacts DIR")
+    path = args.artifacts or str(found[0])
     p = load_planner(path, plan_overrides=plan_overrides(args.sets) or None)
     state, demo = _start(args.env)
     info = p.info()

@@ -94,7 +94,7 @@ class OptionDiffuser(nn.Module):
         sched = self._schedule(cond.device, k, sampler)
         weights, biases, packed = self._layers(net_dtype, rows=b)
         return _chain(noise[-1], cond, noise, sched[0], sched[1], weights, biases,
-                        net_dtype is not None, packed, self.predict == "x0")
+                      net_dtype is not None, packed, self.predict == "x0")
 
     @staticmethod
     def noise_slices(steps: int, sampler: str = "ddpm") -> int:
