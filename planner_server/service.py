@@ -386,6 +386,15 @@ class PlannerService:
         close_at_exit(self)
         self._reject_thread = threading.Thread(target=self._reject_worker, name="mstt-reject", daemon=True)
         self._reject_thread.start()
+        for es in self.envs.values():       # before any queryable: the first requests answer at full speed
+            warm = getattr(es.planner, "warmup", None)
+            if callable(warm):
+                t0 = time.perf_counter()
+                try:
+                    warm()
+                    log.info("%s: planner warmed up in %.0f ms", es.env, (time.perf_counter() - t0) * 1e3)
+                except Exception as e:           # a planner that cannot warm up still serves
+                    log.warning("%s: warm-up failed (%r); serving anyway", es.env, e)
         for env, es in self.envs.items():
             for i in range(self.workers):
                 t = threading.Thread(target=self._plan_worker, args=(es,), name=f"mstt-plan-{env}-{i}", daemon=True)

@@ -354,3 +354,18 @@ def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys
     out = capsys.readouterr().out
     assert "stages" in out and "sampling" in out and "TorchScript loop" in out
     assert "DIFFERENT numbers" not in out and "same numbers" in out
+
+
+def test_warmup_compiles_without_changing_later_decisions(tiny_artifacts):
+    """``Planner.warmup`` (the service calls it before declaring its queryables) runs seeded
+    decisions only: a warmed planner plans exactly as a fresh one, seeded or not."""
+    cold = load_planner(tiny_artifacts)
+    warm = load_planner(tiny_artifacts)
+    warm.warmup()
+    demo = maze2d_demo("T2")
+    mask = cold.infer_mask(demo)
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    for seed in (3, None):
+        a = cold.plan(s, mask, seed=seed, guide=cold.demo_guide(demo))
+        b = warm.plan(s, mask, seed=seed, guide=warm.demo_guide(demo))
+        assert np.array_equal(a["observations"], b["observations"]) and a["q"] == b["q"]

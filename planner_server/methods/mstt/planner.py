@@ -282,6 +282,22 @@ class Planner:
                                         "batch_size": bsz, "plan_ms": dt}})
         return out
 
+    def warmup(self, calls: int = 3) -> None:
+        """A few seeded decisions at the data's mean state under an all-open mask, so that the
+        first requests do not pay for compiling the TorchScript functions and for their first,
+        profiled runs (about 60 ms here). Touches no state a later decision depends on."""
+        state = self.obs_norm.mean.cpu().numpy()
+        mask = np.ones(self.codebook_size, dtype=bool)
+        a, b = self.spec.skill_slice
+        guide = None
+        if self.config.plan.progress_weight > 0:      # a short straight demo from there
+            start = state[a:b].astype(np.float64)
+            step = np.zeros_like(start)
+            step[0] = self.spec.max_step * self.spec.horizon
+            guide = demo_guide(np.stack([start, start + step]), self.data_speed)
+        for i in range(calls):
+            self.plan(state, mask, seed=i, guide=guide)
+
     def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None,
              guide=None) -> dict:
         return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates,
