@@ -48,10 +48,13 @@ class Scripted:
             self._compiled = self.fn
         return self._compiled
 
+    def _get(self):
+        return self._compiled if self._compiled is not None else self._compile()
+
     def __call__(self, *args):
-        return (self._compiled or self._compile())(*args)
+        return self._get()(*args)
 
     @property
     def scripted(self) -> bool:
         """Whether calls run compiled (compiling now if that was not tried yet)."""
-        return (self._compiled or self._compile()) is not self.fn
+        return self._get() is not self.fn
