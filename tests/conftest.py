@@ -43,3 +43,28 @@ def prefix():
     import uuid
 
     return f"t{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def serve(router, prefix):
+    """``serve(planners, key_prefix=None)`` starts a ``PlannerService`` for ``planners`` on this
+    module's router (its own client session), under ``key_prefix`` (default: the test's prefix),
+    and returns ``(endpoint, key_prefix)``. Everything it started is closed after the test."""
+    zenoh = pytest.importorskip("zenoh")
+    from planner_server.service import PlannerService
+    from shared.zenoh_config import make_config
+
+    opened = []
+
+    def _serve(planners, key_prefix=None):
+        key_prefix = key_prefix or prefix
+        s = zenoh.open(make_config("client", connect=[router], connect_timeout_s=5))
+        svc = PlannerService(s, list(planners), prefix=key_prefix)
+        opened.append((svc, s))
+        svc.start()
+        return router, key_prefix
+
+    yield _serve
+    for svc, s in reversed(opened):
+        svc.close()
+        s.close()

@@ -129,43 +129,27 @@ def test_one_episode_through_the_runner(trained, method):
     assert res["T2"]["decisions"] == -(-SPEC.episode_len // info["horizon"])   # one plan per horizon
 
 
-def test_zenoh_round_trip_matches_in_process(trained):
-    from planner_server.service import PlannerService
-    from shared.zenoh_config import free_port, make_config, open_router
+def test_zenoh_round_trip_matches_in_process(trained, serve, prefix):
     from sim_client.remote import RemotePlanner
-    import zenoh
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_router(ep)
-    prefix = f"t{uuid.uuid4().hex[:8]}"
     planners = [load_planner(trained / "diffuser"), load_planner(trained / "bc")]
-    try:
-        # one service per method, side by side under distinct key expressions
-        sessions = [zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5)) for _ in planners]
-        svcs = [PlannerService(s, [p], prefix=f"{prefix}/{p.method}").start() for s, p in zip(sessions, planners)]
+    # one service per method, side by side under distinct key expressions
+    eps = [serve([p], key_prefix=f"{prefix}/{p.method}")[0] for p in planners]
+    demo = np.linspace([1.0, 1.0], [3.0, 1.0], 10)          # shorter than the plans: mask-free planners accept it
+    state = np.array([1.1, 0.9, 0.0, 0.0], np.float32)
+    for p, ep in zip(planners, eps):
+        rp = RemotePlanner("maze2d", connect=[ep], prefix=f"{prefix}/{p.method}", timeout_s=5.0, wait_s=5.0)
         try:
-            demo = np.linspace([1.0, 1.0], [3.0, 1.0], 10)          # shorter than the plans: mask-free planners accept it
-            state = np.array([1.1, 0.9, 0.0, 0.0], np.float32)
-            for p in planners:
-                rp = RemotePlanner("maze2d", connect=[ep], prefix=f"{prefix}/{p.method}", timeout_s=5.0, wait_s=5.0)
-                try:
-                    info = rp.info()
-                    assert info["method"] == p.method and info["needs_mask"] is False
-                    mask_id, feasible = rp.infer_mask(demo)
-                    assert feasible == [0]
-                    out = rp.plan(state, mask_id=mask_id, seed=5)
-                    ref = p.plan(state, p.infer_mask(demo), seed=5)
-                    assert np.allclose(out["observations"], ref["observations"])
-                    assert np.allclose(out["actions"], ref["actions"])
-                finally:
-                    rp.close()
+            info = rp.info()
+            assert info["method"] == p.method and info["needs_mask"] is False
+            mask_id, feasible = rp.infer_mask(demo)
+            assert feasible == [0]
+            out = rp.plan(state, mask_id=mask_id, seed=5)
+            ref = p.plan(state, p.infer_mask(demo), seed=5)
+            assert np.allclose(out["observations"], ref["observations"])
+            assert np.allclose(out["actions"], ref["actions"])
         finally:
-            for svc in svcs:
-                svc.close()
-            for s in sessions:
-                s.close()
-    finally:
-        router.close()
+            rp.close()
 
 
 def test_one_planner_server_serves_two_methods_side_by_side(trained):

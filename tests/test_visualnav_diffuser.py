@@ -4,7 +4,6 @@ episode through the generic eval, the Table 3 comparison, one plan over Zenoh.""
 from __future__ import annotations
 
 import json
-import uuid
 
 import numpy as np
 import pytest
@@ -126,30 +125,18 @@ def test_one_episode_and_the_table3_comparison(trained, tmp_path, capsys):
     assert meta["diffuser_t_visual"]["Target"]["artifacts"].endswith("diffuser_t_visual/Target")
 
 
-def test_one_plan_over_zenoh_with_the_image_demo(trained):
-    zenoh = pytest.importorskip("zenoh")
-    from planner_server.service import PlannerService
-    from shared.zenoh_config import free_port, make_config, open_router
+def test_one_plan_over_zenoh_with_the_image_demo(trained, serve):
     from sim_client.remote import RemotePlanner
 
     planner = load_planner(trained["dvt"])
     flat = trained["frames"].reshape(len(trained["frames"]), -1)
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    prefix = f"t{uuid.uuid4().hex[:8]}"
-    router = open_router(ep)
-    s = zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5))
-    svc = PlannerService(s, [planner], prefix=prefix).start()
-    try:
-        with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
-            info = rp.info()
-            assert info["method"] == "diffuser_t_visual" and info["needs_mask"] is False
-            mask_id, feasible = rp.infer_mask(flat)                # uint8 frames on the wire; the goal stays there
-            assert list(feasible) == [0]
-            out = rp.plan(flat[3], mask_id=mask_id, seed=7)
-            ref = planner.plan(flat[3], np.ones(1, bool), seed=7, guide=planner.demo_guide(flat))
-            assert np.array_equal(out["actions"], ref["actions"])
-            assert np.allclose(out["observations"], ref["observations"], atol=1e-5)
-    finally:
-        svc.close()
-        s.close()
-        router.close()
+    ep, prefix = serve([planner])
+    with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
+        info = rp.info()
+        assert info["method"] == "diffuser_t_visual" and info["needs_mask"] is False
+        mask_id, feasible = rp.infer_mask(flat)                # uint8 frames on the wire; the goal stays there
+        assert list(feasible) == [0]
+        out = rp.plan(flat[3], mask_id=mask_id, seed=7)
+        ref = planner.plan(flat[3], np.ones(1, bool), seed=7, guide=planner.demo_guide(flat))
+        assert np.array_equal(out["actions"], ref["actions"])
+        assert np.allclose(out["observations"], ref["observations"], atol=1e-5)

@@ -2,7 +2,6 @@
 hand-made option graph, and one plan over Zenoh with an image demo (uint8 on the wire)."""
 from __future__ import annotations
 
-import uuid
 
 import numpy as np
 import pytest
@@ -84,37 +83,25 @@ def test_tiny_evaluation_through_the_generic_eval(tiny_visual, tmp_path):
     assert "Cost" in format_table("visualnav", res, method="mstt_visual")
 
 
-def test_one_plan_over_zenoh_with_an_image_demo(tiny_visual):
-    zenoh = pytest.importorskip("zenoh")
-    from planner_server.service import PlannerService
-    from shared.zenoh_config import free_port, make_config, open_router
+def test_one_plan_over_zenoh_with_an_image_demo(tiny_visual, serve):
     from sim_client.remote import RemotePlanner
     from sim_client.worlds.visualnav.demo import record_demo
 
     planner, _ = tiny_visual
     frames, _ = record_demo("Target")
     flat = frames.reshape(len(frames), -1)
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    prefix = f"t{uuid.uuid4().hex[:8]}"
-    router = open_router(ep)
-    s = zenoh.open(make_config("client", connect=[ep], connect_timeout_s=5))
-    svc = PlannerService(s, [planner], prefix=prefix).start()
-    try:
-        with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
-            assert rp.info()["option_obs_dim"] == planner.info()["option_obs_dim"]
-            mask_id, feasible = rp.infer_mask(flat)                    # uint8 frames on the wire
-            local = planner.infer_mask(frames)
-            assert sorted(feasible) == sorted(np.nonzero(local)[0].tolist())
-            out = rp.plan(flat[10], mask_id=mask_id, seed=5)
-            ref = planner.plan(flat[10], local, seed=5)
-            assert out["token"] == ref["token"] and np.array_equal(out["actions"], ref["actions"])
-            long_demo = np.concatenate([flat] * (500 // len(flat) + 1))[:500]   # the server admits 500 frames
-            mid, _ = rp.infer_mask(long_demo)
-            assert isinstance(mid, str) and mid != mask_id
-    finally:
-        svc.close()
-        s.close()
-        router.close()
+    ep, prefix = serve([planner])
+    with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
+        assert rp.info()["option_obs_dim"] == planner.info()["option_obs_dim"]
+        mask_id, feasible = rp.infer_mask(flat)                    # uint8 frames on the wire
+        local = planner.infer_mask(frames)
+        assert sorted(feasible) == sorted(np.nonzero(local)[0].tolist())
+        out = rp.plan(flat[10], mask_id=mask_id, seed=5)
+        ref = planner.plan(flat[10], local, seed=5)
+        assert out["token"] == ref["token"] and np.array_equal(out["actions"], ref["actions"])
+        long_demo = np.concatenate([flat] * (500 // len(flat) + 1))[:500]   # the server admits 500 frames
+        mid, _ = rp.infer_mask(long_demo)
+        assert isinstance(mid, str) and mid != mask_id
 
 
 def test_id_baseline_follows_demo_frames(tiny_visual, tmp_path):
