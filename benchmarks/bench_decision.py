@@ -41,7 +41,7 @@ def _start(env: str):
 
 
 def stages(p, state, demo, n: int) -> dict:
-    mask, guide = p.infer_mask(demo), p.demo_guide(demo)
+    ctx = p.encode_demo(demo)
     acc = collections.defaultdict(float)
 
     def wrap(obj, name, label):
@@ -61,11 +61,11 @@ def stages(p, state, demo, n: int) -> dict:
                              (p, "_progress", "progress")):
         wrap(obj, name, label)
     for i in range(20):
-        p.plan(state, mask, seed=i, guide=guide)
+        p.plan(state, ctx, seed=i)
     acc.clear()
     t0 = time.perf_counter()
     for i in range(n):
-        p.plan(state, mask, seed=i, guide=guide)
+        p.plan(state, ctx, seed=i)
     total = (time.perf_counter() - t0) / n * 1e3
     out = {"decision": total}
     out.update({k: v / n * 1e3 for k, v in acc.items()})
@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     path = args.artifacts or str(found[0])
     p = load_planner(path, plan_overrides=plan_overrides(args.sets) or None)
     state, demo = _start(args.env)
-    info = p.info()
+    info = p.info().to_dict()
     print(f"{args.env}: {info['n_candidates']} candidates x {info['sample_steps']} {info['sampler']} steps, "
           f"{info['sample_dtype']} sampling, one torch thread")
     st = stages(p, state, demo, args.plans)

@@ -37,7 +37,7 @@ def main(argv=None):
     p = load_planner(path, plan_overrides=over or None)
     states, masks = [], []
     for target in ("T1", "T2", "T3"):
-        mask = p.infer_mask(maze2d_demo(target))
+        mask = p.encode_demo(maze2d_demo(target))
         for ep in range(args.episodes):
             def fn(s, seed, mask=mask):
                 states.append(np.asarray(s, np.float32))
@@ -62,7 +62,7 @@ def main(argv=None):
             t0 = time.perf_counter()
             for k in range(cap):
                 tok = p._candidates(s, p._noise([k], 1))[3]
-                if masks[i][int(tok[0])]:
+                if masks[i].mask[int(tok[0])]:
                     break
             else:
                 lit_fail += 1

@@ -35,7 +35,10 @@ def main(argv=None) -> int:
     if p.config.plan.progress_weight <= 0:          # measure the term even where it is off
         p = load_planner(path, plan_overrides={"progress_weight": 10.0})
     demo = get_world(args.env).demo_suite(0)[0].points
-    mask, guide = p.infer_mask(demo), p.demo_guide(demo)
+    ctx = p.encode_demo(demo)
+    from planner_server.methods.base import DemoContext
+
+    off = DemoContext(mask=ctx.mask, n_windows=ctx.n_windows, data=None)     # the same mask, no guide
     rng = np.random.default_rng(0)
     a, b = p.spec.skill_slice
     states = []
@@ -45,10 +48,10 @@ def main(argv=None) -> int:
         states.append(s)
     t_off, t_on = [], []
     for i in range(args.plans):
-        order = ((guide, t_on), (None, t_off)) if i % 2 == 0 else ((None, t_off), (guide, t_on))
-        for g, out in order:
+        order = ((ctx, t_on), (off, t_off)) if i % 2 == 0 else ((off, t_off), (ctx, t_on))
+        for c, out in order:
             t0 = time.perf_counter()
-            p.plan(states[i % 20], mask, seed=i, guide=g)
+            p.plan(states[i % 20], c, seed=i)
             out.append((time.perf_counter() - t0) * 1e3)
     for name, t in (("Q only", t_off), ("Q + progress", t_on)):
         print(f"{args.env} {name:<13} p50 {np.median(t):7.2f} ms   p99 {np.percentile(t, 99):7.2f} ms   ({args.plans} plans)")

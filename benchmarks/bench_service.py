@@ -97,10 +97,7 @@ def bench_latency(args, ep, spec, demo):
     from sim_client.remote import RemotePlanner
 
     planner = local_planner(args)
-    mask = planner.infer_mask(demo)
-    fn = getattr(planner, "demo_guide", None)          # what the server keeps with the mask, if anything
-    guide = fn(demo) if callable(fn) else None
-    kw = {} if guide is None else {"guide": guide}
+    ctx = planner.encode_demo(demo)                     # what the server keeps of the demo
     state = np.zeros(spec.state_dim, np.float32)
     state[spec.skill_slice[0]:spec.skill_slice[1]] = demo[0]
     rp = RemotePlanner(args.env, connect=ep, wait_s=60, timeout_s=30)
@@ -112,7 +109,7 @@ def bench_latency(args, ep, spec, demo):
     try:
         for i in range(n + w):
             t0 = time.perf_counter()
-            planner.plan(state, mask, seed=i, **kw)
+            planner.plan(state, ctx, seed=i)
             if i >= w:
                 local.append((time.perf_counter() - t0) * 1e3)
         time.sleep(0.5)

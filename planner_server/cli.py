@@ -219,10 +219,10 @@ def main(argv: Optional[list] = None) -> int:
         return 2
     groups: dict = {}
     for p, src in loaded:
-        key = f"{args.prefix}/{(p.info() or {}).get('method', 'mstt')}" if args.method_prefixes else args.prefix
+        key = f"{args.prefix}/{p.info().method}" if args.method_prefixes else args.prefix
         groups.setdefault(key, []).append((p, src))
     for key, members in groups.items():
-        envs = [p.spec.name for p, _ in members]
+        envs = [p.info().spec.name for p, _ in members]
         if len(set(envs)) != len(envs):
             print(f"planner-server: two planners for the same env under {key} in {envs}"
                   + ("" if args.method_prefixes else " (--method-prefixes serves each method under its own prefix)"),
@@ -262,11 +262,12 @@ def main(argv: Optional[list] = None) -> int:
                      svc.version, svc.server_id, summary["mode"], summary["listen"], summary["connect"],
                      summary["multicast_scouting"], key)
             for planner, source in members:
-                s = planner.spec
-                log.info("serving env=%s H=%d state_dim=%d action_dim=%d skill_slice=%s L=%d manifest=%s from %s",
-                         s.name, s.horizon, s.state_dim, s.action_dim, list(s.skill_slice), planner.codebook_size,
-                         planner.manifest_hash, source)
-            log.info("ready: %s", ", ".join(svc.keys.plan(p.spec.name) for p, _ in members))
+                pi = planner.info()
+                s = pi.spec
+                log.info("serving env=%s method=%s H=%d state_dim=%d action_dim=%d skill_slice=%s L=%d manifest=%s from %s",
+                         s.name, pi.method, s.horizon, s.state_dim, s.action_dim, list(s.skill_slice), pi.codebook_size,
+                         pi.manifest_hash, source)
+            log.info("ready: %s", ", ".join(svc.keys.plan(p.info().spec.name) for p, _ in members))
         while not stop.wait(0.5):
             pass
     finally:

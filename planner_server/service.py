@@ -24,7 +24,10 @@ concurrency (the request arrived while the worker was busy, others are already q
 previous batch had more than one row), so a lone client pays no batching delay. Requests with different ``n_candidates`` run as separate
 ``plan_batch`` calls. A failing batch is retried row by row so one bad row cannot fail the others.
 
-This module imports no torch: planners are handed in already loaded.
+Planners are ``planner_server.methods.base.BasePlanner``s, handed in already loaded: the service
+calls ``info``, ``encode_demo``, ``plan_batch`` and ``warmup`` and nothing else, and keeps each
+demo's context (its mask and whatever else the planner keeps of it) in its cache by the demo's
+content hash. This module imports no torch.
 """
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ from typing import Any, Iterable, Mapping, Optional
 import numpy as np
 import zenoh
 
+from planner_server.methods.base import BasePlanner, DemoContext
 from shared import codec
 from shared.protocol import (
     DEFAULT_PREFIX,
@@ -81,23 +85,17 @@ def server_version() -> str:
 # --------------------------------------------------------------------------- mask cache
 
 
-@dataclass(frozen=True)
-class MaskEntry:
-    mask: np.ndarray          # (L,) bool
-    n_windows: int
-    guide: Optional[np.ndarray] = None    # the planner's per-demo guide (``demo_guide``), if it keeps one
-
-
 class MaskCache:
-    """A bounded LRU of inferred masks keyed by ``mask_id`` (a content hash of the demo)."""
+    """A bounded LRU of demo contexts (``BasePlanner.encode_demo``) keyed by ``mask_id``: a content
+    hash of the demo, scoped to the artifacts, so two demos never share an entry."""
 
     def __init__(self, capacity: int = 1024):
         self.capacity = max(1, int(capacity))
-        self._d: "OrderedDict[str, MaskEntry]" = OrderedDict()
+        self._d: "OrderedDict[str, DemoContext]" = OrderedDict()
         self._lock = threading.Lock()
         self.hits = self.misses = self.evictions = 0
 
-    def get(self, key: str) -> Optional[MaskEntry]:
+    def get(self, key: str) -> Optional[DemoContext]:
         with self._lock:
             e = self._d.get(key)
             if e is None:
@@ -107,7 +105,7 @@ class MaskCache:
             self.hits += 1
             return e
 
-    def put(self, key: str, entry: MaskEntry) -> None:
+    def put(self, key: str, entry: DemoContext) -> None:
         with self._lock:
             self._d[key] = entry
             self._d.move_to_end(key)
@@ -217,12 +215,11 @@ class _Item:
 class _Ready:
     item: _Item
     state: np.ndarray
-    mask: np.ndarray
+    context: DemoContext
     mask_id: str
     request_id: Any
     seed: Optional[int]
     n_candidates: Optional[int]
-    guide: Optional[np.ndarray] = None
 
 
 def _payload_bytes(query) -> Optional[bytes]:
@@ -231,14 +228,18 @@ def _payload_bytes(query) -> Optional[bytes]:
 
 
 class _EnvServer:
-    def __init__(self, svc: "PlannerService", planner):
+    def __init__(self, svc: "PlannerService", planner: BasePlanner):
+        if not isinstance(planner, BasePlanner):
+            raise TypeError(f"the service serves planner_server.methods.base.BasePlanner objects, "
+                            f"got {type(planner).__name__}")
         self.svc = svc
         self.planner = planner
-        self.spec = planner.spec
+        self.pinfo = planner.info()
+        self.spec = self.pinfo.spec
         self.env = self.spec.name
         self.dims = Dims.from_spec(self.spec)
-        self.L = int(planner.codebook_size)
-        self.manifest_hash = str(planner.manifest_hash)
+        self.L = int(self.pinfo.codebook_size)
+        self.manifest_hash = str(self.pinfo.manifest_hash)
         self.plan_q: "queue.Queue" = queue.Queue()
         self.control_q: "queue.Queue" = queue.Queue()
         self.cache = MaskCache(svc.mask_cache_size)
@@ -249,10 +250,7 @@ class _EnvServer:
         self.token = None
         self.in_flight = 0            # plan requests accepted and not yet answered
         self.in_flight_lock = threading.Lock()
-        try:
-            pinfo = dict(planner.info() or {})
-        except Exception as e:            # a planner's info() must never keep the service down
-            pinfo = {"info_error": repr(e)}
+        pinfo = self.pinfo.to_dict()
         self.info = info_reply(
             env=self.env, spec=self.spec, codebook_size=self.L, manifest_hash=self.manifest_hash,
             server_version=svc.version, server_id=svc.server_id, planner_info=pinfo, limits=svc.limits,
@@ -260,7 +258,7 @@ class _EnvServer:
                       "queue_limit": svc.queue_limit, "mask_cache": svc.mask_cache_size},
             device=svc.device,
         )
-        self.obs_dim = int(pinfo.get("option_obs_dim") or self.spec.state_dim)
+        self.obs_dim = self.pinfo.obs_dim
         codec.encode(self.info)                     # fails fast if planner.info() is not encodable
 
     def load(self) -> dict:
@@ -276,20 +274,9 @@ class _EnvServer:
         with self.in_flight_lock:
             self.in_flight += delta
 
-    # ---------------------------------------------------------------- masks
-    def n_windows(self, demo: np.ndarray) -> int:
-        """How many H-windows the planner encodes for this demo (its own count when it has one)."""
-        for name in ("n_windows", "demo_windows"):
-            fn = getattr(self.planner, name, None)
-            if callable(fn):
-                try:
-                    v = fn(demo)
-                    return int(v) if name == "n_windows" else int(len(v))
-                except Exception:
-                    pass
-        return max(0, int(demo.shape[0]) - self.spec.horizon + 1)
-
-    def mask_for_demo(self, demo: np.ndarray) -> tuple[str, MaskEntry, bool]:
+    # ---------------------------------------------------------------- demos
+    def context_for_demo(self, demo: np.ndarray) -> tuple[str, DemoContext, bool]:
+        """(mask_id, the planner's context of ``demo``, whether it came from the cache)."""
         mid = mask_id_for(self.env, self.manifest_hash, demo)
         e = self.cache.get(mid)
         if e is not None:
@@ -297,21 +284,18 @@ class _EnvServer:
         t0 = time.perf_counter()
         try:
             with self.lock:
-                mask = self.planner.infer_mask(demo)
+                ctx = self.planner.encode_demo(demo)
         except ValueError as ex:
             raise ProtocolError(ErrorCode.BAD_VALUE, f"planner rejected the demo: {ex}") from None
-        mask = np.asarray(mask)
-        if mask.shape != (self.L,):
-            raise ProtocolError(ErrorCode.INTERNAL, f"planner returned a mask of shape {mask.shape}, expected ({self.L},)")
-        guide = None
-        fn = getattr(self.planner, "demo_guide", None)
-        if callable(fn):
-            with self.lock:
-                guide = fn(demo)
-        e = MaskEntry(mask=mask.astype(bool, copy=True), n_windows=self.n_windows(demo), guide=guide)
-        self.cache.put(mid, e)
+        if not isinstance(ctx, DemoContext):
+            raise ProtocolError(ErrorCode.INTERNAL, f"planner's encode_demo returned {type(ctx).__name__}, "
+                                                    "not a DemoContext")
+        if np.shape(ctx.mask) != (self.L,):
+            raise ProtocolError(ErrorCode.INTERNAL, f"planner's context has a mask of shape {np.shape(ctx.mask)}, "
+                                                    f"expected ({self.L},)")
+        self.cache.put(mid, ctx)
         self.stats.latency("mask_ms", (time.perf_counter() - t0) * 1e3)
-        return mid, e, False
+        return mid, ctx, False
 
 
 # --------------------------------------------------------------------------- the service
@@ -387,14 +371,12 @@ class PlannerService:
         self._reject_thread = threading.Thread(target=self._reject_worker, name="mstt-reject", daemon=True)
         self._reject_thread.start()
         for es in self.envs.values():       # before any queryable: the first requests answer at full speed
-            warm = getattr(es.planner, "warmup", None)
-            if callable(warm):
-                t0 = time.perf_counter()
-                try:
-                    warm()
-                    log.info("%s: planner warmed up in %.0f ms", es.env, (time.perf_counter() - t0) * 1e3)
-                except Exception as e:           # a planner that cannot warm up still serves
-                    log.warning("%s: warm-up failed (%r); serving anyway", es.env, e)
+            t0 = time.perf_counter()
+            try:
+                es.planner.warmup()
+                log.debug("%s: planner warmed up in %.0f ms", es.env, (time.perf_counter() - t0) * 1e3)
+            except Exception as e:           # a planner that cannot warm up still serves
+                log.warning("%s: warm-up failed (%r); serving anyway", es.env, e)
         for env, es in self.envs.items():
             for i in range(self.workers):
                 t = threading.Thread(target=self._plan_worker, args=(es,), name=f"mstt-plan-{env}-{i}", daemon=True)
@@ -564,9 +546,9 @@ class PlannerService:
                     self._finish(es, item, self.stats(es.env))
                 else:
                     req = parse_mask_request(_payload_bytes(item.query), es.dims, self.limits)
-                    mid, entry, cached = es.mask_for_demo(req.demo)
-                    self._finish(es, item, mask_reply(mask_id=mid, mask=entry.mask,
-                                                      n_windows=entry.n_windows, cached=cached))
+                    mid, ctx, cached = es.context_for_demo(req.demo)
+                    self._finish(es, item, mask_reply(mask_id=mid, mask=ctx.mask,
+                                                      n_windows=ctx.n_windows, cached=cached))
             except BaseException as e:
                 self._fail(es, item, e)
         self._drain(es.control_q, es)
@@ -581,15 +563,14 @@ class PlannerService:
                 raise ProtocolError(ErrorCode.OVERLOADED, f"request waited over {self.max_queue_age_s:.0f} s in the queue")
             req = parse_plan_request(_payload_bytes(item.query), es.dims, self.limits)
             if req.demo is not None:
-                mid, entry, _ = es.mask_for_demo(req.demo)
+                mid, ctx, _ = es.context_for_demo(req.demo)
             else:
-                mid, entry = req.mask_id, es.cache.get(req.mask_id)
-                if entry is None:
+                mid, ctx = req.mask_id, es.cache.get(req.mask_id)
+                if ctx is None:
                     raise ProtocolError(ErrorCode.UNKNOWN_MASK,
                                         f"mask_id {req.mask_id!r} is not known to server {self.server_id} "
                                         f"(evicted, or the server restarted): send the demo again")
-            batch.append(_Ready(item, req.state, entry.mask, mid, req.request_id, req.seed, req.n_candidates,
-                                entry.guide))
+            batch.append(_Ready(item, req.state, ctx, mid, req.request_id, req.seed, req.n_candidates))
         except BaseException as e:
             self._fail(es, item, e)
 
@@ -634,12 +615,9 @@ class PlannerService:
 
     def _call_planner(self, es: _EnvServer, rows: list[_Ready], n_candidates: Optional[int]) -> list:
         states = np.stack([r.state for r in rows]).astype(np.float32, copy=False)
-        masks = np.stack([r.mask for r in rows])
-        seeds = [r.seed for r in rows]
-        guides = [r.guide for r in rows]
-        kw = {"guides": guides} if any(g is not None for g in guides) else {}   # only planners that keep guides
         with es.lock:
-            outs = es.planner.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates, **kw)
+            outs = es.planner.plan_batch(states, [r.context for r in rows], seeds=[r.seed for r in rows],
+                                         n_candidates=n_candidates)
         outs = list(outs)
         if len(outs) != len(rows):
             raise RuntimeError(f"plan_batch returned {len(outs)} rows for {len(rows)} requests")

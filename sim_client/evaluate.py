@@ -10,20 +10,15 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Dict, List, NamedTuple, Optional
+from typing import Dict, List, Optional
 
 import numpy as np
 
 from sim_client.worlds import get_world
 
-class DemoMask(NamedTuple):
-    """A mask with the planner's per-demo guide (in-process handle)."""
-    mask: np.ndarray
-    guide: np.ndarray
-
-
 class InProcess:
-    """The planner loaded in this process (torch imported here, on demand)."""
+    """The planner loaded in this process (torch imported here, on demand). A demo's handle is the
+    planner's ``DemoContext`` (what the service's cache holds for it)."""
 
     def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
                  plan_overrides: Optional[dict] = None):
@@ -39,26 +34,26 @@ class InProcess:
                 raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
             artifacts = str(found[0])
         self.planner = load_planner(artifacts, plan_overrides=plan_overrides)
-        if self.planner.spec.name != env:
-            raise ValueError(f"{artifacts} holds {self.planner.spec.name} artifacts, not {env}")
+        self.pinfo = self.planner.info()
+        if self.pinfo.spec.name != env:
+            raise ValueError(f"{artifacts} holds {self.pinfo.spec.name} artifacts, not {env}")
         self.n_candidates = n_candidates
 
     def info(self) -> dict:
-        return self.planner.info()
+        return self.pinfo.to_dict()
 
     def mask(self, demo: np.ndarray):
-        """(handle, feasible tokens): the handle is the mask, with the planner's per-demo guide when it
-        keeps one (``demo_guide``: what the service's mask cache holds beside the mask)."""
-        m = self.planner.infer_mask(demo)
-        fn = getattr(self.planner, "demo_guide", None)
-        guide = fn(demo) if callable(fn) else None
-        return (m if guide is None else DemoMask(m, guide)), int(m.sum())
+        """(handle, feasible tokens): the handle is the planner's context of the demo."""
+        ctx = self.planner.encode_demo(demo)
+        return ctx, ctx.n_feasible
 
     def plan_fn(self, handle):
-        if isinstance(handle, DemoMask):
-            return lambda state, seed: self.planner.plan(state, handle.mask, seed=seed, n_candidates=self.n_candidates,
-                                                         guide=handle.guide)
-        return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates)
+        """A planner run without a demo (the source world's sanity row of a mask-free method) gets an
+        open mask and no demo data."""
+        from planner_server.methods.base import DemoContext
+
+        ctx = handle if handle is not None else DemoContext(mask=np.ones(self.pinfo.codebook_size, dtype=bool))
+        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates)
 
     def close(self):
         pass
@@ -204,11 +199,12 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         from sim_client.parallel import EpisodePool
 
         pool = EpisodePool(worker_spec, workers)
-    needs_mask = bool(planner.info().get("needs_mask", True))
+    info = planner.info()
+    needs_demo = bool(info.get("needs_demo", info.get("needs_mask", True)))
     for target in targets:
         if demo_file:
             demo = load_demo(demo_file, env)
-        elif target in get_world(env).targets or needs_mask:
+        elif target in get_world(env).targets or needs_demo:
             demo = builtin_demo(env, target, seed=seed)
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None

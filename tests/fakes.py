@@ -1,12 +1,12 @@
-"""A small deterministic stand-in for ``planner_server.methods.mstt.planner.Planner`` (no torch).
+"""A small deterministic stand-in for a real planner (no torch): a ``BasePlanner``.
 
-It implements exactly the interface the service codes against:
+It implements exactly the contract the service codes against (``planner_server/methods/base.py``):
 
-- ``spec``, ``codebook_size``, ``manifest_hash``, ``info()``
-- ``infer_mask(demo)``: a bool (L,) mask derived from the demo's content; ValueError if T < 2
-- ``plan_batch(states, masks, seeds=None, n_candidates=None)``: one dict per row, each row a
+- ``info()``: a ``PlannerInfo`` (the world's spec, codebook size, manifest hash)
+- ``encode_demo(demo)``: a context whose bool (L,) mask is derived from the demo's content;
+  ValueError if T < 2
+- ``plan_batch(states, contexts, seeds=None, n_candidates=None)``: one dict per row, each row a
   pure function of (state, mask, seed, n_candidates) so batching never changes an answer
-- ``plan(state, mask, seed=None, n_candidates=None)``
 
 Knobs for tests and benchmarks: ``delay_s`` (per ``plan_batch`` call) and ``per_row_s`` (per row)
 simulate a batched forward pass (``time.sleep`` releases the GIL like torch does); a state whose
@@ -26,13 +26,14 @@ from typing import Optional
 
 import numpy as np
 
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts
 from shared.specs import WorldSpec
 from sim_client.worlds import get_world
 
 POISON = -777.0
 
 
-class FakePlanner:
+class FakePlanner(BasePlanner):
     def __init__(self, env: str = "maze2d", *, codebook_size: int = 240, delay_s: float = 0.0,
                  per_row_s: float = 0.0, version: str = "fake-1", default_candidates: int = 64):
         self.spec: WorldSpec = get_world(env).spec
@@ -45,12 +46,18 @@ class FakePlanner:
         self.mask_calls = 0
         self._lock = threading.Lock()
 
-    def info(self) -> dict:
-        return {"kind": "fake", "default_candidates": self.default_candidates, "delay_s": self.delay_s,
-                "per_row_s": self.per_row_s}
+    def info(self) -> PlannerInfo:
+        return PlannerInfo(spec=self.spec, method="fake", manifest_hash=self.manifest_hash,
+                           codebook_size=self.codebook_size,
+                           extra={"kind": "fake", "default_candidates": self.default_candidates,
+                                  "delay_s": self.delay_s, "per_row_s": self.per_row_s})
 
     # ------------------------------------------------------------------ masks
-    def infer_mask(self, demo: np.ndarray) -> np.ndarray:
+    def encode_demo(self, demo: np.ndarray) -> DemoContext:
+        mask = self._mask(demo)
+        return DemoContext(mask=mask, n_windows=max(0, len(demo) - self.spec.horizon + 1))
+
+    def _mask(self, demo: np.ndarray) -> np.ndarray:
         demo = np.asarray(demo, dtype=np.float64)
         if demo.ndim != 2 or demo.shape[1] != self.spec.skill_dim:
             raise ValueError(f"demo must be (T, {self.spec.skill_dim}), got {demo.shape}")
@@ -100,10 +107,11 @@ class FakePlanner:
             "diagnostics": {"n_candidates": int(n_candidates)},
         }
 
-    def plan_batch(self, states: np.ndarray, masks: np.ndarray, seeds=None, n_candidates=None) -> list[dict]:
+    def plan_batch(self, states: np.ndarray, contexts, seeds=None, n_candidates=None, goals=None,
+                   candidates=False) -> list[dict]:
         states = np.asarray(states, dtype=np.float32)
-        masks = np.asarray(masks, dtype=bool)
         B = states.shape[0]
+        masks = np.stack([c.mask for c in check_contexts(contexts, B, self.codebook_size)]).astype(bool)
         if states.shape != (B, self.spec.state_dim) or masks.shape != (B, self.codebook_size):
             raise ValueError(f"bad batch shapes {states.shape} {masks.shape}")
         if seeds is None:
@@ -119,10 +127,6 @@ class FakePlanner:
         for row in out:
             row["diagnostics"]["batch_size"] = B
         return out
-
-    def plan(self, state, mask, seed=None, n_candidates=None) -> dict:
-        return self.plan_batch(np.asarray(state, np.float32)[None], np.asarray(mask, bool)[None],
-                               seeds=[seed], n_candidates=n_candidates)[0]
 
 
 def _env_ms(name: str) -> float:

@@ -12,8 +12,10 @@ from planner_server import artifacts as art
 from planner_server.methods import artifact_method, get_method, load_planner
 from planner_server.train_cli import main as train_main
 from sim_client.worlds import get_world
+from planner_server.methods.base import DemoContext
 
 SPEC = get_world("maze2d").spec
+OPEN = DemoContext(mask=np.ones(1, bool))       # a mask-free planner's context
 METHODS = ("bc", "bc_ta", "diffuser", "diffuser_t", "dara")
 
 
@@ -65,21 +67,21 @@ def test_artifacts_load_and_answer_the_planner_contract(trained, method):
     assert cfg["method"] == method and artifact_method(path) == method
     assert not list(path.glob("*.pt")) and not list(path.glob("*.pkl"))
     p = load_planner(path)
-    info = p.info()
+    info = p.info().to_dict()
     assert info["method"] == method and info["needs_mask"] is False and info["codebook_size"] == 1
     assert info["manifest_hash"] == art.manifest_hash(path)
-    mask = p.infer_mask(np.zeros((5, 2)))
-    assert mask.shape == (1,) and mask.all()
+    ctx = p.encode_demo(np.zeros((5, 2)))
+    assert ctx.mask.shape == (1,) and ctx.mask.all()
     with pytest.raises(ValueError):
-        p.infer_mask(np.zeros((5, 3)))
+        p.encode_demo(np.zeros((5, 3)))
     states = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.5, -0.2]], np.float32)
-    outs = p.plan_batch(states, np.ones((2, 1), bool), seeds=[1, 2])
+    outs = p.plan_batch(states, [ctx, ctx], seeds=[1, 2])
     H = info["horizon"]
     for s, o in zip(states, outs):
         assert o["observations"].shape == (H, 4) and o["actions"].shape == (H, 2)
         assert np.isfinite(o["actions"]).all() and np.abs(o["actions"]).max() <= 1.0
         assert np.allclose(o["observations"][0], s)
-    again = p.plan(states[0], mask, seed=1)
+    again = p.plan(states[0], ctx, seed=1)
     assert np.allclose(again["actions"], outs[0]["actions"], atol=1e-5)     # seeded: the same plan
 
 
@@ -145,7 +147,7 @@ def test_zenoh_round_trip_matches_in_process(trained, serve, prefix):
             mask_id, feasible = rp.infer_mask(demo)
             assert feasible == [0]
             out = rp.plan(state, mask_id=mask_id, seed=5)
-            ref = p.plan(state, p.infer_mask(demo), seed=5)
+            ref = p.plan(state, p.encode_demo(demo), seed=5)
             assert np.allclose(out["observations"], ref["observations"])
             assert np.allclose(out["actions"], ref["actions"])
         finally:
@@ -180,7 +182,7 @@ def test_one_planner_server_serves_two_methods_side_by_side(trained):
                 assert rp.info()["method"] == method
                 mask_id, _ = rp.infer_mask(np.linspace([1.0, 1.0], [1.0, 2.0], 5))
                 out = rp.plan(state, mask_id=mask_id, seed=3)
-                ref = load_planner(trained / method).plan(state, np.ones(1, bool), seed=3)
+                ref = load_planner(trained / method).plan(state, OPEN, seed=3)
                 assert np.allclose(out["actions"], ref["actions"], atol=1e-5)
             finally:
                 rp.close()
@@ -212,10 +214,10 @@ def test_fetch_diffuser_and_diffuser_t(tmp_path):
     preset = fetch.train_presets["diffuser"]
     for m in ("d", "dt"):
         p = load_planner(tmp_path / m)
-        info = p.info()
+        info = p.info().to_dict()
         assert info["tracking"] == json.loads(preset["diffuser.tracking"]) and info["diffusion_horizon"] == 8
         s = np.r_[1.5, 0.45, 0.45, np.zeros(7)].astype(np.float32)
-        out = p.plan(s, np.ones(1, bool), seed=0)
+        out = p.plan(s, OPEN, seed=0)
         assert out["observations"].shape == (fetch.spec.episode_len, 10) and out["actions"].shape == (50, 4)
         assert np.allclose(out["observations"][0], s)
         assert np.allclose(out["observations"][7, :3], fetch.spec.goal, atol=1e-4)     # the goal, inpainted
@@ -306,4 +308,4 @@ def test_bfloat16_training_runs_and_float32_is_unchanged(maze_data_dir, expert_d
     assert np.isfinite(loss)
     cfg = json.loads((tmp_path / "bf" / "config.json").read_text())[method]
     assert cfg["train_dtype"] == "bfloat16" and cfg["fused_adam"] is True
-    assert load_planner(tmp_path / "bf").plan(np.zeros(SPEC.state_dim, np.float32), np.ones(1, bool), seed=0)
+    assert load_planner(tmp_path / "bf").plan(np.zeros(SPEC.state_dim, np.float32), OPEN, seed=0)

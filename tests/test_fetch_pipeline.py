@@ -31,7 +31,7 @@ def test_tiny_artifacts_are_fetch(fetch_tiny):
     assert p.config.plan.replan_every == 3 and p.config.critic.dead_end == "min_return"
     assert p.config.critic.known_reward and p.config.plan.code_error_quantile == 0.9 and p.reward_max == 0.0
     plan = p.plan(np.zeros(10, np.float32) + [1.5, 0.45, 0.45, 0, 0, 0, 0, 0, 0, 0],
-                  p.infer_mask(np.linspace([1.5, 0.45, 0.45], [1.1, 1.1, 0.6], 30)), seed=0)
+                  p.encode_demo(np.linspace([1.5, 0.45, 0.45], [1.1, 1.1, 0.6], 30)), seed=0)
     assert plan["observations"].shape == (8, 10) and plan["actions"].shape == (8, 4)
 
 

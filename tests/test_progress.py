@@ -74,19 +74,23 @@ def test_config_checks_the_weights():
 
 
 def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
+    from planner_server.methods.base import DemoContext
+
     off = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 0.0})
     on = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 500.0, "progress_off_weight": 0.5})
     demo = maze2d_demo("T1")
-    assert off.demo_guide(demo) is None
-    guide = on.demo_guide(demo)
+    assert off.encode_demo(demo).data is None            # the weight off: the context keeps no guide
+    ctx = on.encode_demo(demo)
+    guide = ctx.data
     assert guide.ndim == 2 and guide.shape[1] == 2 and np.allclose(guide[0], demo[0], atol=1e-6)
-    mask = on.infer_mask(demo)
+    mask = ctx.mask
+    bare = DemoContext(mask=mask, n_windows=ctx.n_windows)   # the same mask without its guide
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     changed = 0
     for seed in range(6):
-        a = off.plan(s, mask, seed=seed)
-        b = on.plan(s, mask, seed=seed, guide=guide)
-        c = on.plan(s, mask, seed=seed)                      # no guide: Q alone, as with the weight off
+        a = off.plan(s, off.encode_demo(demo), seed=seed)
+        b = on.plan(s, ctx, seed=seed)
+        c = on.plan(s, bare, seed=seed)                      # no guide: Q alone, as with the weight off
         assert np.array_equal(a["observations"], c["observations"])
         if b["fallback"] is None:
             assert mask[b["token"]]                          # Algorithm 2: never a masked token silently
@@ -105,36 +109,22 @@ def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
                 assert mine.item() >= other.item() - 1e-3
     assert changed > 0
     # batched rows with and without a guide
-    rows = on.plan_batch(np.stack([s, s]), np.stack([mask, mask]), seeds=[3, 3], guides=[guide, None])
-    assert np.array_equal(rows[0]["observations"], on.plan(s, mask, seed=3, guide=guide)["observations"])
-    assert np.array_equal(rows[1]["observations"], off.plan(s, mask, seed=3)["observations"])
-    with pytest.raises(ValueError, match="guides"):
-        on.plan_batch(np.stack([s, s]), np.stack([mask, mask]), seeds=[1, 2], guides=[guide])
+    rows = on.plan_batch(np.stack([s, s]), [ctx, bare], seeds=[3, 3])
+    assert np.array_equal(rows[0]["observations"], on.plan(s, ctx, seed=3)["observations"])
+    assert np.array_equal(rows[1]["observations"], off.plan(s, bare, seed=3)["observations"])
+    with pytest.raises(ValueError, match="contexts"):
+        on.plan_batch(np.stack([s, s]), [ctx], seeds=[1, 2])
 
 
 def test_in_process_handle_carries_the_guide(tiny_artifacts):
-    from sim_client.evaluate import DemoMask, InProcess
+    from planner_server.methods.base import DemoContext
+    from sim_client.evaluate import InProcess
 
     ip = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 200.0})
     demo = maze2d_demo("T2")
     handle, n = ip.mask(demo)
-    assert isinstance(handle, DemoMask) and int(handle.mask.sum()) == n
+    assert isinstance(handle, DemoContext) and int(handle.mask.sum()) == n and handle.data is not None
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     out = ip.plan_fn(handle)(s, 4)
-    ref = ip.planner.plan(s, handle.mask, seed=4, guide=handle.guide)
+    ref = ip.planner.plan(s, ip.planner.encode_demo(demo), seed=4)
     assert np.array_equal(out["observations"], ref["observations"])
-    plain = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 0.0})
-    h0, _ = plain.mask(demo)
-    assert isinstance(h0, np.ndarray)
-
-
-def test_tube_ranks_points_off_the_demo_last():
-    state = torch.tensor([0.9, 0.0])
-    # a small corner cut (0.05 off the second leg), a big one (0.25 off, farther along) and a
-    # point on the first leg; with a 0.1 tube the big cut ranks last although it gains the most
-    ends = torch.tensor([[0.95, 0.3], [1.25, 0.5], [0.8, 0.0]])
-    free = progress_bonus(state, ends, L_PATH, 0.1, 10.0, 0.5)
-    tube = progress_bonus(state, ends, L_PATH, 0.1, 10.0, 0.5, tube=0.1)
-    assert torch.allclose(free, torch.tensor([3.75, 4.75, -1.0]), atol=1e-5)
-    assert torch.allclose(free[[0, 2]], tube[[0, 2]])            # inside the tube: unchanged
-    assert tube[1] < tube[2] < tube[0]

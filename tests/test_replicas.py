@@ -50,7 +50,7 @@ def replica(stack: ExitStack, ep, planner, **kw):
 
 def reference(state, seed):
     fp = FakePlanner("maze2d")
-    return fp.plan(np.asarray(state, np.float32), fp.infer_mask(DEMO), seed=seed)
+    return fp.plan(np.asarray(state, np.float32), fp.encode_demo(DEMO), seed=seed)
 
 
 def same(a, b):

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from planner_server.service import MaskCache, MaskEntry, PlannerService
+from planner_server.methods.base import DemoContext
+from planner_server.service import MaskCache, PlannerService
 from shared import codec
 from shared.protocol import Keys, ProtocolError
 from sim_client.worlds import get_world
@@ -58,7 +59,7 @@ def raw_get(session, key, payload=None, timeout=5.0):
 
 def reference(state, demo, seed, n_candidates=None):
     fp = FakePlanner("maze2d")
-    return fp.plan(np.asarray(state, np.float32), fp.infer_mask(demo), seed=seed, n_candidates=n_candidates)
+    return fp.plan(np.asarray(state, np.float32), fp.encode_demo(demo), seed=seed, n_candidates=n_candidates)
 
 
 def same_plan(a, b):
@@ -85,7 +86,7 @@ def test_info_mask_plan_stats_match_in_process(router, prefix):
             assert info["manifest_hash"] == FakePlanner("maze2d").manifest_hash and info["server_id"] == svc.server_id
             assert rp.spec == SPEC
             mask_id, feasible = rp.infer_mask(DEMO)
-            ref_mask = FakePlanner("maze2d").infer_mask(DEMO)
+            ref_mask = FakePlanner("maze2d").encode_demo(DEMO).mask
             assert feasible == np.flatnonzero(ref_mask).tolist()
             state = np.array([1.0, 1.2, 0.0, 0.0])
             out = rp.plan(state, mask_id=mask_id, seed=11, n_candidates=8)
@@ -504,7 +505,7 @@ def test_multi_target_run_keeps_each_demo_and_counts_each_message_once(router, p
 
 def test_mask_cache_is_a_bounded_lru():
     c = MaskCache(2)
-    e = MaskEntry(np.zeros(3, bool), 1)
+    e = DemoContext(np.zeros(3, bool), 1)
     c.put("a", e)
     c.put("b", e)
     assert c.get("a") is e                       # a is now the most recent
@@ -547,7 +548,7 @@ def test_cli_without_any_artifacts_says_what_to_do(monkeypatch):
     with pytest.raises(SystemExit, match="not a folder"):
         cli.load_planners(cli.build_parser().parse_args(["--artifacts", "/nonexistent/x"]))
     loaded = cli.load_planners(cli.build_parser().parse_args(["--planner-factory", "tests.fakes:fake_both"]))
-    assert sorted(p.spec.name for p, _ in loaded) == ["fetch", "maze2d"]
+    assert sorted(p.info().spec.name for p, _ in loaded) == ["fetch", "maze2d"]
 
 
 # ---------------------------------------------------------------------------- the real planner
@@ -563,9 +564,10 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
     over = {"progress_weight": 200.0}
     served, local = load_planner(tiny_artifacts, over), load_planner(tiny_artifacts, over)
     demo = demo_for(local.spec)
-    mask = local.infer_mask(demo)
-    guide = local.demo_guide(demo)
-    assert guide is not None
+    ctx = local.encode_demo(demo)
+    mask = ctx.mask
+    assert ctx.data is not None                     # the guide, kept with the mask
+    bare = DemoContext(mask=mask, n_windows=ctx.n_windows)
     with serving(router, [served], prefix=prefix, max_batch=8, max_wait_ms=20):
         clients = [remote(router, prefix, timeout_s=30), remote(router, prefix, timeout_s=30)]
         try:
@@ -587,9 +589,9 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
             assert len(outs) == 6
             differs = 0
             for (ci, k), (state, out) in outs.items():
-                ref = local.plan(state.astype(np.float32), mask, seed=10 * ci + k, guide=guide)
+                ref = local.plan(state.astype(np.float32), ctx, seed=10 * ci + k)
                 differs += int(not np.array_equal(ref["observations"],
-                                                  local.plan(state.astype(np.float32), mask, seed=10 * ci + k)["observations"]))
+                                                  local.plan(state.astype(np.float32), bare, seed=10 * ci + k)["observations"]))
                 assert np.array_equal(out["observations"], ref["observations"]), (ci, k)
                 assert np.array_equal(out["actions"], ref["actions"]) and out["token"] == ref["token"]
                 assert out["fallback"] == ref["fallback"] and out["n_feasible"] == ref["n_feasible"]

@@ -12,6 +12,12 @@ from sim_client.worlds import get_world
 from planner_server.train_cli import main as train_main
 from sim_client.demos import polyline
 from sim_client.worlds.maze2d.demo import maze2d_demo
+from planner_server.methods.base import DemoContext
+
+
+def C(mask) -> DemoContext:
+    """A bare mask as a demo context (no guide: Q alone ranks the feasible candidates)."""
+    return DemoContext(mask=np.asarray(mask, bool))
 
 
 def test_artifact_folder_layout(tiny_artifacts):
@@ -94,33 +100,33 @@ def test_plan_contract_determinism_and_batching(tiny_artifacts):
     p = load_planner(tiny_artifacts)
     mask = p.infer_mask(maze2d_demo("T2"))
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    a = p.plan(s, mask, seed=7)
+    a = p.plan(s, C(mask), seed=7)
     assert a["observations"].shape == (32, 4) and a["actions"].shape == (32, 2)
     assert np.allclose(a["observations"][0], s, atol=1e-5)
     assert 0 <= a["token"] < 240 and np.isfinite(a["q"])
     if a["fallback"] is None:
         assert mask[a["token"]]
-    b = p.plan(s, mask, seed=7)
+    b = p.plan(s, C(mask), seed=7)
     assert np.array_equal(a["observations"], b["observations"])
-    batch = p.plan_batch(np.stack([s, s + 0.1]), np.stack([mask, mask]), seeds=[7, 8])
+    batch = p.plan_batch(np.stack([s, s + 0.1]), [C(mask), C(mask)], seeds=[7, 8])
     assert np.array_equal(batch[0]["observations"], a["observations"])
 
 
 def test_fallbacks_are_reported(tiny_artifacts):
     p = load_planner(tiny_artifacts)
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    r = p.plan(s, np.zeros(240, bool), seed=1)
+    r = p.plan(s, C(np.zeros(240, bool)), seed=1)
     assert r["fallback"] == "empty_mask" and r["n_feasible"] == 0
     # a mask whose only token is one the generator never produces here
     seen = set()
     for sd in range(3):
-        for rr in p.plan_batch(np.stack([s]), np.ones((1, 240), bool), seeds=[sd], n_candidates=64):
+        for rr in p.plan_batch(np.stack([s]), [C(np.ones(240, bool))], seeds=[sd], n_candidates=64):
             seen.add(rr["token"])
     cand = p._candidates(torch.tensor(s)[None].repeat(64, 1), p._noise([5], 64))[3].numpy()
     unseen = [t for t in range(240) if t not in set(cand.tolist()) | seen]
     m = np.zeros(240, bool)
     m[unseen[0]] = True
-    r = p.plan(s, m, seed=5, n_candidates=8)
+    r = p.plan(s, C(m), seed=5, n_candidates=8)
     if r["n_feasible"] == 0:
         assert r["fallback"] == "nearest_feasible_code"
     else:
@@ -168,8 +174,8 @@ def test_code_error_table_and_check(tiny_artifacts, tmp_path):
     off = load_planner(tiny_artifacts)
     on = load_planner(tiny_artifacts, plan_overrides={"code_error_quantile": 0.5})
     assert off.max_code_error == 0 and on.max_code_error == pytest.approx(table["values"][0])
-    a = off.plan(s, mask, seed=3, n_candidates=64)
-    b = on.plan(s, mask, seed=3, n_candidates=64)
+    a = off.plan(s, C(mask), seed=3, n_candidates=64)
+    b = on.plan(s, C(mask), seed=3, n_candidates=64)
     assert a["n_feasible"] == 64 and b["n_feasible"] < 64
     if b["fallback"] is None:
         skill = on.tok_norm(torch.from_numpy(b["observations"][None, :, :2]))
@@ -219,7 +225,7 @@ def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_p
     assert kr[0] == 0 and kr[1] == pytest.approx((1 - spec.gamma ** 31))   # 31 steps inside the goal
     p.config.critic.absorb_best_reward, p.reward_max = True, 1.0            # the maze preset's rule:
     assert p.compose_q(torch.zeros(2), obs)[1] == pytest.approx(1.0)        # staying is worth r_max forever
-    r = p.plan(s, np.ones(240, bool), seed=2)
+    r = p.plan(s, C(np.ones(240, bool)), seed=2)
     assert np.isfinite(r["q"])
 
 
@@ -265,10 +271,10 @@ def test_planner_device_auto_is_the_cpu_here_and_plans_the_same(tiny_artifacts):
     if torch.cuda.is_available():
         pytest.skip("a CUDA machine: the CPU-only expectations do not hold")
     a, b = load_planner(tiny_artifacts), load_any(tiny_artifacts, device="auto")
-    assert b.info()["device"] == "cpu"
+    assert b.info().to_dict()["device"] == "cpu"
     mask = a.infer_mask(maze2d_demo("T1"))
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    assert np.array_equal(a.plan(s, mask, seed=4)["observations"], b.plan(s, mask, seed=4)["observations"])
+    assert np.array_equal(a.plan(s, C(mask), seed=4)["observations"], b.plan(s, C(mask), seed=4)["observations"])
     with pytest.raises(DeviceError, match="no CUDA device"):
         load_any(tiny_artifacts, device="cuda")
 
@@ -296,12 +302,12 @@ def test_train_device_flag(maze_data_dir, tmp_path, capsys, monkeypatch):
 def test_bfloat16_sampling_plans_nearly_the_same(tiny_artifacts):
     a = load_planner(tiny_artifacts, plan_overrides={"sample_dtype": "float32"})
     b = load_planner(tiny_artifacts, plan_overrides={"sample_dtype": "bfloat16"})
-    assert a.info()["sample_dtype"] == "float32" and b.info()["sample_dtype"] == "bfloat16"
+    assert a.info().extra["sample_dtype"] == "float32" and b.info().extra["sample_dtype"] == "bfloat16"
     mask = np.ones(a.codebook_size, bool)
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    pa, pb = a.plan(s, mask, seed=3, n_candidates=1), b.plan(s, mask, seed=3, n_candidates=1)
+    pa, pb = a.plan(s, C(mask), seed=3, n_candidates=1), b.plan(s, C(mask), seed=3, n_candidates=1)
     assert np.abs(pa["observations"] - pb["observations"]).max() < 0.1
-    assert np.array_equal(pb["observations"], b.plan(s, mask, seed=3, n_candidates=1)["observations"])
+    assert np.array_equal(pb["observations"], b.plan(s, C(mask), seed=3, n_candidates=1)["observations"])
 
 
 def test_sample_steps_override_plans_and_is_checked(tiny_artifacts):
@@ -310,12 +316,12 @@ def test_sample_steps_override_plans_and_is_checked(tiny_artifacts):
     full = load_planner(tiny_artifacts)
     n = full.diffuser.n_steps
     half = load_planner(tiny_artifacts, plan_overrides={"sample_steps": max(1, n // 2)})
-    assert full.info()["sample_steps"] == n and half.info()["sample_steps"] == max(1, n // 2)
+    assert full.info().extra["sample_steps"] == n and half.info().extra["sample_steps"] == max(1, n // 2)
     mask = full.infer_mask(maze2d_demo("T2"))
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    a, b = half.plan(s, mask, seed=4), half.plan(s, mask, seed=4)
+    a, b = half.plan(s, C(mask), seed=4), half.plan(s, C(mask), seed=4)
     assert np.array_equal(a["observations"], b["observations"]) and np.isfinite(a["q"])
-    assert not np.array_equal(a["observations"], full.plan(s, mask, seed=4)["observations"])
+    assert not np.array_equal(a["observations"], full.plan(s, C(mask), seed=4)["observations"])
     with pytest.raises(ValueError, match="diffuser.n_steps"):
         load_planner(tiny_artifacts, plan_overrides={"sample_steps": n + 1})
 
@@ -325,16 +331,16 @@ def test_ddim_sampler_override_plans_from_one_draw(tiny_artifacts):
     deterministic per seed and independent of batching; an unknown sampler is refused."""
     ddpm = load_planner(tiny_artifacts, plan_overrides={"sampler": "ddpm"})
     ddim = load_planner(tiny_artifacts, plan_overrides={"sampler": "ddim"})
-    assert ddpm.info()["sampler"] == "ddpm" and ddim.info()["sampler"] == "ddim"
+    assert ddpm.info().extra["sampler"] == "ddpm" and ddim.info().extra["sampler"] == "ddim"
     assert ddim._noise([1], 5).shape == (1, 5, ddim.diffuser.x_dim)
     assert ddpm._noise([1], 5).shape[0] == ddpm.sample_steps + 1
     mask = ddim.infer_mask(maze2d_demo("T2"))
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    a = ddim.plan(s, mask, seed=4)
-    assert np.array_equal(a["observations"], ddim.plan(s, mask, seed=4)["observations"]) and np.isfinite(a["q"])
-    batch = ddim.plan_batch(np.stack([s, s + 0.5]), np.stack([mask, mask]), seeds=[4, 5])
+    a = ddim.plan(s, C(mask), seed=4)
+    assert np.array_equal(a["observations"], ddim.plan(s, C(mask), seed=4)["observations"]) and np.isfinite(a["q"])
+    batch = ddim.plan_batch(np.stack([s, s + 0.5]), [C(mask), C(mask)], seeds=[4, 5])
     assert np.array_equal(batch[0]["observations"], a["observations"])
-    assert not np.array_equal(a["observations"], ddpm.plan(s, mask, seed=4)["observations"])
+    assert not np.array_equal(a["observations"], ddpm.plan(s, C(mask), seed=4)["observations"])
     with pytest.raises(ValueError, match="plan.sampler"):
         load_planner(tiny_artifacts, plan_overrides={"sampler": "euler"})
 
@@ -366,6 +372,6 @@ def test_warmup_compiles_without_changing_later_decisions(tiny_artifacts):
     mask = cold.infer_mask(demo)
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     for seed in (3, None):
-        a = cold.plan(s, mask, seed=seed, guide=cold.demo_guide(demo))
-        b = warm.plan(s, mask, seed=seed, guide=warm.demo_guide(demo))
+        a = cold.plan(s, cold.encode_demo(demo), seed=seed)
+        b = warm.plan(s, warm.encode_demo(demo), seed=seed)
         assert np.array_equal(a["observations"], b["observations"]) and a["q"] == b["q"]

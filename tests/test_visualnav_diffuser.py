@@ -14,6 +14,7 @@ pytest.importorskip("torch")
 from planner_server import artifacts as art  # noqa: E402
 from planner_server.methods import load_planner, method_names  # noqa: E402
 from planner_server.train_cli import main as train_main  # noqa: E402
+from planner_server.methods.base import DemoContext
 
 
 @pytest.fixture(scope="module")
@@ -40,34 +41,35 @@ def test_planner_contract_with_the_demo_goal(trained, which, method):
     cfg = json.loads((path / "config.json").read_text())
     assert cfg["method"] == method and not list(path.glob("*.pt"))
     p = load_planner(path)
-    info = p.info()
+    info = p.info().to_dict()
     assert info["method"] == method and info["needs_mask"] is False and info["codebook_size"] == 1
     assert info["manifest_hash"] == art.manifest_hash(path) and info["option_obs_dim"] == 16
     H = info["horizon"]
     assert info["replan_every"] == H == cfg["diffuser"]["horizon"]           # open loop by default
     frames = trained["frames"]
     flat = frames.reshape(len(frames), -1)
-    mask = p.infer_mask(flat)
+    ctx = p.encode_demo(flat)
+    mask = ctx.mask
     assert mask.shape == (1,) and mask.all()
-    assert np.array_equal(p.demo_guide(frames), p.demo_guide(flat))        # both layouts
-    goal = p.demo_guide(flat)
+    assert np.array_equal(p.encode_demo(frames).data, ctx.data)             # both layouts
+    goal = ctx.data
     assert np.allclose(goal, p.latents(flat[-1:])[0])                       # the demo's last frame
     with pytest.raises(ValueError):
         p.infer_mask(np.zeros((5, 7), np.uint8))
     with pytest.raises(ValueError, match="demo's last frame"):
-        p.plan(flat[0], mask, seed=0)                                       # no goal without the demo
-    o = p.plan(flat[0], mask, seed=3, guide=goal)
+        p.plan(flat[0], DemoContext(mask=mask), seed=0)                     # no goal without the demo
+    o = p.plan(flat[0], ctx, seed=3)
     assert o["observations"].shape == (H, 16) and o["actions"].shape == (H, 3)
     assert np.array_equal(o["actions"].sum(1), np.ones(H)) and set(np.unique(o["actions"])) <= {0.0, 1.0}
-    again = p.plan(flat[0], mask, seed=3, guide=goal)
+    again = p.plan(flat[0], ctx, seed=3)
     assert np.array_equal(again["actions"], o["actions"]) and np.allclose(again["observations"], o["observations"])
-    other = p.plan(flat[0], mask, seed=3, guide=goal + 3.0)
+    other = p.plan(flat[0], DemoContext(mask=mask, data=goal + 3.0), seed=3)
     assert not np.allclose(other["observations"], o["observations"])        # the goal conditions the plan
     with pytest.raises(ValueError, match="unknown plan setting"):
         load_planner(path, plan_overrides={"n_candidates": 2})
-    assert load_planner(path, plan_overrides={"replan_every": 2}).info()["replan_every"] == 2
+    assert load_planner(path, plan_overrides={"replan_every": 2}).info().replan_every == 2
     inv = load_planner(path, plan_overrides={"actions": "inverse"})       # actions from the planned latents
-    oi = inv.plan(flat[0], mask, seed=3, guide=goal)
+    oi = inv.plan(flat[0], ctx, seed=3)
     assert np.allclose(oi["observations"], o["observations"]) and np.array_equal(oi["actions"].sum(1), np.ones(H))
     raw = oi["observations"] * inv.std + inv.mean
     import torch
@@ -137,6 +139,6 @@ def test_one_plan_over_zenoh_with_the_image_demo(trained, serve):
         mask_id, feasible = rp.infer_mask(flat)                # uint8 frames on the wire; the goal stays there
         assert list(feasible) == [0]
         out = rp.plan(flat[3], mask_id=mask_id, seed=7)
-        ref = planner.plan(flat[3], np.ones(1, bool), seed=7, guide=planner.demo_guide(flat))
+        ref = planner.plan(flat[3], planner.encode_demo(flat), seed=7)
         assert np.array_equal(out["actions"], ref["actions"])
         assert np.allclose(out["observations"], ref["observations"], atol=1e-5)

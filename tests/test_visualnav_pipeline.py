@@ -10,6 +10,7 @@ pytest.importorskip("sim_client.worlds.visualnav.env")   # headless EGL before m
 pytest.importorskip("torch")
 
 from planner_server.methods.mstt_visual.models import masked_values  # noqa: E402
+from planner_server.methods.base import DemoContext
 
 
 def test_masked_values_on_a_hand_made_graph():
@@ -50,7 +51,7 @@ def test_planner_contract_on_pixels(tiny_visual):
     from sim_client.worlds.visualnav.demo import record_demo
 
     planner, _ = tiny_visual
-    info = planner.info()
+    info = planner.info().to_dict()
     for k in ("env", "method", "needs_mask", "horizon", "state_dim", "action_dim", "skill_slice", "codebook_size",
               "manifest_hash", "execution", "replan_every"):
         assert k in info
@@ -60,14 +61,14 @@ def test_planner_contract_on_pixels(tiny_visual):
     assert mask.shape == (planner.codebook_size,) and 1 <= mask.sum() <= len(frames) - 7
     assert np.array_equal(mask, planner.infer_mask(frames.reshape(len(frames), -1)))   # both layouts
     states = frames[[0, 20, 40]].reshape(3, -1)
-    outs = planner.plan_batch(states, np.stack([mask] * 3), seeds=[1, 2, 3])
+    outs = planner.plan_batch(states, [DemoContext(mask=mask)] * 3, seeds=[1, 2, 3])
     for s, seed, o in zip(states, [1, 2, 3], outs):
         assert o["observations"].shape == (8, info["option_obs_dim"]) and o["actions"].shape == (8, 3)
         assert np.array_equal(o["actions"].sum(1), np.ones(8))                 # one-hot rows
         assert o["fallback"] is not None or mask[o["token"]]                    # feasible unless reported
-        again = planner.plan(s, mask, seed=seed)
+        again = planner.plan(s, DemoContext(mask=mask), seed=seed)
         assert again["token"] == o["token"] and np.array_equal(again["actions"], o["actions"])
-    empty = planner.plan(states[0], np.zeros(planner.codebook_size, bool), seed=0)
+    empty = planner.plan(states[0], DemoContext(mask=np.zeros(planner.codebook_size, bool)), seed=0)
     assert empty["fallback"] == "empty_mask"
 
 
@@ -92,12 +93,12 @@ def test_one_plan_over_zenoh_with_an_image_demo(tiny_visual, serve):
     flat = frames.reshape(len(frames), -1)
     ep, prefix = serve([planner])
     with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
-        assert rp.info()["option_obs_dim"] == planner.info()["option_obs_dim"]
+        assert rp.info()["option_obs_dim"] == planner.info().option_obs_dim
         mask_id, feasible = rp.infer_mask(flat)                    # uint8 frames on the wire
         local = planner.infer_mask(frames)
         assert sorted(feasible) == sorted(np.nonzero(local)[0].tolist())
         out = rp.plan(flat[10], mask_id=mask_id, seed=5)
-        ref = planner.plan(flat[10], local, seed=5)
+        ref = planner.plan(flat[10], DemoContext(mask=local), seed=5)
         assert out["token"] == ref["token"] and np.array_equal(out["actions"], ref["actions"])
         long_demo = np.concatenate([flat] * (500 // len(flat) + 1))[:500]   # the server admits 500 frames
         mid, _ = rp.infer_mask(long_demo)
@@ -115,24 +116,63 @@ def test_id_baseline_follows_demo_frames(tiny_visual, tmp_path):
     assert train_main(["--method", "id_visual", "--data", str(data_dir), "--out", str(out), "--tiny", "--quiet",
                        "--set", "encoder.steps=10"]) == 0
     planner = load_planner(out)
-    assert planner.info()["method"] == "id_visual" and planner.info()["replan_every"] == 1
+    assert planner.info().method == "id_visual" and planner.info().replan_every == 1
     frames, _ = record_demo("Target")
-    m = planner.infer_mask(frames)
-    assert m.sum() == 1
-    o = planner.plan(frames[5].reshape(-1), m)
+    ctx = planner.encode_demo(frames)
+    m = ctx.mask
+    assert m.sum() == 1 and len(ctx.data) == len(frames)          # the demo's latents travel in its context
+    o = planner.plan(frames[5].reshape(-1), ctx)
     assert o["actions"].shape == (8, 3) and np.array_equal(o["actions"].sum(1), np.ones(8))
     assert 0 <= o["diagnostics"]["demo_index"] < len(frames)
-    other = np.roll(m, 1)
-    with pytest.raises(ValueError):
-        planner.plan(frames[5].reshape(-1), other)
+    with pytest.raises(ValueError, match="give it the demo"):
+        planner.plan(frames[5].reshape(-1), DemoContext(mask=m))
     # temperature > 0 samples the inverse model's softmax by the request seed (reproducible per seed)
     hot = load_planner(out, plan_overrides={"temperature": 5.0})
-    hot.infer_mask(frames)
-    acts = [int(hot.plan(frames[5].reshape(-1), m, seed=s)["actions"][0].argmax()) for s in range(30)]
-    assert acts == [int(hot.plan(frames[5].reshape(-1), m, seed=s)["actions"][0].argmax()) for s in range(30)]
+    hc = hot.encode_demo(frames)
+    acts = [int(hot.plan(frames[5].reshape(-1), hc, seed=s)["actions"][0].argmax()) for s in range(30)]
+    assert acts == [int(hot.plan(frames[5].reshape(-1), hc, seed=s)["actions"][0].argmax()) for s in range(30)]
     assert len(set(acts)) > 1
     with pytest.raises(ValueError, match="unknown plan setting"):
         load_planner(out, plan_overrides={"n_candidates": 3})
+
+
+@pytest.fixture(scope="module")
+def tiny_id(tiny_visual):
+    from planner_server.methods import load_planner
+    from planner_server.train_cli import main as train_main
+
+    _, mstt_art = tiny_visual
+    out = mstt_art.parent / "id"
+    assert train_main(["--method", "id_visual", "--data", str(mstt_art.parent / "data"), "--out", str(out),
+                       "--tiny", "--quiet", "--set", "encoder.steps=10"]) == 0
+    return load_planner(out)
+
+
+def test_fifty_demos_through_one_service_are_answered_each_from_its_own(tiny_id, serve):
+    """The ID baseline keeps each demo's frames in its context: with 50 distinct demos in flight on
+    one service, every plan follows its own demo (the service caches contexts by content hash)."""
+    from sim_client.remote import RemotePlanner
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    frames, _ = record_demo("Target")
+    flat = frames.reshape(len(frames), -1)
+    rng = np.random.default_rng(0)
+    demos = []
+    for k in range(50):                           # 50 distinct demos: other stretches, other pixels
+        d = flat[k % (len(flat) - 12):][:12].copy()
+        d[:, rng.integers(d.shape[1], size=64)] = rng.integers(0, 256, size=64, dtype=np.uint8)
+        demos.append(d)
+    state = flat[3]
+    refs = [tiny_id.plan(state, tiny_id.encode_demo(d), seed=0) for d in demos]
+    assert len({(r["token"], round(r["q"], 5)) for r in refs}) >= 25      # the demos do lead elsewhere
+    ep, prefix = serve([tiny_id])
+    with RemotePlanner("visualnav", connect=ep, prefix=prefix, wait_s=10, history=False) as rp:
+        mids = [rp.infer_mask(d)[0] for d in demos]            # all 50 known to the service first
+        assert len(set(mids)) == 50
+        for mid, ref in zip(mids, refs):
+            out = rp.plan(state, mask_id=mid, seed=0)
+            assert out["token"] == ref["token"] and np.isclose(out["q"], ref["q"], atol=1e-5)
+            assert np.allclose(out["observations"], ref["observations"], atol=1e-5)
 
 
 def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
@@ -143,7 +183,7 @@ def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
     planner = get_method("mstt_visual").load(path, plan_overrides={"select": "nearest", "k_feasible": 3})
     frames, _ = record_demo("Target")
     mask = planner.infer_mask(frames)
-    o = planner.plan(frames[30].reshape(-1), mask, seed=0)
+    o = planner.plan(frames[30].reshape(-1), DemoContext(mask=mask), seed=0)
     assert o["fallback"] is None and mask[o["token"]] and 1 <= o["n_feasible"] <= 3
     # the chosen option is the best of the 3 nearest feasible options
     z = planner.latents(frames[30][None])[0]
@@ -154,4 +194,4 @@ def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
     assert o["diagnostics"]["option_index"] in k3 and np.isclose(o["q"], q[k3].max())
     bad = get_method("mstt_visual").load(path, plan_overrides={"select": "best"})
     with pytest.raises(ValueError, match="plan.select"):
-        bad.plan(frames[30].reshape(-1), mask, seed=0)
+        bad.plan(frames[30].reshape(-1), DemoContext(mask=mask), seed=0)

@@ -18,6 +18,7 @@ from torch import nn
 
 from planner_server import artifacts as art
 from planner_server.artifacts import prefixed, sub  # noqa: F401  (the baselines' tensor layout)
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals
 from shared.specs import WorldSpec
 
 
@@ -28,12 +29,16 @@ def mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
     return _mlp(inp, hidden, out, n_layers=depth + 1, act=nn.ReLU)
 
 
-def mask_free(spec: WorldSpec, demo) -> np.ndarray:
-    """``infer_mask`` of a planner that uses no mask: the demo's shape is checked, the mask is one true bit."""
+def mask_free(spec: WorldSpec, demo, data=None) -> DemoContext:
+    """``encode_demo`` of a planner that uses no mask: the demo's shape is checked, the mask is one
+    true bit, ``data`` whatever the planner keeps of the demo."""
     demo = np.asarray(demo, dtype=np.float64)
     if demo.ndim != 2 or demo.shape[1] != spec.skill_dim:
         raise ValueError(f"demo must be (T, {spec.skill_dim}), got {tuple(demo.shape)}")
-    return np.ones(1, dtype=bool)
+    return DemoContext(mask=np.ones(1, dtype=bool), n_windows=0, data=data)
+
+
+NO_DEMO = DemoContext(mask=np.ones(1, dtype=bool))     # the context of a mask-free planner run without a demo
 
 
 def dataclass_from(cls, d: dict):
@@ -84,22 +89,23 @@ def read_method_artifacts(path, method: str, components: Sequence[str]):
     return cfg, {c: art.load_tensors(path, c) for c in components}, manifest
 
 
-def base_info(spec: WorldSpec, method: str, manifest_hash: str, manifest: dict, **extra) -> dict:
-    out = {"env": spec.name, "method": method, "needs_mask": False, "horizon": spec.horizon,
-           "state_dim": spec.state_dim, "action_dim": spec.action_dim, "skill_slice": list(spec.skill_slice),
-           "codebook_size": 1, "manifest_hash": manifest_hash, "dataset_id": manifest.get("dataset_id"),
-           "code_version": manifest.get("code_version")}
-    out.update(extra)
-    return out
+def base_info(spec: WorldSpec, method: str, manifest_hash: str, manifest: dict, execution: str = "open_loop",
+              replan_every: Optional[int] = None, option_obs_dim: Optional[int] = None, tracking=None,
+              **extra) -> PlannerInfo:
+    """The ``PlannerInfo`` of a mask-free baseline (codebook size 1)."""
+    return PlannerInfo(spec=spec, method=method, manifest_hash=manifest_hash, codebook_size=1, needs_mask=False,
+                       execution=execution, replan_every=replan_every, option_obs_dim=option_obs_dim,
+                       tracking=tracking, extra={"dataset_id": manifest.get("dataset_id"),
+                                                 "code_version": manifest.get("code_version"), **extra})
 
 
-class ReactivePlanner:
+class ReactivePlanner(BasePlanner):
     """A state-feedback policy behind the planner contract: each call returns one action.
 
     ``spec`` is the world's spec with ``horizon = 1`` (a plan is one step), so the service's shape
     checks and the runner (which executes ``len(plan["actions"])`` steps) need nothing special.
-    ``policy(states (B, S)) -> actions (B, A)`` in [-1, 1]. There is no mask: ``infer_mask`` returns
-    an all-true mask of size 1 and ``info()["needs_mask"]`` is False.
+    ``policy(states (B, S)) -> actions (B, A)`` in [-1, 1]. There is no mask: ``encode_demo`` returns
+    an all-true mask of size 1 and ``info().needs_mask`` is False.
     """
 
     codebook_size = 1
@@ -113,17 +119,20 @@ class ReactivePlanner:
         self.manifest_hash, self.manifest, self.path = manifest_hash, manifest or {}, path
         self.info_extra = info_extra or {}
 
-    def info(self) -> dict:
+    def info(self) -> PlannerInfo:
         return base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="open_loop",
                          replan_every=1, **self.info_extra)
 
-    def infer_mask(self, demo) -> np.ndarray:
+    def encode_demo(self, demo) -> DemoContext:
         return mask_free(self.spec, demo)
 
     @torch.no_grad()
-    def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
+    def plan_batch(self, states, contexts, seeds=None, n_candidates: Optional[int] = None, goals=None,
+                   candidates: bool = False) -> List[dict]:
         t0 = time.perf_counter()
+        no_goals(goals, self.method)
         s = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim)
+        check_contexts(contexts, len(s), 1)
         a = self.policy(s).clamp(-1.0, 1.0).numpy().astype(np.float32)
         dt = (time.perf_counter() - t0) * 1000
         sn = s.numpy()
@@ -131,9 +140,6 @@ class ReactivePlanner:
                  "n_feasible": 1, "fallback": None,
                  "diagnostics": {"rounds": 1, "n_sampled": 0, "batch_size": len(sn), "plan_ms": dt}}
                 for i in range(len(sn))]
-
-    def plan(self, state, mask=None, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], None, [seed], n_candidates)[0]
 
 
 def load_target_data(path, spec: WorldSpec):

@@ -23,6 +23,7 @@ import torch
 
 from planner_server import artifacts as art
 from planner_server.methods import kit
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.diffuser.model import GaussianDiffusion, TemporalUnet
 from shared.specs import WorldSpec
 
@@ -306,7 +307,7 @@ def train_diffuser_t(args, spec: WorldSpec, data, world_preset=None) -> dict:
     return {"out": str(args.out), "method": "diffuser_t", **stats}
 
 
-class DiffuserPlanner:
+class DiffuserPlanner(BasePlanner):
     """Open-loop Diffuser planning behind the planner contract.
 
     ``plan`` samples one trajectory of ``horizon`` steps from the state to the task goal (start and
@@ -334,22 +335,25 @@ class DiffuserPlanner:
         self.knot_t = np.concatenate([idx[:-1], [cfg.horizon - 1]]) if cfg.stride > 1 else idx
         self._rng = torch.Generator().manual_seed(0)
 
-    def info(self) -> dict:
+    def info(self) -> PlannerInfo:
         return kit.base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="track",
-                             replan_every=self.plan_len, n_candidates=1, diffusion_horizon=self.cfg.horizon,
+                             replan_every=self.plan_len, tracking=tracking_kwargs(self.cfg), n_candidates=1,
+                             diffusion_horizon=self.cfg.horizon,
                              diffusion_steps=self.cfg.sample_steps or self.cfg.n_diffusion, stride=self.cfg.stride,
-                             tracking=tracking_kwargs(self.cfg),
                              target=self.manifest.get("target"))
 
-    def infer_mask(self, demo) -> np.ndarray:
+    def encode_demo(self, demo) -> DemoContext:
         return kit.mask_free(self.spec, demo)
 
     @torch.no_grad()
-    def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None) -> List[dict]:
+    def plan_batch(self, states, contexts, seeds=None, n_candidates: Optional[int] = None, goals=None,
+                   candidates: bool = False) -> List[dict]:
         t0 = time.perf_counter()
+        no_goals(goals, self.method)
         s = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim)
+        check_contexts(contexts, len(s), 1)
         a_dim = self.spec.action_dim
-        seeds = list(seeds) if seeds is not None else [None] * len(s)
+        seeds = seed_list(seeds, len(s))
         out = []
         for i in range(len(s)):
             g = torch.Generator().manual_seed(int(seeds[i])) if seeds[i] is not None else self._rng
@@ -374,9 +378,6 @@ class DiffuserPlanner:
         for o in out:
             o["diagnostics"]["plan_ms"] = dt
         return out
-
-    def plan(self, state, mask=None, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], None, [seed], n_candidates)[0]
 
 
 def load(path, method: str, plan_overrides: Optional[dict] = None) -> DiffuserPlanner:

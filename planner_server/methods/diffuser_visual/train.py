@@ -8,7 +8,7 @@ and the sampler are the state Diffuser's (``diffuser/model.py``: temporal U-Net,
 cosine schedule); its EMA update is reused too. Conditioning is inpainting in the latent channels:
 the current frame at step 0 and the goal frame at step H-1, in training (the window's own first and
 last latents) and at every denoising step. The goal at planning time is the demo's last frame
-(``demo_guide``), so the planner needs the demo and uses no mask.
+(kept in the demo's context, ``encode_demo``), so the planner needs the demo and uses no mask.
 
 Plans are executed as they are drawn: the argmax of the action channels at every step, open loop
 for the whole horizon (``plan.replan_every`` = 0) or for ``replan_every`` steps before a new plan
@@ -35,6 +35,7 @@ import torch
 
 from planner_server import artifacts as art
 from planner_server.methods import kit
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.diffuser.model import GaussianDiffusion, TemporalUnet
 from planner_server.methods.diffuser.train import Limits, _cond, _ema_update, finetune_on_demo
 from planner_server.methods.mstt_visual.models import FrameEncoder, encode_frames
@@ -272,12 +273,12 @@ def train_diffuser_t_visual(args, spec: WorldSpec, data, world_preset=None) -> d
     return {"out": str(args.out), "method": "diffuser_t_visual", **stats}
 
 
-class VisualDiffuserPlanner:
+class VisualDiffuserPlanner(BasePlanner):
     """Diffuser over frame latents behind the planner contract (``methods/base.py``).
 
-    No mask (``info()["needs_mask"]`` False, ``codebook_size`` 1, ``infer_mask`` -> ``[True]``); the
-    goal is the demo's last frame, which the planner keeps per demo (``demo_guide``: its latent) and
-    gets back with every plan (``guides=`` / ``guide=``). A plan's ``observations`` are the planned
+    No mask (``info().needs_mask`` False, ``codebook_size`` 1, the context's mask ``[True]``); the
+    goal is the demo's last frame, whose latent the planner keeps in the demo's context
+    (``encode_demo``) and gets back with every plan. A plan's ``observations`` are the planned
     **latents** (H, d) (``info()["option_obs_dim"]``), ``actions`` one-hot rows (H, 3): the argmax of
     the planned action channels at each step.
     """
@@ -294,10 +295,10 @@ class VisualDiffuserPlanner:
         self.latent_dim = int(encoder.latent_dim)
         self.method, self.manifest_hash, self.manifest, self.path = method, manifest_hash, manifest or {}, path
 
-    def info(self) -> dict:
+    def info(self) -> PlannerInfo:
         return kit.base_info(self.spec, self.method, self.manifest_hash, self.manifest, execution="open_loop",
-                             replan_every=int(self.cfg.replan_every or self.cfg.horizon), n_candidates=1,
-                             option_obs_dim=self.latent_dim, option_obs="latent", discrete_actions=True,
+                             replan_every=int(self.cfg.replan_every or self.cfg.horizon), option_obs_dim=self.latent_dim,
+                             n_candidates=1, option_obs="latent", discrete_actions=True,
                              goal="the demo's last frame (its latent), inpainted at the plan's last step",
                              diffusion_horizon=self.cfg.horizon, actions_from=self.cfg.actions,
                              diffusion_steps=self.cfg.sample_steps or self.cfg.n_diffusion,
@@ -316,25 +317,22 @@ class VisualDiffuserPlanner:
                              f"got {tuple(d.shape)}")
         return d
 
-    def infer_mask(self, demo) -> np.ndarray:
-        self._check_demo(demo)
-        return np.ones(1, dtype=bool)
-
-    def demo_guide(self, demo) -> np.ndarray:
-        """The goal the plans are inpainted with: the latent of the demo's last frame, (d,) float32."""
+    def encode_demo(self, demo) -> DemoContext:
+        """No mask; the context keeps the goal the plans are inpainted with: the latent of the demo's
+        last frame, (d,) float32."""
         d = self._check_demo(demo)
-        return self.latents(d[-1:])[0].astype(np.float32)
+        return DemoContext(mask=np.ones(1, dtype=bool), n_windows=0,
+                           data=self.latents(d[-1:])[0].astype(np.float32))
 
     @torch.no_grad()
-    def plan_batch(self, states, masks=None, seeds=None, n_candidates: Optional[int] = None,
-                   guides: Optional[Sequence] = None) -> List[dict]:
+    def plan_batch(self, states, contexts, seeds=None, n_candidates: Optional[int] = None, goals=None,
+                   candidates: bool = False) -> List[dict]:
         t0 = time.perf_counter()
+        no_goals(goals, self.method)
         z = torch.as_tensor(self.latents(states))
         B, A, H = len(z), self.spec.action_dim, self.cfg.horizon
-        guides = list(guides) if guides is not None else [None] * B
-        if len(guides) != B:
-            raise ValueError(f"plan_batch: {len(guides)} guides for {B} states")
-        seeds = list(seeds) if seeds is not None else [None] * B
+        guides = [c.data for c in check_contexts(contexts, B, 1)]
+        seeds = seed_list(seeds, B)
         out = []
         for i in range(B):
             if guides[i] is None:
@@ -363,10 +361,6 @@ class VisualDiffuserPlanner:
         for o in out:
             o["diagnostics"]["plan_ms"] = dt
         return out
-
-    def plan(self, state, mask=None, seed: Optional[int] = None, n_candidates: Optional[int] = None,
-             guide=None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], None, [seed], n_candidates, guides=[guide])[0]
 
 
 def load(path, method: str, plan_overrides: Optional[dict] = None) -> VisualDiffuserPlanner:

@@ -6,9 +6,8 @@ inverse head ``g(z_t, z_{t+1}) -> action`` is the model. Planning, at every step
 nearest to the current one (latent distance) is where the agent is on the demo; the action is
 ``g(z_now, z_demo[j + lookahead])``.
 
-The planner contract passes masks, not demos, to ``plan``; this method keeps each demo it is given
-(its latents) in one of ``codebook_size`` slots and its "mask" is the one-hot of that slot, so it
-is served like any other method (the mask id names the demo).
+It uses no mask: the demo's frame latents travel in the demo's context (``encode_demo``), which the
+service caches by the demo's content hash, so every request is answered from its own demo.
 """
 from __future__ import annotations
 

@@ -1,7 +1,6 @@
 """Training and planning of the ID baseline (see the package docstring)."""
 from __future__ import annotations
 
-import hashlib
 import time
 from pathlib import Path
 from typing import List, Optional, Sequence
@@ -10,13 +9,13 @@ import numpy as np
 import torch
 
 from planner_server import artifacts as art
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.mstt_visual.models import FrameEncoder
 from planner_server.methods.mstt_visual.train import EncoderConfig, train_encoder
 from shared.specs import WorldSpec
 
 METHOD_NAME = "id_visual"
 COMPONENTS = ("encoder",)
-SLOTS = 64
 
 
 def train(args, spec, data, world_preset=None) -> dict:
@@ -52,23 +51,22 @@ def train(args, spec, data, world_preset=None) -> dict:
     return {"out": str(path), "timings": {"encoder_s": secs}, "stats": stats}
 
 
-class IDPlanner:
+class IDPlanner(BasePlanner):
+    """Follows the demo's frames: no mask (codebook size 1); the demo's latents travel in its
+    context, so every request is answered from its own demo."""
+
     def __init__(self, spec: WorldSpec, enc: FrameEncoder, lookahead: int, manifest_hash: str = "",
                  manifest: Optional[dict] = None, temperature: float = 0.0):
         self.spec, self.encoder, self.lookahead = spec, enc.eval(), int(lookahead)
         self.temperature = float(temperature)
-        self.codebook_size = SLOTS
         self.manifest_hash, self.manifest = manifest_hash, manifest or {}
-        self.demos: dict = {}
 
-    def info(self) -> dict:
-        return {"env": self.spec.name, "method": METHOD_NAME, "needs_mask": True, "horizon": self.spec.horizon,
-                "state_dim": self.spec.state_dim, "action_dim": self.spec.action_dim,
-                "skill_slice": list(self.spec.skill_slice), "codebook_size": SLOTS,
-                "manifest_hash": self.manifest_hash, "execution": "open_loop", "replan_every": 1,
-                "option_obs_dim": int(self.encoder.latent_dim), "option_obs": "latent", "lookahead": self.lookahead,
-                "temperature": self.temperature,
-                "mask": "one-hot slot of the demo this planner keeps"}
+    def info(self) -> PlannerInfo:
+        return PlannerInfo(spec=self.spec, method=METHOD_NAME, manifest_hash=self.manifest_hash, codebook_size=1,
+                           needs_mask=False, needs_demo=True, execution="open_loop", replan_every=1,
+                           option_obs_dim=int(self.encoder.latent_dim),
+                           extra={"option_obs": "latent", "lookahead": self.lookahead,
+                                  "temperature": self.temperature, "dataset_id": self.manifest.get("dataset_id")})
 
     def _z(self, frames) -> np.ndarray:
         a = np.asarray(frames)
@@ -77,27 +75,25 @@ class IDPlanner:
         with torch.no_grad():
             return self.encoder(torch.as_tensor(a.reshape(len(a), -1))).numpy()
 
-    def infer_mask(self, demo) -> np.ndarray:
+    def encode_demo(self, demo) -> DemoContext:
         a = np.asarray(demo)
-        if a.dtype != np.uint8:
-            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
-        slot = int.from_bytes(hashlib.sha256(a.tobytes()).digest()[:4], "little") % SLOTS
-        self.demos[slot] = self._z(a)
-        m = np.zeros(SLOTS, bool)
-        m[slot] = True
-        return m
+        if a.ndim < 2 or len(a) < 2 or a[0].size != self.spec.state_dim:
+            raise ValueError(f"demo must be (T >= 2, {self.spec.state_dim}) pixels (or (T, 64, 64, 3)), "
+                             f"got {tuple(a.shape)}")
+        return DemoContext(mask=np.ones(1, bool), n_windows=len(a), data=self._z(a))
 
-    def plan_batch(self, states, masks, seeds: Optional[Sequence] = None, n_candidates: Optional[int] = None) -> List[dict]:
-        masks = np.asarray(masks, bool)
+    def plan_batch(self, states, contexts, seeds: Optional[Sequence] = None, n_candidates: Optional[int] = None,
+                   goals=None, candidates: bool = False) -> List[dict]:
+        no_goals(goals, METHOD_NAME)
         z = self._z(states)
+        contexts = check_contexts(contexts, len(z), 1)
         H = self.spec.horizon
         outs = []
-        seeds = list(seeds) if seeds is not None else [None] * len(z)
+        seeds = seed_list(seeds, len(z))
         for b in range(len(z)):
-            slots = np.nonzero(masks[b])[0]
-            if len(slots) != 1 or int(slots[0]) not in self.demos:
-                raise ValueError("id_visual: the mask must name one demo this planner was given (send the demo again)")
-            dz = self.demos[int(slots[0])]
+            dz = contexts[b].data
+            if dz is None:
+                raise ValueError("id_visual follows the demo's frames: give it the demo")
             j = int(np.argmin(((dz - z[b]) ** 2).sum(1)))
             tgt = dz[min(j + self.lookahead, len(dz) - 1)]
             with torch.no_grad():
@@ -113,9 +109,6 @@ class IDPlanner:
                          "token": j, "q": float(logits[a]), "n_feasible": 1, "fallback": None,
                          "diagnostics": {"demo_index": j}})
         return outs
-
-    def plan(self, state, mask, seed=None, n_candidates=None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
 
 
 def load(path, plan_overrides: Optional[dict] = None) -> IDPlanner:

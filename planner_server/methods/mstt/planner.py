@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from planner_server import artifacts as art
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
 from planner_server.methods.mstt.models.tokenizer import code_distance, stay_codes
@@ -37,7 +38,7 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.stack([np.interp(q, s, points[:, i]) for i in range(points.shape[1])], axis=1)
 
 
-class Planner:
+class Planner(BasePlanner):
     def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
                  obs_norm: Normalizer, codec: TrajCodec, critic, data_speed: float,
                  manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None,
@@ -72,17 +73,16 @@ class Planner:
         return float(np.interp(q, self.code_error["quantiles"], self.code_error["values"]))
 
     # ------------------------------------------------------------------ metadata
-    def info(self) -> dict:
-        return {"env": self.spec.name, "method": "mstt", "needs_mask": True, "horizon": self.spec.horizon, "state_dim": self.spec.state_dim,
-                "action_dim": self.spec.action_dim, "skill_slice": list(self.spec.skill_slice),
-                "codebook_size": self.codebook_size, "manifest_hash": self.manifest_hash,
-                "n_candidates": self.config.plan.n_candidates, "max_rounds": self.config.plan.max_rounds,
-                "execution": self.config.plan.execution, "replan_every": self.config.plan.replan_every,
-                "data_speed": self.data_speed, "code_error_quantile": self.config.plan.code_error_quantile,
-                "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version"),
-                "device": str(self.device),
-                "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
-                "sample_steps": self.sample_steps, "sampler": self.config.plan.sampler}
+    def info(self) -> PlannerInfo:
+        p = self.config.plan
+        return PlannerInfo(
+            spec=self.spec, method="mstt", manifest_hash=self.manifest_hash, codebook_size=self.codebook_size,
+            needs_mask=True, execution=p.execution, replan_every=p.replan_every,
+            extra={"n_candidates": p.n_candidates, "max_rounds": p.max_rounds, "data_speed": self.data_speed,
+                   "code_error_quantile": p.code_error_quantile, "dataset_id": self.manifest.get("dataset_id"),
+                   "code_version": self.manifest.get("code_version"), "device": str(self.device),
+                   "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
+                   "sample_steps": self.sample_steps, "sampler": p.sampler})
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -123,23 +123,21 @@ class Planner:
         codes[self.tokenizer.rest_tokens(self.tok_norm(p))[0]] = True
         return np.nonzero(codes.cpu().numpy())[0]
 
-    def infer_mask(self, demo: np.ndarray) -> np.ndarray:
+    def encode_demo(self, demo) -> DemoContext:
         """Every H-window of the demo is encoded; the tokens seen are feasible, all others not
-        (with ``plan.stay_tokens``, also the tokens that stay at the demo's end point)."""
+        (with ``plan.stay_tokens``, also the tokens that stay at the demo's end point). With
+        ``plan.progress_weight`` > 0 the context also keeps the demo polyline, resampled at the data's
+        median speed (``progress.demo_guide``), for the demo-progress term of the ranking."""
+        demo = np.asarray(demo, dtype=np.float64)
+        win = self.demo_windows(demo)
         mask = np.zeros(self.codebook_size, dtype=bool)
-        mask[self.demo_tokens(demo)] = True
+        with torch.no_grad():
+            t = torch.from_numpy(win).float().to(self.device)
+            mask[self.tokenizer.tokens(self.tok_norm(t)).cpu().numpy()] = True
         if self.config.plan.stay_tokens:
-            mask[self.stay_tokens(np.asarray(demo, dtype=np.float64)[-1])] = True
-        return mask
-
-    def demo_guide(self, demo: np.ndarray) -> Optional[np.ndarray]:
-        """What the decision keeps of the demo besides its mask: the demo polyline (P, skill_dim),
-        resampled at the data's median speed, when ``plan.progress_weight`` > 0; else None. It
-        travels with the mask (the service's mask cache, the in-process handle) into ``plan_batch``."""
-        if self.config.plan.progress_weight <= 0:
-            return None
-        self.demo_windows(demo)          # the same checks as infer_mask
-        return demo_guide(demo, self.data_speed)
+            mask[self.stay_tokens(demo[-1])] = True
+        guide = demo_guide(demo, self.data_speed) if self.config.plan.progress_weight > 0 else None
+        return DemoContext(mask=mask, n_windows=len(win), data=guide)
 
     def _progress(self, state: torch.Tensor, obs: torch.Tensor, guide) -> torch.Tensor:
         """The progress term of ``state``'s (S,) candidates (n, H, S) along ``guide`` (P, d), taken at
@@ -189,21 +187,21 @@ class Planner:
         return compose_q(heads, known, absorbed, tail)
 
     @torch.no_grad()
-    def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None,
-                   guides: Optional[Sequence] = None) -> List[dict]:
-        """Algorithm 2 for B states at once. ``guides`` (per row: ``demo_guide``'s polyline or None)
+    def plan_batch(self, states, contexts: Sequence[DemoContext], seeds=None, n_candidates: Optional[int] = None,
+                   goals=None, candidates: bool = False) -> List[dict]:
+        """Algorithm 2 for B states at once. A context's guide (``encode_demo``'s demo polyline)
         adds the demo-progress term to the ranking of the feasible candidates."""
         t0 = time.perf_counter()
         dev = self.device
+        no_goals(goals, "mstt")
         states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim).to(dev)
-        masks_t = torch.as_tensor(np.asarray(masks, dtype=bool)).reshape(len(states), self.codebook_size).to(dev)
         bsz = len(states)
+        contexts = check_contexts(contexts, bsz, self.codebook_size)
+        masks_t = torch.as_tensor(np.stack([np.asarray(c.mask, dtype=bool) for c in contexts])).to(dev)
         n = int(n_candidates or self.config.plan.n_candidates)
-        seeds = list(seeds) if seeds is not None else [None] * bsz
-        use_guide = self.config.plan.progress_weight > 0 and guides is not None
-        guides = list(guides) if use_guide else [None] * bsz
-        if len(guides) != bsz:
-            raise ValueError(f"plan_batch: {len(guides)} guides for {bsz} states")
+        seeds = seed_list(seeds, bsz)
+        use_guide = self.config.plan.progress_weight > 0
+        guides = [c.data if use_guide else None for c in contexts]
         s_n = self.obs_norm(states)
         maskf = masks_t.float()
         emb = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
@@ -249,16 +247,16 @@ class Planner:
                 if guides[i] is not None and bool(need[j].any()):
                     score = score.clone()
                     score[need[j]] += self._progress(states[i], obs[sl][need[j]], guides[i])
-                last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl], score)
+                last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl], score, feas[j])
                 if nf:
                     qj = score.masked_fill(~feas[j], float("-inf"))
                     k = int(qj.argmax())
-                    best[i] = (obs[sl][k], act[sl][k], int(tok[sl][k]), float(q[j][k]), None)
+                    best[i] = (obs[sl][k], act[sl][k], int(tok[sl][k]), float(q[j][k]), None, k)
                 else:
                     still.append(i)
             pending = still
         for i in pending:       # no feasible candidate after K rounds: a defined, reported fallback
-            obs, act, tok, q, obs_n, score = last[i]
+            obs, act, tok, q, obs_n, score, _ = last[i]
             if not masks_t[i].any():
                 k, why = int(score.argmax()), "empty_mask"
             else:
@@ -269,17 +267,25 @@ class Planner:
                 # the candidates nearest to a feasible code (closest quarter), then the best by Q among them
                 near = d <= torch.quantile(d, self.config.plan.fallback_quantile)
                 k, why = int(score.masked_fill(~near, float("-inf")).argmax()), "nearest_feasible_code"
-            best[i] = (obs[k], act[k], int(tok[k]), float(q[k]), why)
+            best[i] = (obs[k], act[k], int(tok[k]), float(q[k]), why, k)
         dt = (time.perf_counter() - t0) * 1000
         out = []
         for i in range(bsz):
-            obs, act, tok, q, why = best[i]
-            out.append({"observations": obs.cpu().numpy().astype(np.float32),
-                        "actions": act.cpu().numpy().astype(np.float32),
-                        "token": tok, "q": q, "n_feasible": n_feasible[i], "fallback": why,
-                        "diagnostics": {"rounds": rounds[i], "n_sampled": n_sampled[i],
-                                        "rejection_rate": 1 - n_feasible[i] / max(1, n_sampled[i]),
-                                        "batch_size": bsz, "plan_ms": dt}})
+            obs, act, tok, q, why, k = best[i]
+            row = {"observations": obs.cpu().numpy().astype(np.float32),
+                   "actions": act.cpu().numpy().astype(np.float32),
+                   "token": tok, "q": q, "n_feasible": n_feasible[i], "fallback": why,
+                   "diagnostics": {"rounds": rounds[i], "n_sampled": n_sampled[i],
+                                   "rejection_rate": 1 - n_feasible[i] / max(1, n_sampled[i]),
+                                   "batch_size": bsz, "plan_ms": dt}}
+            if candidates:          # the last round's candidates of this row, as ranked
+                c_obs, _, c_tok, c_q, _, _, c_feas = last[i]
+                qn = c_q.cpu().numpy().astype(np.float32)
+                row["candidates"] = {"observations": c_obs.cpu().numpy().astype(np.float32),
+                                     "tokens": c_tok.cpu().numpy().astype(np.int64),
+                                     "feasible": c_feas.cpu().numpy().astype(bool),
+                                     "q": np.where(np.isfinite(qn), qn, np.nan).astype(np.float32), "chosen": int(k)}
+            out.append(row)
         return out
 
     def warmup(self, calls: int = 3) -> None:
@@ -287,7 +293,6 @@ class Planner:
         first requests do not pay for compiling the TorchScript functions and for their first,
         profiled runs (about 60 ms here). Touches no state a later decision depends on."""
         state = self.obs_norm.mean.cpu().numpy()
-        mask = np.ones(self.codebook_size, dtype=bool)
         a, b = self.spec.skill_slice
         guide = None
         if self.config.plan.progress_weight > 0:      # a short straight demo from there
@@ -295,13 +300,9 @@ class Planner:
             step = np.zeros_like(start)
             step[0] = self.spec.max_step * self.spec.horizon
             guide = demo_guide(np.stack([start, start + step]), self.data_speed)
+        ctx = DemoContext(mask=np.ones(self.codebook_size, dtype=bool), n_windows=0, data=guide)
         for i in range(calls):
-            self.plan(state, mask, seed=i, guide=guide)
-
-    def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None,
-             guide=None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates,
-                               guides=None if guide is None else [guide])[0]
+            self.plan(state, ctx, seed=i)
 
 
 def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu") -> Planner:

@@ -1,6 +1,6 @@
 """The pixel planner: satisfies the planner contract of ``planner_server/methods/base.py``.
 
-- ``infer_mask(demo)``: demo frames (T, 12288) or (T, 64, 64, 3) -> latents -> every H-window's
+- ``encode_demo(demo)``: demo frames (T, 12288) or (T, 64, 64, 3) -> latents -> every H-window's
   token is feasible (section 4.3).
 - ``plan_batch``: per state, the frame's latent; the option generator proposes the ``n_candidates``
   dataset options starting nearest in latent space (drawn by the request's seed when the pool,
@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from planner_server import artifacts as art
+from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.mstt_visual.models import FrameEncoder, masked_values
 from planner_server.methods.mstt_visual.train import VisualConfig
 from planner_server.methods.mstt.models.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
@@ -31,7 +32,7 @@ METHOD_NAME = "mstt_visual"
 COMPONENTS = ("encoder", "tokenizer", "critic")
 
 
-class VisualPlanner:
+class VisualPlanner(BasePlanner):
     def __init__(self, spec: WorldSpec, cfg: VisualConfig, encoder: FrameEncoder, mean: np.ndarray, std: np.ndarray,
                  tokenizer: SkillTokenizer, tables: dict, manifest_hash: str = "", manifest: Optional[dict] = None,
                  path: Optional[Path] = None, mask_cache: int = 64):
@@ -54,15 +55,13 @@ class VisualPlanner:
         self.gamma_h = cfg.gamma ** cfg.horizon
 
     # ------------------------------------------------------------------ contract
-    def info(self) -> dict:
+    def info(self) -> PlannerInfo:
         p = self.config.plan
-        return {"env": self.spec.name, "method": METHOD_NAME, "needs_mask": True, "horizon": self.spec.horizon,
-                "state_dim": self.spec.state_dim, "action_dim": self.spec.action_dim,
-                "skill_slice": list(self.spec.skill_slice), "codebook_size": self.codebook_size,
-                "manifest_hash": self.manifest_hash, "execution": "open_loop", "replan_every": p.replan_every,
-                "n_candidates": p.n_candidates, "max_rounds": p.max_rounds,
-                "option_obs_dim": int(self.z.shape[1]), "option_obs": "latent",
-                "discrete_actions": True, "dataset_id": self.manifest.get("dataset_id")}
+        return PlannerInfo(spec=self.spec, method=METHOD_NAME, manifest_hash=self.manifest_hash,
+                           codebook_size=self.codebook_size, needs_mask=True, execution="open_loop",
+                           replan_every=p.replan_every, option_obs_dim=int(self.z.shape[1]),
+                           extra={"n_candidates": p.n_candidates, "max_rounds": p.max_rounds, "option_obs": "latent",
+                                  "discrete_actions": True, "dataset_id": self.manifest.get("dataset_id")})
 
     def latents(self, frames) -> np.ndarray:
         a = np.asarray(frames)
@@ -83,10 +82,12 @@ class VisualPlanner:
         w = np.stack([z[k:k + H] for k in range(len(z) - H + 1)])
         return self.tokenizer.tokens(torch.as_tensor(w)).numpy()
 
-    def infer_mask(self, demo) -> np.ndarray:
+    def encode_demo(self, demo) -> DemoContext:
+        """Every H-window of the demo's latents is tokenized; the tokens seen are feasible."""
+        tokens = self.demo_tokens(demo)
         m = np.zeros(self.codebook_size, bool)
-        m[self.demo_tokens(demo)] = True
-        return m
+        m[tokens] = True
+        return DemoContext(mask=m, n_windows=len(tokens))
 
     def values(self, mask: np.ndarray) -> np.ndarray:
         """Q_m of every dataset option (cached per mask)."""
@@ -100,12 +101,12 @@ class VisualPlanner:
             self._values.popitem(last=False)
         return v
 
-    def plan_batch(self, states, masks, seeds: Optional[Sequence[Optional[int]]] = None,
-                   n_candidates: Optional[int] = None) -> List[dict]:
+    def plan_batch(self, states, contexts, seeds: Optional[Sequence[Optional[int]]] = None,
+                   n_candidates: Optional[int] = None, goals=None, candidates: bool = False) -> List[dict]:
+        no_goals(goals, METHOD_NAME)
         states = np.asarray(states)
-        masks = np.asarray(masks, dtype=bool)
-        if masks.ndim == 1:
-            masks = np.broadcast_to(masks, (len(states), self.codebook_size))
+        masks = np.stack([np.asarray(c.mask, dtype=bool)
+                          for c in check_contexts(contexts, len(states), self.codebook_size)])
         p = self.config.plan
         if p.select not in ("sampled", "nearest"):
             raise ValueError(f"plan.select must be 'sampled' or 'nearest', got {p.select!r}")
@@ -113,7 +114,7 @@ class VisualPlanner:
         z = self.latents(states)
         d = ((z[:, None, :] - self.z_start[None]) ** 2).sum(-1)          # (B, n_options)
         order = np.argsort(d, axis=1)
-        seeds = list(seeds) if seeds is not None else [None] * len(states)
+        seeds = seed_list(seeds, len(states))
         outs = []
         for b in range(len(states)):
             rng = np.random.default_rng(seeds[b])
@@ -155,11 +156,19 @@ class VisualPlanner:
             H = self.spec.horizon
             acts = np.zeros((H, self.spec.action_dim), np.float32)
             acts[np.arange(H), self.actions[chosen]] = 1.0
-            outs.append({"observations": self.z[t + 1:t + H + 1].astype(np.float32), "actions": acts,
-                         "token": int(self.tokens[chosen]), "q": float(q_all[chosen]), "n_feasible": int(n_feas),
-                         "fallback": fallback,
-                         "diagnostics": {"n_sampled": int(len(cand)), "option_index": int(chosen),
-                                         "start_distance": float(np.sqrt(d[b, chosen]))}})
+            row = {"observations": self.z[t + 1:t + H + 1].astype(np.float32), "actions": acts,
+                   "token": int(self.tokens[chosen]), "q": float(q_all[chosen]), "n_feasible": int(n_feas),
+                   "fallback": fallback,
+                   "diagnostics": {"n_sampled": int(len(cand)), "option_index": int(chosen),
+                                   "start_distance": float(np.sqrt(d[b, chosen]))}}
+            if candidates:      # the proposed options (their latents), the mask's verdict and Q
+                starts = self.starts[cand]
+                row["candidates"] = {
+                    "observations": self.z[starts[:, None] + 1 + np.arange(H)].astype(np.float32),
+                    "tokens": self.tokens[cand].astype(np.int64), "feasible": feas_all[cand].astype(bool),
+                    "q": q_all[cand].astype(np.float32),
+                    "chosen": int(np.flatnonzero(cand == chosen)[0]) if (cand == chosen).any() else -1}
+            outs.append(row)
         return outs
 
     @staticmethod
@@ -172,9 +181,6 @@ class VisualPlanner:
             return int(feas[rng.choice(len(feas), p=w / w.sum())])
         best = feas[q >= q.max() - 1e-12]
         return int(best[np.argmin(dist[best])])
-
-    def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None) -> dict:
-        return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates)[0]
 
 
 def load(path, plan_overrides: Optional[dict] = None) -> VisualPlanner:
