@@ -21,8 +21,8 @@ Batching: a plan worker takes the first waiting request, then keeps taking reque
 ``max_batch`` of them, or as many as in its previous batch with none left waiting, or
 ``max_wait_ms`` has passed; it waits only when there is evidence of
 concurrency (the request arrived while the worker was busy, others are already queued, or the
-previous batch had more than one row), so a lone client pays no batching delay. Requests with different ``n_candidates`` run as separate
-``plan_batch`` calls. A failing batch is retried row by row so one bad row cannot fail the others.
+previous batch had more than one row), so a lone client pays no batching delay. Requests with different ``n_candidates`` (or ``candidates`` flags)
+run as separate ``plan_batch`` calls. A failing batch is retried row by row so one bad row cannot fail the others.
 
 Planners are ``planner_server.methods.base.BasePlanner``s, handed in already loaded: the service
 calls ``info``, ``encode_demo``, ``plan_batch`` and ``warmup`` and nothing else, and keeps each
@@ -220,6 +220,7 @@ class _Ready:
     request_id: Any
     seed: Optional[int]
     n_candidates: Optional[int]
+    candidates: bool = False
 
 
 def _payload_bytes(query) -> Optional[bytes]:
@@ -570,7 +571,8 @@ class PlannerService:
                     raise ProtocolError(ErrorCode.UNKNOWN_MASK,
                                         f"mask_id {req.mask_id!r} is not known to server {self.server_id} "
                                         f"(evicted, or the server restarted): send the demo again")
-            batch.append(_Ready(item, req.state, ctx, mid, req.request_id, req.seed, req.n_candidates))
+            batch.append(_Ready(item, req.state, ctx, mid, req.request_id, req.seed, req.n_candidates,
+                                req.candidates))
         except BaseException as e:
             self._fail(es, item, e)
 
@@ -613,11 +615,12 @@ class PlannerService:
                 prev = len(batch)
         self._drain(es.plan_q, es)
 
-    def _call_planner(self, es: _EnvServer, rows: list[_Ready], n_candidates: Optional[int]) -> list:
+    def _call_planner(self, es: _EnvServer, rows: list[_Ready], key: tuple) -> list:
+        n_candidates, candidates = key
         states = np.stack([r.state for r in rows]).astype(np.float32, copy=False)
         with es.lock:
             outs = es.planner.plan_batch(states, [r.context for r in rows], seeds=[r.seed for r in rows],
-                                         n_candidates=n_candidates)
+                                         n_candidates=n_candidates, candidates=candidates)
         outs = list(outs)
         if len(outs) != len(rows):
             raise RuntimeError(f"plan_batch returned {len(outs)} rows for {len(rows)} requests")
@@ -627,13 +630,13 @@ class PlannerService:
         """Plan and reply; returns when the first replies started going out (requests that arrive
         after that may be answers to our replies, not concurrent load)."""
         first_reply = None
-        groups: dict[Optional[int], list[_Ready]] = defaultdict(list)
+        groups: dict[tuple, list[_Ready]] = defaultdict(list)
         for r in batch:
-            groups[r.n_candidates].append(r)
-        for nc, rows in groups.items():
+            groups[(r.n_candidates, r.candidates)].append(r)
+        for key, rows in groups.items():
             t0 = time.perf_counter()
             try:
-                outs: list = self._call_planner(es, rows, nc)
+                outs: list = self._call_planner(es, rows, key)
             except Exception as e:
                 if len(rows) == 1:
                     self._fail(es, rows[0].item, e)
@@ -642,7 +645,7 @@ class PlannerService:
                 outs = []
                 for r in rows:
                     try:
-                        outs.append(self._call_planner(es, [r], nc)[0])
+                        outs.append(self._call_planner(es, [r], key)[0])
                     except Exception as e1:
                         outs.append(e1)
             t1 = time.perf_counter()

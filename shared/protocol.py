@@ -256,11 +256,12 @@ class PlanRequest:
     request_id: Optional[Any] = None      # str or int, echoed back
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
+    candidates: bool = False              # also return the candidates the decision ranked
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
 MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -398,6 +399,9 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     seed = obj.get("seed")
     if seed is not None and (not _is_int(seed) or not 0 <= seed < 2 ** 63):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'seed' must be an integer in [0, 2**63)")
+    cands = obj.get("candidates", False)
+    if not isinstance(cands, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -405,6 +409,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         request_id=_parse_request_id(obj, limits),
         n_candidates=n_candidates,
         seed=seed,
+        candidates=cands,
     )
 
 
@@ -490,7 +495,7 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
                              f"expected ({H}, {width}) / ({H}, {spec.action_dim})")
     q = float(out["q"])
     fallback = out.get("fallback")
-    return {
+    reply = {
         "observations": obs,
         "actions": act,
         "token": int(out["token"]),
@@ -504,6 +509,26 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
         "replica": replica,
         "load": load or {},
     }
+    if out.get("candidates") is not None:
+        reply["candidates"] = candidates_reply(out["candidates"], obs.shape)
+    return reply
+
+
+def candidates_reply(c: Mapping[str, Any], option_shape: tuple) -> dict:
+    """The ranked candidates of one decision on the wire: ``observations`` (n, H, obs_dim) float32,
+    ``tokens`` (n,) int64, ``feasible`` (n,) bool, ``q`` (n,) float32 (NaN = not scored), ``chosen``
+    (index of the executed one, -1 if it was not among them)."""
+    obs = np.asarray(c["observations"], dtype=np.float32)
+    if obs.ndim != 3 or obs.shape[1:] != tuple(option_shape):
+        raise ValueError(f"candidates' observations must be (n, {option_shape[0]}, {option_shape[1]}), "
+                         f"got {obs.shape}")
+    n = obs.shape[0]
+    tok = np.asarray(c["tokens"], dtype=np.int64).reshape(-1)
+    feas = np.asarray(c["feasible"], dtype=bool).reshape(-1)
+    q = np.asarray(c["q"], dtype=np.float32).reshape(-1)
+    if not (len(tok) == len(feas) == len(q) == n):
+        raise ValueError(f"candidates: {n} paths, {len(tok)} tokens, {len(feas)} flags, {len(q)} values")
+    return {"observations": obs, "tokens": tok, "feasible": feas, "q": q, "chosen": int(c.get("chosen", -1))}
 
 
 PLAN_REPLY_FIELDS = ("observations", "actions", "token", "q", "n_feasible", "fallback", "mask_id", "timing")

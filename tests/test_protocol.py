@@ -85,6 +85,8 @@ def test_good_plan_requests():
     assert r.state.dtype == np.float32 and r.demo.dtype == np.float64 and r.demo.shape == (40, 2)
     r = parse_plan_request(enc({"state": np.asarray(STATE), "demo": DEMO.astype(np.float32)}), DIMS)
     assert r.demo.dtype == np.float32           # a float32 demo stays float32 (same mask as in-process)
+    assert not r.candidates
+    assert parse_plan_request(enc({"state": STATE, "mask_id": "m", "candidates": True}), DIMS).candidates
 
 
 PLAN_CASES = {
@@ -113,6 +115,7 @@ PLAN_CASES = {
     "seed float": enc({"state": STATE, "mask_id": "m", "seed": 1.5}),
     "n_candidates zero": enc({"state": STATE, "mask_id": "m", "n_candidates": 0}),
     "request_id list": enc({"state": STATE, "mask_id": "m", "request_id": [1]}),
+    "candidates not a bool": enc({"state": STATE, "mask_id": "m", "candidates": 1}),
     "schema other": enc({"state": STATE, "mask_id": "m", "schema": 99}),
     "too large": b"\xc0" * (RequestLimits().max_payload_bytes + 1),
 }
@@ -125,7 +128,7 @@ PLAN_CODES = {
     "state overflows float32": "not_finite", "demo nan": "not_finite", "demo wrong width": "bad_shape",
     "demo too short": "demo_too_short", "demo and mask": "bad_value", "mask id not str": "bad_value",
     "seed negative": "bad_value", "seed float": "bad_value", "n_candidates zero": "bad_value",
-    "request_id list": "bad_value", "schema other": "schema_mismatch", "too large": "too_large",
+    "request_id list": "bad_value", "candidates not a bool": "bad_value", "schema other": "schema_mismatch", "too large": "too_large",
 }
 
 
@@ -192,6 +195,17 @@ def test_info_mask_and_plan_replies():
         plan_reply({**out, "actions": np.zeros((31, 2))}, mask_id="m", request_id=None, timing={}, spec=SPEC)
     with pytest.raises(ProtocolError):
         check_plan_reply({**rep, "observations": np.zeros((5, 4), np.float32)}, DIMS, 2)
+    assert "candidates" not in rep
+    cands = {"observations": np.zeros((6, 32, 4)), "tokens": np.arange(6), "feasible": np.arange(6) % 2 == 0,
+             "q": np.full(6, np.nan), "chosen": 2}
+    rep = codec.decode(codec.encode(plan_reply({**out, "candidates": cands}, mask_id="m", request_id=None,
+                                               timing={}, spec=SPEC)))
+    c = rep["candidates"]
+    assert c["observations"].shape == (6, 32, 4) and c["tokens"].dtype == np.int64 and c["chosen"] == 2
+    assert c["feasible"].tolist() == [True, False] * 3 and np.isnan(c["q"]).all()
+    with pytest.raises(ValueError, match="candidates"):
+        plan_reply({**out, "candidates": {**cands, "tokens": np.arange(5)}}, mask_id="m", request_id=None,
+                   timing={}, spec=SPEC)
 
 
 def test_sim_messages_carry_a_checksum_that_detects_tampering():

@@ -596,6 +596,18 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
                 assert np.array_equal(out["actions"], ref["actions"]) and out["token"] == ref["token"]
                 assert out["fallback"] == ref["fallback"] and out["n_feasible"] == ref["n_feasible"]
             assert differs > 0          # the guide changed some decisions, so it did travel
+            # the ranked candidates, on request: the same as in process, the executed one among them
+            state = np.array([1.2, 1.1, 0.0, 0.0])
+            out = clients[0].plan(state, mask_id=mid, seed=3, candidates=True)
+            ref = local.plan(state.astype(np.float32), ctx, seed=3, candidates=True)["candidates"]
+            c = out["candidates"]
+            n = local.config.plan.n_candidates
+            assert c["observations"].shape == (n, 32, 4) and c["tokens"].shape == c["feasible"].shape == (n,)
+            assert np.array_equal(c["observations"], ref["observations"]) and np.array_equal(c["feasible"], ref["feasible"])
+            assert np.array_equal(c["feasible"], mask[c["tokens"]])                 # the mask's verdict
+            if out["fallback"] is None:
+                assert np.array_equal(c["observations"][c["chosen"]], out["observations"])
+            assert "candidates" not in clients[0].plan(state, mask_id=mid, seed=3)
         finally:
             for c in clients:
                 c.close()
