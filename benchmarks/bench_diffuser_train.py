@@ -16,8 +16,8 @@ import time
 
 import torch
 
-from planner_server.methods import kit
-from planner_server.methods.diffuser.model import GaussianDiffusion, TemporalUnet
+from planner_server.components import training
+from planner_server.components.unet import GaussianDiffusion, TemporalUnet
 
 
 def main(argv=None) -> None:
@@ -38,13 +38,13 @@ def main(argv=None) -> None:
         dtype_name, _, opt_name = variant.partition(":")
         torch.manual_seed(0)
         model = GaussianDiffusion(TemporalUnet(args.knots, c, args.dim, mults), a, 64)
-        opt = kit.adam(model.parameters(), 5e-4, opt_name == "fused")
-        dtype = kit.train_dtype(dtype_name, "dtype")
+        opt = training.adam(model.parameters(), 5e-4, opt_name == "fused")
+        dtype = training.train_dtype(dtype_name, "dtype")
         x0 = torch.rand(args.batch, args.knots, c) * 2 - 1
         cond = {0: x0[:, 0, a:], args.knots - 1: x0[:, -1, a:]}
 
         def step():
-            with kit.autocast(dtype):
+            with training.autocast(dtype):
                 loss = model.loss(x0, cond)
             opt.zero_grad()
             loss.backward()

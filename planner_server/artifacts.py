@@ -125,3 +125,32 @@ def load_tensors(path: Path, component: str) -> Dict[str, torch.Tensor]:
 
 def load_config(path: Path) -> dict:
     return json.loads((Path(path) / CONFIG).read_text())
+
+
+def load_weights(module: torch.nn.Module, tensors: Dict[str, torch.Tensor], prefix: str, where) -> torch.nn.Module:
+    """``module.load_state_dict(sub(tensors, prefix))``, a mismatch as a one-line ``ArtifactError``."""
+    try:
+        module.load_state_dict(sub(tensors, prefix))
+    except (RuntimeError, KeyError) as e:
+        raise ArtifactError(f"{where}: weights do not match config.json ({str(e).splitlines()[0]})") from None
+    return module
+
+
+def write_method_artifacts(out, method: str, spec, config: dict, tensors: Dict[str, Dict[str, torch.Tensor]],
+                           stats: dict, data_meta: dict, seed: int, extra_manifest: Optional[dict] = None) -> Path:
+    """A method's artifact folder: ``config.json`` = {"method", "spec", **config}, the tensors, the
+    training stats (``train_stats.json``) and a manifest naming the dataset by id and content hash."""
+    cfg = {"method": method, "spec": spec.to_dict(), **config}
+    mf = {"seed": seed, "env": spec.name, "method": method, "dataset_id": data_meta.get("dataset_id"),
+          "dataset_sha256": data_meta.get("content_sha256"), **(extra_manifest or {})}
+    return write_artifacts(Path(out), cfg, tensors, extra_json={"train_stats": stats}, manifest_extra=mf)
+
+
+def read_method_artifacts(path, method: str, components):
+    """Verify a folder and check it holds ``method``; returns (config, {component: tensors}, manifest)."""
+    path = Path(path)
+    manifest = verify(path, required=tuple(components))
+    cfg = load_config(path)
+    if cfg.get("method", "mstt") != method:
+        raise ArtifactError(f"{path}: config.json says method {cfg.get('method')!r}, not {method!r}")
+    return cfg, {c: load_tensors(path, c) for c in components}, manifest

@@ -3,25 +3,28 @@ folder (safetensors + config.json + manifest.json).
 
 The dataset carries its world's spec and training presets (``mstt_dataset.json``), so any world
 trains without the simulator installed. ``--method`` picks the method (default ``mstt``); each
-method adds its own flags (``mstt-train --method NAME --help``).
+method adds its own flags (``mstt-train --method NAME --help``); ``--print-config`` prints the
+resolved training configuration (defaults, the world's preset, ``--tiny``, ``--set``) and exits.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Optional, Tuple
 
 from planner_server.methods import get_method, method_names
-from shared.dataset import OfflineData, load_offline
+from shared.dataset import load_offline, read_meta
 from shared.specs import WorldSpec
 
 
-def dataset_world(data: OfflineData, env: Optional[str], method: str) -> Tuple[WorldSpec, dict]:
+class _Help(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    pass
+
+
+def dataset_world(meta: dict, env: Optional[str], method: str) -> Tuple[WorldSpec, dict]:
     """The dataset's world spec and the method's preset for that world (from the dataset's metadata;
     a dataset written before they were stored there is looked up in the world registry)."""
-    meta = data.meta
     world = meta.get("world")
     if env and world and env != world:
         raise ValueError(f"--env {env} but the dataset comes from world {world!r}")
@@ -40,22 +43,23 @@ def dataset_world(data: OfflineData, env: Optional[str], method: str) -> Tuple[W
 
 
 def build_parser(method: str = "mstt") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mstt-train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--method", default="mstt", choices=method_names(), help="the method to train (default mstt)")
+    p = argparse.ArgumentParser(prog="mstt-train", description=__doc__, formatter_class=_Help)
+    p.add_argument("--method", default="mstt", choices=method_names(), help="the method to train")
     p.add_argument("--env", help="the dataset's world (checked against the dataset; optional)")
     p.add_argument("--data", required=True, help="dataset folder from 'sim-client collect'")
-    p.add_argument("--out", required=True, help="artifact folder to write")
+    p.add_argument("--out", help="artifact folder to write (required unless --print-config)")
     p.add_argument("--tiny", action="store_true", help="tiny configuration (tests: seconds)")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", default=[], dest="set",
                    help="override one config field, e.g. --set critic.steps=2000 (repeatable)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch threads (default 1: two spinning OpenMP pools on 2 shared cores are far slower)")
+                   help="torch threads (1: two spinning OpenMP pools on 2 shared cores are far slower)")
     p.add_argument("--device", default="cpu",
-                   help="cpu (default, the tested path), cuda, cuda:N or auto (CUDA when torch sees one); "
+                   help="cpu (the tested path), cuda, cuda:N or auto (CUDA when torch sees one); "
                         "the artifacts are the same format and load on either")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved training configuration as JSON and exit (trains nothing)")
     m = get_method(method)
     if m.add_arguments is not None:
         m.add_arguments(p.add_argument_group(f"{method} options"))
@@ -85,8 +89,16 @@ def main(argv=None) -> int:
             raise DeviceError(f"method {args.method!r} trains on {' or '.join(method.train_devices)} only, "
                               f"not {args.device!r}")
         args.overrides = parse_overrides(args.set)
+        spec, world_preset = dataset_world(read_meta(args.data), args.env, args.method)
+        if args.print_config:
+            if method.config is None:
+                raise ValueError(f"method {args.method!r} does not describe its configuration")
+            print(json.dumps({"method": args.method, "env": spec.name,
+                              "config": method.config(args, spec, world_preset)}, indent=2, sort_keys=True))
+            return 0
+        if not args.out:
+            raise ValueError("--out DIR is required (the artifact folder to write)")
         data = load_offline(args.data)
-        spec, world_preset = dataset_world(data, args.env, args.method)
         summary = method.train(args, spec, data, world_preset)
     except (ValueError, FileNotFoundError, ArtifactError) as e:
         print(f"mstt-train: error: {e}", file=sys.stderr)

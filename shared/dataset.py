@@ -5,7 +5,7 @@ Kept in ``shared`` so the planner (training) and the sim side (plots) read data 
 
 Shapes: ``observations`` (N+1, state_dim) — the contiguous stream of full states; ``actions``
 (N, action_dim); ``valid`` (N,) bool — step t is usable (``observations[t+1]`` follows from
-``observations[t]`` and ``actions[t]``).
+``observations[t]`` and ``actions[t]``); ``rewards`` (N,).
 """
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -29,6 +30,7 @@ class OfflineData:
     actions: np.ndarray
     valid: np.ndarray
     meta: dict = field(default_factory=dict)
+    rewards: Optional[np.ndarray] = None      # (N,) the stream's rewards (a dead step's is 0)
 
     @property
     def n_steps(self) -> int:
@@ -42,21 +44,27 @@ class OfflineData:
         return t[(c[t + horizon] - c[t]) == horizon]
 
 
-def load_offline(path) -> OfflineData:
-    """Load a dataset folder written by ``sim-client collect``; clear errors for anything missing."""
+def read_meta(path) -> dict:
+    """A dataset folder's ``mstt_dataset.json`` (its world, spec, presets, content hash)."""
     path = Path(path)
     meta_file = path / DATASET_META
     if not meta_file.is_file():
         raise DatasetError(f"{path}: not an MSTT dataset folder (missing {DATASET_META}); "
                            f"create one with 'sim-client collect --out {path}'")
-    meta = json.loads(meta_file.read_text())
+    return json.loads(meta_file.read_text())
+
+
+def load_offline(path) -> OfflineData:
+    """Load a dataset folder written by ``sim-client collect``; clear errors for anything missing."""
+    path = Path(path)
+    meta = read_meta(path)
     import minari
 
     old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(path)
     try:
         ds = minari.load_dataset(meta["dataset_id"])
-        obs_parts, act_parts, valid_parts = [], [], []
+        obs_parts, act_parts, valid_parts, rew_parts = [], [], [], []
         prev_last = None
         for ep in ds.iterate_episodes():
             o = ep.observations["observation"] if isinstance(ep.observations, dict) else ep.observations
@@ -67,9 +75,11 @@ def load_offline(path) -> OfflineData:
                 obs_parts.append(prev_last[None])
                 act_parts.append(np.zeros((1, a.shape[1]), np.float32))
                 valid_parts.append(np.zeros(1, bool))
+                rew_parts.append(np.zeros(1, np.float64))
             obs_parts.append(o[:-1])
             act_parts.append(a)
             valid_parts.append(np.ones(len(a), bool))
+            rew_parts.append(np.asarray(ep.rewards, np.float64))
             prev_last = o[-1]
     finally:
         if old is None:
@@ -80,4 +90,4 @@ def load_offline(path) -> OfflineData:
         raise DatasetError(f"{path}: the dataset holds no episodes")
     observations = np.concatenate(obs_parts + [prev_last[None]])
     return OfflineData(observations=observations, actions=np.concatenate(act_parts),
-                       valid=np.concatenate(valid_parts), meta=meta)
+                       valid=np.concatenate(valid_parts), meta=meta, rewards=np.concatenate(rew_parts))

@@ -273,7 +273,7 @@ def test_eval_methods_with_workers_is_the_same_table(trained, tmp_path):
 def test_training_speed_fields_are_checked(maze_data_dir, expert_dir, tmp_path, capsys, method, section):
     """``train_dtype`` must be float32, bfloat16 or auto; ``diffuser.lr_schedule`` constant or cosine."""
     base = ["--method", method, "--env", "maze2d", "--data", str(maze_data_dir), "--tiny", "--quiet",
-            "--target-data", str(expert_dir), "--out", str(tmp_path / "x")]
+            "--out", str(tmp_path / "x")] + (["--target-data", str(expert_dir)] if method == "dara" else [])
     assert train_main(base + ["--set", f"{section}.train_dtype=float16"]) == 2
     assert f"{section}.train_dtype must be float32, bfloat16 or auto, got 'float16'" in capsys.readouterr().err
     if method == "diffuser":
@@ -290,7 +290,7 @@ def test_bfloat16_training_runs_and_float32_is_unchanged(maze_data_dir, expert_d
     from safetensors.numpy import load_file
 
     base = ["--method", method, "--env", "maze2d", "--data", str(maze_data_dir), "--tiny", "--quiet",
-            "--target-data", str(expert_dir), "--set", f"{method}.steps=6"]
+            "--set", f"{method}.steps=6"] + (["--target-data", str(expert_dir)] if method == "dara" else [])
     if method == "diffuser":
         base += ["--set", "diffuser.horizon=16", "--set", "diffuser.stride=2", "--set", "diffuser.ema_start=0"]
     fast = ["--set", f"{method}.train_dtype=bfloat16", "--set", f"{method}.fused_adam=true"]

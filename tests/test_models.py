@@ -3,8 +3,8 @@ import torch
 
 from planner_server.methods.mstt.models.critic import MaskedCritic, in_option_return, option_features
 from planner_server.methods.mstt.models.diffuser import OptionDiffuser
-from planner_server.methods.mstt.models.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
-from planner_server.normalize import TrajCodec
+from planner_server.components.tokenizer import FSQ, EMAVectorQuantizer, SkillTokenizer
+from planner_server.components.normalize import TrajCodec
 
 
 def test_fsq_levels_give_240_distinct_codes():

@@ -135,7 +135,9 @@ def test_unknown_world_is_a_clear_error(capsys):
 
 GENERIC = ["sim_client/runner.py", "sim_client/data.py", "sim_client/demos.py", "sim_client/evaluate.py",
            "sim_client/cli.py", "sim_client/main_job.py", "sim_client/plots.py", "planner_server/train_cli.py",
-           "planner_server/artifacts.py", "planner_server/normalize.py", "planner_server/methods/__init__.py",
+           "planner_server/artifacts.py", "planner_server/methods/__init__.py", "planner_server/methods/base.py",
+           *[f"planner_server/components/{m}.py" for m in ("config", "training", "nn", "normalize", "tokenizer",
+                                                            "frames", "unet", "reactive", "demos")],
            "planner_server/methods/mstt/config.py", "planner_server/methods/mstt/planner.py"]
 
 

@@ -65,7 +65,7 @@ def test_config_validation():
     d["critic"]["mask_kind"] = "nonsense"
     with pytest.raises(ConfigError, match="mask_kind"):
         MSTTConfig.from_dict(d)
-    with pytest.raises(ConfigError, match="unknown config keys"):
+    with pytest.raises(ConfigError, match="unknown MSTTConfig field"):
         MSTTConfig.from_dict({"bogus": 1})
 
 
@@ -199,7 +199,7 @@ def test_code_error_table_and_check(tiny_artifacts, tmp_path):
 def test_known_reward_decomposes_the_return(maze_data_dir, tiny_artifacts, tmp_path):
     """With critic.known_reward the tables' in-option part plus the end state's reward is exactly the
     option's return, training runs through the CLI, and the planner adds the candidates' own rewards."""
-    from planner_server.normalize import Normalizer
+    from planner_server.components.normalize import Normalizer
     from planner_server.methods.mstt.train.common import Windows
     from planner_server.methods.mstt.train.critic import build_tables
     from shared.dataset import load_offline
@@ -369,7 +369,6 @@ def test_warmup_compiles_without_changing_later_decisions(tiny_artifacts):
     warm = load_planner(tiny_artifacts)
     warm.warmup()
     demo = maze2d_demo("T2")
-    mask = cold.infer_mask(demo)
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     for seed in (3, None):
         a = cold.plan(s, cold.encode_demo(demo), seed=seed)

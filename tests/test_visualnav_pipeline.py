@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("sim_client.worlds.visualnav.env")   # headless EGL before miniworld loads
 pytest.importorskip("torch")
 
-from planner_server.methods.mstt_visual.models import masked_values  # noqa: E402
+from planner_server.methods.mstt_visual.model import masked_values  # noqa: E402
 from planner_server.methods.base import DemoContext
 
 
@@ -30,14 +30,16 @@ def test_masked_values_on_a_hand_made_graph():
 
 @pytest.fixture(scope="module")
 def tiny_visual(tmp_path_factory):
-    from planner_server.methods.mstt_visual.cli import load_dataset
     from planner_server.train_cli import main as train_main
+    from shared.dataset import load_offline
+    from shared.specs import WorldSpec
     from sim_client.cli import main as sim_main
 
     root = tmp_path_factory.mktemp("visualnav")
     data_dir = root / "data"
     assert sim_main(["collect", "--env", "visualnav", "--steps", "400", "--out", str(data_dir), "--quiet"]) == 0
-    spec, data = load_dataset(data_dir)
+    data = load_offline(data_dir)
+    spec = WorldSpec.from_dict(data.meta["spec"])
     assert spec.name == "visualnav" and spec.obs_shape == (64, 64, 3) and len(data.rewards) == 400
     out = root / "art"
     assert train_main(["--method", "mstt_visual", "--data", str(data_dir), "--out", str(out), "--tiny", "--quiet",
@@ -192,6 +194,5 @@ def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
     k3 = feas[np.argsort(dist[feas])[:3]]
     q = planner.values(mask)
     assert o["diagnostics"]["option_index"] in k3 and np.isclose(o["q"], q[k3].max())
-    bad = get_method("mstt_visual").load(path, plan_overrides={"select": "best"})
     with pytest.raises(ValueError, match="plan.select"):
-        bad.plan(frames[30].reshape(-1), DemoContext(mask=mask), seed=0)
+        get_method("mstt_visual").load(path, plan_overrides={"select": "best"})

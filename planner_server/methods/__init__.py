@@ -1,7 +1,8 @@
 """The method registry: one line per method, ``name -> "package:METHOD"`` (imported on first use).
 
 Adding a method = a folder ``planner_server/methods/<name>/`` whose package defines ``METHOD`` (a
-:class:`planner_server.methods.base.Method`) plus one line here. An artifact folder's
+:class:`planner_server.methods.base.Method`) plus one line here, or, from an installed package, an
+entry point in the group ``mstt.methods`` (``name = "package.module:METHOD"``). An artifact folder's
 ``config.json`` names its method (``"method"``; folders without it are MSTT's), and
 :func:`load_planner` dispatches on it, so the service and ``sim-client eval`` serve any method.
 """
@@ -18,14 +19,14 @@ _REGISTRY: Registry[Method] = Registry("method", {
     "mstt": "planner_server.methods.mstt:METHOD",
     "mstt_visual": "planner_server.methods.mstt_visual:METHOD",
     "id_visual": "planner_server.methods.id_visual:METHOD",
-    "bc": "planner_server.methods.bc:BC",
+    "bc": "planner_server.methods.bc:METHOD",
     "bc_ta": "planner_server.methods.bc:BC_TA",
-    "diffuser": "planner_server.methods.diffuser:DIFFUSER",
+    "diffuser": "planner_server.methods.diffuser:METHOD",
     "diffuser_t": "planner_server.methods.diffuser:DIFFUSER_T",
-    "dara": "planner_server.methods.dara:DARA",
-    "diffuser_visual": "planner_server.methods.diffuser_visual:DIFFUSER_VISUAL",
+    "dara": "planner_server.methods.dara:METHOD",
+    "diffuser_visual": "planner_server.methods.diffuser_visual:METHOD",
     "diffuser_t_visual": "planner_server.methods.diffuser_visual:DIFFUSER_T_VISUAL",
-})
+}, group="mstt.methods")      # installed plug-ins add methods through this entry-point group
 
 EMBEDDED = Path(__file__).resolve().parent.parent / "embedded"
 

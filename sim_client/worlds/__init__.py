@@ -1,7 +1,8 @@
 """The world registry: one line per world, ``name -> "package:ENTRY"`` (imported on first use).
 
 Adding a world = a folder ``sim_client/worlds/<name>/`` whose package defines ``WORLD`` (a
-:class:`sim_client.worlds.base.World`) plus one line here (docs/architecture.md). Generic code asks
+:class:`sim_client.worlds.base.World`) plus one line here (docs/architecture.md), or, from an
+installed package, an entry point in the group ``mstt.worlds``. Generic code asks
 :func:`get_world`. Importing this package registers every world's Gymnasium ids, once, in
 :func:`register_all` (as Gymnasium-Robotics does: ``import sim_client.worlds`` or
 ``gym.make("sim_client.worlds:mstt/Maze2D-T1-v0")``); the env classes load only when made.
@@ -17,7 +18,7 @@ _REGISTRY: Registry[World] = Registry("world", {
     "maze2d": "sim_client.worlds.maze2d:WORLD",
     "fetch": "sim_client.worlds.fetch:WORLD",
     "visualnav": "sim_client.worlds.visualnav:WORLD",
-})
+}, group="mstt.worlds")       # installed plug-ins add worlds through this entry-point group
 
 
 def world_names() -> List[str]:
@@ -43,10 +44,23 @@ def unregister_world(name: str) -> None:
     _REGISTRY.remove(name)
 
 
+def world_origin(name: str) -> str:
+    """``"built-in"``, or the distribution of the installed plug-in that adds the world."""
+    return _REGISTRY.origin(name)
+
+
 def register_all() -> None:
-    """Register every world's Gymnasium ids (idempotent)."""
+    """Register every world's Gymnasium ids (idempotent). A plug-in world that cannot be loaded is
+    reported and left out; the error comes again when it is used."""
+    import logging
+
     for name in world_names():
-        get_world(name).register()
+        try:
+            get_world(name).register()
+        except ImportError as e:
+            if world_origin(name) == "built-in":
+                raise
+            logging.getLogger("mstt.worlds").warning("%s", e)
 
 
 register_all()

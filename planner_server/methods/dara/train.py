@@ -14,68 +14,27 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import torch
 
 from planner_server import artifacts as art
-from planner_server.methods import kit
-from planner_server.normalize import Normalizer
+from planner_server.components.config import resolve
+from planner_server.components.nn import relu_mlp
+from planner_server.components.normalize import Normalizer
+from planner_server.components.training import adam, autocast, load_target_data, progress_bar, train_dtype
+from planner_server.methods.dara.config import DARAConfig
+from planner_server.methods.dara.model import Transitions, classifiers, delta_r
 from shared.specs import WorldSpec
-
-
-@dataclass
-class DARAConfig:
-    hidden: int = 256
-    depth: int = 2
-    classifier_steps: int = 2000
-    classifier_noise: float = 0.1
-    eta: float = 0.1
-    clip: float = 10.0
-    steps: int = 10000
-    batch: int = 256
-    lr: float = 3e-4
-    gamma: float = 0.99
-    expectile: float = 0.7
-    temperature: float = 3.0
-    tau: float = 0.005
-    max_weight: float = 100.0
-    # training speed: the dtype of the MLPs' matrix products (float32 | bfloat16 | auto = bfloat16
-    # where the CPU runs it fast; CPU autocast, every network output, loss and target is float32)
-    # and torch's fused CPU Adam
-    train_dtype: str = "float32"
-    fused_adam: bool = False
-
-    @classmethod
-    def tiny(cls) -> "DARAConfig":
-        return cls(hidden=32, classifier_steps=20, steps=30, batch=32)
-
-
-class Transitions:
-    def __init__(self, data, spec: WorldSpec):
-        v = np.flatnonzero(data.valid)
-        a, b = spec.skill_slice
-        self.s = torch.from_numpy(data.observations[v]).float()
-        self.a = torch.from_numpy(data.actions[v]).float()
-        self.s2 = torch.from_numpy(data.observations[v + 1]).float()
-        self.r = torch.from_numpy(np.asarray(spec.reward(data.observations[v + 1, a:b]), dtype=np.float32))
-
-    def __len__(self):
-        return len(self.s)
 
 
 def _classifiers(src: Transitions, tgt: Transitions, s_norm: Normalizer, cfg: DARAConfig, spec: WorldSpec,
                  g: torch.Generator, show: bool, dtype=None):
-    S, A = spec.state_dim, spec.action_dim
-    c_sas = kit.mlp(2 * S + A, cfg.hidden, cfg.depth, 1)
-    c_sa = kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
-    opt = kit.adam(list(c_sas.parameters()) + list(c_sa.parameters()), cfg.lr, cfg.fused_adam)
+    c_sas, c_sa = classifiers(spec, cfg)
+    opt = adam(list(c_sas.parameters()) + list(c_sa.parameters()), cfg.lr, cfg.fused_adam)
     bce = torch.nn.BCEWithLogitsLoss()
     half = cfg.batch // 2
-    bar = kit.progress(cfg.classifier_steps, "dara classifiers", show)
+    bar = progress_bar(cfg.classifier_steps, "dara classifiers", show)
     acc = []
     for _ in range(cfg.classifier_steps):
         i = torch.randint(len(src), (half,), generator=g)
@@ -85,7 +44,7 @@ def _classifiers(src: Transitions, tgt: Transitions, s_norm: Normalizer, cfg: DA
         s2 = s_norm(torch.cat([src.s2[i], tgt.s2[j]]))
         y = torch.cat([torch.zeros(half), torch.ones(half)])
         n = lambda x: x + cfg.classifier_noise * torch.randn(x.shape, generator=g)  # noqa: E731
-        with kit.autocast(dtype):
+        with autocast(dtype):
             l_sas = c_sas(torch.cat([n(s), a, n(s2)], -1)).squeeze(-1).float()
             l_sa = c_sa(torch.cat([n(s), a], -1)).squeeze(-1).float()
         loss = bce(l_sas, y) + bce(l_sa, y)
@@ -98,21 +57,11 @@ def _classifiers(src: Transitions, tgt: Transitions, s_norm: Normalizer, cfg: DA
     return c_sas.eval(), c_sa.eval(), float(np.mean(acc[-100:])) if acc else None
 
 
-@torch.no_grad()
-def delta_r(c_sas, c_sa, tr: Transitions, s_norm: Normalizer, clip: float) -> torch.Tensor:
-    out = []
-    for k in range(0, len(tr), 8192):
-        s, a, s2 = s_norm(tr.s[k:k + 8192]), tr.a[k:k + 8192], s_norm(tr.s2[k:k + 8192])
-        d = c_sas(torch.cat([s, a, s2], -1)).squeeze(-1) - c_sa(torch.cat([s, a], -1)).squeeze(-1)
-        out.append(d.clamp(-clip, clip))
-    return torch.cat(out)
-
-
 def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
     torch.manual_seed(args.seed)
-    cfg = kit.configure(DARAConfig, "dara", args, world_preset)
-    dtype = kit.train_dtype(cfg.train_dtype, "dara.train_dtype")
-    target = kit.load_target_data(getattr(args, "target_data", None), spec)
+    cfg = resolve(DARAConfig, args, world_preset)
+    dtype = train_dtype(cfg.train_dtype, "dara.train_dtype")
+    target = load_target_data(getattr(args, "target_data", None), spec)
     t0, c0 = time.perf_counter(), time.process_time()
     g = torch.Generator().manual_seed(args.seed)
     src, tgt = Transitions(data, spec), Transitions(target, spec)
@@ -122,23 +71,23 @@ def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
     dr = delta_r(c_sas, c_sa, src, s_norm, cfg.clip)
     r_src = src.r + cfg.eta * dr
     S, A = spec.state_dim, spec.action_dim
-    q1, q2 = kit.mlp(S + A, cfg.hidden, cfg.depth, 1), kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
-    q1t, q2t = kit.mlp(S + A, cfg.hidden, cfg.depth, 1), kit.mlp(S + A, cfg.hidden, cfg.depth, 1)
+    q1, q2 = relu_mlp(S + A, cfg.hidden, cfg.depth, 1), relu_mlp(S + A, cfg.hidden, cfg.depth, 1)
+    q1t, q2t = relu_mlp(S + A, cfg.hidden, cfg.depth, 1), relu_mlp(S + A, cfg.hidden, cfg.depth, 1)
     q1t.load_state_dict(q1.state_dict())
     q2t.load_state_dict(q2.state_dict())
-    v = kit.mlp(S, cfg.hidden, cfg.depth, 1)
-    pi = kit.mlp(S, cfg.hidden, cfg.depth, A)
-    opt_q = kit.adam(list(q1.parameters()) + list(q2.parameters()), cfg.lr, cfg.fused_adam)
-    opt_v = kit.adam(v.parameters(), cfg.lr, cfg.fused_adam)
-    opt_pi = kit.adam(pi.parameters(), cfg.lr, cfg.fused_adam)
+    v = relu_mlp(S, cfg.hidden, cfg.depth, 1)
+    pi = relu_mlp(S, cfg.hidden, cfg.depth, A)
+    opt_q = adam(list(q1.parameters()) + list(q2.parameters()), cfg.lr, cfg.fused_adam)
+    opt_v = adam(v.parameters(), cfg.lr, cfg.fused_adam)
+    opt_pi = adam(pi.parameters(), cfg.lr, cfg.fused_adam)
 
     def out(net, x):               # a network's output in float32 (its products in ``dtype``)
-        with kit.autocast(dtype):
+        with autocast(dtype):
             return net(x).float()
 
     q_params = [(list(q1.parameters()), list(q1t.parameters())), (list(q2.parameters()), list(q2t.parameters()))]
     half = cfg.batch // 2
-    bar = kit.progress(cfg.steps, "dara iql", show)
+    bar = progress_bar(cfg.steps, "dara iql", show)
     log = {"q": [], "v": [], "pi": []}
     for it in range(cfg.steps):
         i = torch.randint(len(src), (half,), generator=g)
@@ -192,28 +141,12 @@ def train_dara(args, spec: WorldSpec, data, world_preset=None) -> dict:
              "final_q_loss": log["q"][-1] if log["q"] else None, "v_first_state": v_start,
              "source_transitions": len(src), "target_transitions": len(tgt),
              "target_dataset": target.meta.get("dataset_id"), "target_variant": target.meta.get("variant")}
-    tensors = {"policy": {**kit.prefixed("model", pi.state_dict()), **s_norm.state_dict("norm.state")},
-               "critic": {**kit.prefixed("q1", q1.state_dict()), **kit.prefixed("q2", q2.state_dict()),
-                          **kit.prefixed("v", v.state_dict())},
-               "classifiers": {**kit.prefixed("sas", c_sas.state_dict()), **kit.prefixed("sa", c_sa.state_dict())}}
-    kit.write_method_artifacts(args.out, "dara", spec, {"dara": asdict(cfg)}, tensors, stats, data.meta, args.seed,
+    tensors = {"policy": {**art.prefixed("model", pi.state_dict()), **s_norm.state_dict("norm.state")},
+               "critic": {**art.prefixed("q1", q1.state_dict()), **art.prefixed("q2", q2.state_dict()),
+                          **art.prefixed("v", v.state_dict())},
+               "classifiers": {**art.prefixed("sas", c_sas.state_dict()), **art.prefixed("sa", c_sa.state_dict())}}
+    art.write_method_artifacts(args.out, "dara", spec, {"dara": cfg.to_dict()}, tensors, stats, data.meta, args.seed,
                                {"target_dataset_id": target.meta.get("dataset_id"),
                                 "target_dataset_sha256": target.meta.get("content_sha256"),
                                 "target": target.meta.get("variant")})
     return {"out": str(args.out), "method": "dara", **stats}
-
-
-def load(path) -> kit.ReactivePlanner:
-    cfg_all, t, manifest = kit.read_method_artifacts(path, "dara", ["policy", "critic", "classifiers"])
-    spec = WorldSpec.from_dict(cfg_all["spec"])
-    cfg = kit.dataclass_from(DARAConfig, cfg_all["dara"])
-    pi = kit.mlp(spec.state_dim, cfg.hidden, cfg.depth, spec.action_dim)
-    try:
-        pi.load_state_dict(kit.sub(t["policy"], "model"))
-    except RuntimeError as e:
-        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
-    pi.eval()
-    s_norm = Normalizer.from_state(t["policy"], "norm.state")
-    return kit.ReactivePlanner(spec, "dara", lambda s: torch.tanh(pi(s_norm(s))),
-                               manifest_hash=art.manifest_hash(Path(path)), manifest=manifest, path=Path(path),
-                               info_extra={"target": manifest.get("target")})

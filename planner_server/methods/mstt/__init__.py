@@ -1,4 +1,8 @@
-"""MSTT (the paper's method): skill tokenizer, option diffuser, mask-conditioned critic, Algorithm 2."""
+"""MSTT (the paper's method): skill tokenizer, option diffuser, mask-conditioned critic, Algorithm 2.
+``config.py`` (validated dataclasses, ``preset``), ``models/`` (the option diffuser and the masked
+critic, no I/O; the tokenizer is ``planner_server/components/tokenizer.py``), ``train/`` (one loop per
+component, ``pipeline.py``), ``planner.py`` (mask inference, batched Algorithm 2), ``progress.py``
+(the demo-progress term)."""
 from __future__ import annotations
 
 from planner_server.methods.base import Method
@@ -22,7 +26,13 @@ def _add_arguments(p):
     add_arguments(p)
 
 
+def _config(args, spec, world_preset=None) -> dict:
+    from planner_server.methods.mstt.train.pipeline import make_config
+
+    return make_config(args, spec, world_preset).to_dict()
+
+
 METHOD = Method(name="mstt", train=_train, load=_load, needs_mask=True, add_arguments=_add_arguments,
-                train_devices=("cpu", "cuda"),
+                train_devices=("cpu", "cuda"), config=_config,
                 description="Masked Skill Token Training: tokens seen in the demo form the mask; the best "
                             "feasible option by the mask-conditioned critic is executed.")

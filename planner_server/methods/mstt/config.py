@@ -4,21 +4,16 @@ training through its dataset; ``preset`` stacks defaults, the world's preset, ``
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, List, Mapping, Optional
 
+from planner_server.components.config import Config, ConfigError, check as _check
 
-class ConfigError(ValueError):
-    pass
-
-
-def _check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ConfigError(msg)
+__all__ = ["ConfigError", "MSTTConfig", "TINY", "preset"]
 
 
 @dataclass
-class TokenizerConfig:
+class TokenizerConfig(Config):
     quantizer: str = "vq"                # "vq" (EMA codebook, dead-code re-seeding) or "fsq" (measured: docs/method.md)
     fsq_levels: List[int] = field(default_factory=lambda: [8, 6, 5])
     codebook_size: int = 240             # for "vq" (FSQ's size is the product of its levels)
@@ -40,7 +35,7 @@ class TokenizerConfig:
 
 
 @dataclass
-class DiffuserConfig:
+class DiffuserConfig(Config):
     hidden: int = 256
     n_layers: int = 4
     n_steps: int = 16
@@ -57,7 +52,7 @@ class DiffuserConfig:
 
 
 @dataclass
-class CriticConfig:
+class CriticConfig(Config):
     hidden: int = 256
     n_layers: int = 3
     mask_emb: int = 128
@@ -102,7 +97,7 @@ class CriticConfig:
 
 
 @dataclass
-class PlanConfig:
+class PlanConfig(Config):
     n_candidates: int = 32               # per decision; 64 returns a little more, at 1.5x the latency
     max_rounds: int = 2                  # K: resample rounds when no candidate is feasible
     fallback_quantile: float = 0.25      # fallback: best Q among this share of candidates nearest a feasible code
@@ -163,7 +158,7 @@ class PlanConfig:
 
 
 @dataclass
-class MSTTConfig:
+class MSTTConfig(Config):
     env: str = ""                        # the world (set from its spec by preset())
     seed: int = 0
     horizon: int = 32
@@ -181,25 +176,11 @@ class MSTTConfig:
                f"({self.diffuser.n_steps}); 0 = all of them")
         return self
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
     @classmethod
-    def from_dict(cls, d: dict) -> "MSTTConfig":
-        sub = {"tokenizer": TokenizerConfig, "diffuser": DiffuserConfig, "critic": CriticConfig, "plan": PlanConfig}
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        _check(not unknown, f"unknown config keys: {sorted(unknown)}")
-        kw = {}
-        for k, v in d.items():
-            if k in sub:
-                kf = {f.name for f in fields(sub[k])}
-                bad = set(v) - kf
-                _check(not bad, f"unknown {k} config keys: {sorted(bad)}")
-                kw[k] = sub[k](**v)
-            else:
-                kw[k] = v
-        return cls(**kw).validate()
+    def tiny(cls) -> "MSTTConfig":
+        """The tiny sizes over the defaults (with a world, ``preset(spec, size="tiny")`` applies them over
+        its preset)."""
+        return cls().with_overrides(TINY)
 
 
 # The tiny configuration (tests: seconds on 2 cores), applied over the world's preset.

@@ -20,9 +20,9 @@ from planner_server import artifacts as art
 from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
-from planner_server.methods.mstt.models.tokenizer import code_distance, stay_codes
+from planner_server.components.tokenizer import code_distance, stay_codes
 from planner_server.methods.mstt.progress import demo_guide, progress_bonus
-from planner_server.normalize import Normalizer, TrajCodec
+from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
 def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
@@ -310,7 +310,8 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
 
     ``plan_overrides`` changes test-time settings only (``PlanConfig`` fields, e.g. n_candidates).
     """
-    from planner_server.methods.mstt.components import load_components
+    from planner_server.components.config import plan_overrides as apply_plan
+    from planner_server.methods.mstt.models import load_components
     from shared.specs import WorldSpec
 
     from planner_server.devices import resolve_device
@@ -319,10 +320,7 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
     path = Path(path)
     manifest = art.verify(path)
     cfg_all = art.load_config(path)
-    mstt = cfg_all["mstt"]
-    if plan_overrides:
-        mstt = dict(mstt, plan={**mstt.get("plan", {}), **plan_overrides})
-    cfg = MSTTConfig.from_dict(mstt)
+    cfg = apply_plan(MSTTConfig.from_dict(cfg_all["mstt"]), plan_overrides)
     spec = WorldSpec.from_dict(cfg_all["spec"])
     tensors = {name: art.load_tensors(path, name) for name in ("tokenizer", "diffuser", "critic")}
     c = load_components(cfg, spec, tensors, critic_option_dim=int(cfg_all["critic_option_dim"]), where=str(path))

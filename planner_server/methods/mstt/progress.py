@@ -30,7 +30,7 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 
-from planner_server.nn import Scripted
+from planner_server.components.nn import Scripted
 
 
 def demo_guide(demo: np.ndarray, spacing: float) -> np.ndarray:

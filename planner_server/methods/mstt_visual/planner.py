@@ -23,9 +23,11 @@ import torch
 
 from planner_server import artifacts as art
 from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
-from planner_server.methods.mstt_visual.models import FrameEncoder, masked_values
-from planner_server.methods.mstt_visual.train import VisualConfig
-from planner_server.methods.mstt.models.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
+from planner_server.components.config import plan_overrides
+from planner_server.components.frames import FrameEncoder, as_frames
+from planner_server.methods.mstt_visual.config import VisualConfig
+from planner_server.methods.mstt_visual.model import masked_values
+from planner_server.components.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
 from shared.specs import WorldSpec
 
 METHOD_NAME = "mstt_visual"
@@ -64,12 +66,7 @@ class VisualPlanner(BasePlanner):
                                   "discrete_actions": True, "dataset_id": self.manifest.get("dataset_id")})
 
     def latents(self, frames) -> np.ndarray:
-        a = np.asarray(frames)
-        if a.dtype != np.uint8:
-            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
-        a = a.reshape(len(a), -1)
-        if a.shape[1] != self.spec.state_dim:
-            raise ValueError(f"frames must have {self.spec.state_dim} pixels each, got {a.shape[1]}")
+        a = as_frames(frames, self.spec.state_dim)
         with torch.no_grad():
             z = self.encoder(torch.as_tensor(a)).numpy()
         return (z - self.mean) / self.std
@@ -108,8 +105,6 @@ class VisualPlanner(BasePlanner):
         masks = np.stack([np.asarray(c.mask, dtype=bool)
                           for c in check_contexts(contexts, len(states), self.codebook_size)])
         p = self.config.plan
-        if p.select not in ("sampled", "nearest"):
-            raise ValueError(f"plan.select must be 'sampled' or 'nearest', got {p.select!r}")
         n = int(n_candidates or p.n_candidates)
         z = self.latents(states)
         d = ((z[:, None, :] - self.z_start[None]) ** 2).sum(-1)          # (B, n_options)
@@ -183,25 +178,16 @@ class VisualPlanner(BasePlanner):
         return int(best[np.argmin(dist[best])])
 
 
-def load(path, plan_overrides: Optional[dict] = None) -> VisualPlanner:
-    from planner_server.methods.kit import read_method_artifacts
-
+def load(path, overrides: Optional[dict] = None) -> VisualPlanner:
     path = Path(path)
-    cfg_all, tensors, manifest = read_method_artifacts(path, METHOD_NAME, COMPONENTS)
-    cfg = VisualConfig.from_dict(cfg_all["config"])
-    for k, v in (plan_overrides or {}).items():
-        cfg.set(f"plan.{k}", v)
+    cfg_all, tensors, manifest = art.read_method_artifacts(path, METHOD_NAME, COMPONENTS)
+    cfg = plan_overrides(VisualConfig.from_dict(cfg_all["config"]), overrides)
     spec = WorldSpec.from_dict(cfg_all["spec"])
     et, tt, ct = (tensors[n] for n in COMPONENTS)
-
-    try:
-        enc = FrameEncoder(cfg.encoder.latent_dim, cfg.encoder.width)
-        enc.load_state_dict(art.sub(et, "model"))
-        tok = SkillTokenizer(cfg.horizon, cfg.encoder.latent_dim, hidden=cfg.tokenizer.hidden, quantizer="vq",
-                             codebook_size=cfg.tokenizer.codebook_size, latent_dim=cfg.tokenizer.latent_dim)
-        tok.load_state_dict(art.sub(tt, "model"))
-    except (RuntimeError, KeyError) as e:
-        raise art.ArtifactError(f"{path}: weights do not match config.json ({str(e).splitlines()[0]})") from None
+    enc = art.load_weights(FrameEncoder(cfg.encoder.latent_dim, cfg.encoder.width), et, "model", path)
+    tok = SkillTokenizer(cfg.horizon, cfg.encoder.latent_dim, hidden=cfg.tokenizer.hidden, quantizer="vq",
+                         codebook_size=cfg.tokenizer.codebook_size, latent_dim=cfg.tokenizer.latent_dim)
+    art.load_weights(tok, tt, "model", path)
     tables = {k: v.numpy() for k, v in ct.items()}
     return VisualPlanner(spec, cfg, enc, et["norm.mean"].numpy(), et["norm.std"].numpy(), tok, tables,
                          manifest_hash=art.manifest_hash(path), manifest=manifest, path=path)

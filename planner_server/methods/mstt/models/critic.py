@@ -11,7 +11,7 @@ from typing import Optional, Tuple
 import torch
 import torch.nn as nn
 
-from planner_server.nn import mlp
+from planner_server.components.nn import mlp
 
 
 def option_features(obs: torch.Tensor, skill_slice, n_points: int = 8) -> torch.Tensor:

@@ -4,7 +4,7 @@ A DDPM with a short schedule (16 denoising steps by default) and an MLP denoiser
 (x_t, start state, step). It predicts the clean trajectory (``predict="x0"``, as Diffuser does for
 Maze2D; better than noise prediction at 16 steps) or the noise (``predict="eps"``). Inputs are flat
 normalized trajectories (B, H * (obs + act)); how a trajectory is laid out and normalized is the
-planner's business (see ``planner_server.normalize.TrajCodec``).
+planner's business (see ``planner_server.components.normalize.TrajCodec``).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from planner_server.nn import Scripted, mlp
+from planner_server.components.nn import Scripted, mlp
 
 
 def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:

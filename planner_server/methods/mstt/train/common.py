@@ -132,7 +132,6 @@ class Checkpointer:
 
 
 def progress(total: int, desc: str, enabled: bool, initial: int = 0):
-    from tqdm import tqdm
+    from planner_server.components.training import progress_bar
 
-    return tqdm(total=total, initial=initial, desc=desc, disable=not enabled, mininterval=1.0,
-                dynamic_ncols=True)
+    return progress_bar(total, desc, enabled, initial)

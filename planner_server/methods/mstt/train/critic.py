@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from planner_server.methods.mstt.config import CriticConfig
 from planner_server.methods.mstt.models.critic import (MaskedCritic, build_critic, compose_q, known_reward_terms,
                                                        option_features)
-from planner_server.normalize import Normalizer
+from planner_server.components.normalize import Normalizer
 from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
 

@@ -8,7 +8,7 @@ import torch
 
 from planner_server.methods.mstt.config import DiffuserConfig
 from planner_server.methods.mstt.models.diffuser import build_diffuser
-from planner_server.normalize import Normalizer, TrajCodec
+from planner_server.components.normalize import Normalizer, TrajCodec
 from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
 

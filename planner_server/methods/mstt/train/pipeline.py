@@ -17,7 +17,7 @@ from safetensors.torch import load_file, save_file
 from planner_server import artifacts as art
 from planner_server.methods.mstt.config import MSTTConfig, preset
 from planner_server.artifacts import prefixed
-from planner_server.methods.mstt.components import load_components
+from planner_server.methods.mstt.models import load_components
 from shared.overrides import apply_overrides
 
 STAGES = ("tokenizer", "diffuser", "critic")
@@ -121,7 +121,7 @@ def train(args, spec, data, world_preset=None) -> dict:
 
 def stay_function(tok, tok_norm, cfg: MSTTConfig, spec):
     """(B, skill_dim) raw points -> (B, L) bool: the planner's stay codes (``Planner.stay_tokens``)."""
-    from planner_server.methods.mstt.models.tokenizer import stay_codes
+    from planner_server.components.tokenizer import stay_codes
 
     traj = tok_norm.inverse(tok.code_trajectories())
     radius = cfg.plan.stay_radius or spec.goal_radius

@@ -7,8 +7,8 @@ from typing import Optional
 import torch
 
 from planner_server.methods.mstt.config import TokenizerConfig
-from planner_server.methods.mstt.models.tokenizer import SkillTokenizer, build_tokenizer, code_distance
-from planner_server.normalize import Normalizer
+from planner_server.components.tokenizer import SkillTokenizer, build_tokenizer, code_distance
+from planner_server.components.normalize import Normalizer
 from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
 

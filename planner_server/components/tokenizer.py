@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from planner_server.nn import mlp
+from planner_server.components.nn import mlp
 
 
 @dataclass

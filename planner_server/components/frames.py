@@ -1,13 +1,19 @@
-"""Networks of MSTT on pixels: a small CNN per frame (the frame encoder), trained without any
-position signal, and the option tables built on its latents. Pure computation, no I/O."""
+"""The frame encoder of the pixel methods (MSTT on pixels, the ID baseline, Diffuser on pixels): a
+small CNN per 64x64 RGB frame, trained without any position signal on reconstruction, inverse
+dynamics and a temporal contrastive term, and its training loop. Pure computation, no I/O.
+"""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from planner_server.components.config import Config
+from planner_server.components.training import progress_bar
 
 IMG = 64
 
@@ -68,6 +74,17 @@ class FrameEncoder(nn.Module):
         return out
 
 
+def as_frames(a, state_dim: int) -> np.ndarray:
+    """Pixels in any layout ((N, 12288), (N, 64, 64, 3), float or uint8) -> (N, state_dim) uint8."""
+    a = np.asarray(a)
+    if a.dtype != np.uint8:
+        a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+    a = a.reshape(len(a), -1)
+    if a.shape[1] != state_dim:
+        raise ValueError(f"frames must have {state_dim} pixels each, got {a.shape[1]}")
+    return a
+
+
 @torch.no_grad()
 def encode_frames(enc: FrameEncoder, frames: np.ndarray, batch: int = 512) -> np.ndarray:
     """(N, 12288) or (N, 64, 64, 3) pixels -> (N, latent_dim) float32 latents (raw, not normalized)."""
@@ -80,37 +97,50 @@ def encode_frames(enc: FrameEncoder, frames: np.ndarray, batch: int = 512) -> np
     return np.concatenate(out).astype(np.float32) if out else np.zeros((0, enc.latent_dim), np.float32)
 
 
-def knn(query: np.ndarray, keys: np.ndarray, k: int) -> np.ndarray:
-    """(Q, d), (K, d) -> (Q, k) indices of the k nearest keys, nearest first."""
-    d = ((query[:, None, :] - keys[None, :, :]) ** 2).sum(-1) if len(query) * len(keys) < 4e6 else \
-        torch.cdist(torch.as_tensor(query), torch.as_tensor(keys)).numpy() ** 2
-    k = min(k, keys.shape[0])
-    idx = np.argpartition(d, k - 1, axis=1)[:, :k]
-    order = np.take_along_axis(d, idx, 1).argsort(1)
-    return np.take_along_axis(idx, order, 1)
+@dataclass
+class EncoderConfig(Config):
+    latent_dim: int = 16
+    width: int = 32
+    steps: int = 1500
+    batch: int = 128
+    lr: float = 1e-3
+    w_inverse: float = 0.5
+    w_time: float = 0.5           # temporal InfoNCE (frames 1..time_window steps apart are positives)
+    time_window: int = 4
 
 
-def masked_values(succ: np.ndarray, tokens: np.ndarray, ret: np.ndarray, terminal: np.ndarray, mask: np.ndarray,
-                  gamma_h: float, iters: int = 200, tol: float = 1e-7, dead_end: Optional[np.ndarray] = None) -> np.ndarray:
-    """The masked Bellman backup (paper Eq. 1-2) solved on the dataset's option graph.
-
-    Option i earns ``ret[i]`` (its discounted in-option reward) and ends where the options
-    ``succ[i]`` (K nearest starts, -1 = no successor in that slot) begin; under mask ``m`` only successors whose token the mask admits
-    may follow: ``Q_m(i) = ret_i + gamma^H max_{j in succ(i), m[tok_j]} Q_m(j)``; with no admitted
-    successor, or after a terminal option, nothing follows (``dead_end`` value, 0 by default).
-    Returns (n_options,) values.
-    """
-    feas = (succ >= 0) & mask[tokens][np.maximum(succ, 0)]   # (N, K) successor kept and admitted (-1: none)
-    succ = np.maximum(succ, 0)
-    any_feas = feas.any(1)
-    cont = (~terminal) & any_feas
-    dead = np.zeros(len(ret)) if dead_end is None else dead_end
-    q = ret.astype(np.float64).copy()
-    for _ in range(iters):
-        nxt = np.where(feas, q[succ], -np.inf).max(1)
-        new = ret + np.where(cont, gamma_h * np.where(np.isfinite(nxt), nxt, 0.0), np.where(terminal, 0.0, gamma_h * dead))
-        if np.max(np.abs(new - q)) < tol:
-            q = new
-            break
-        q = new
-    return q
+def train_encoder(frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, cfg: EncoderConfig, seed: int,
+                  progress: bool = True) -> tuple:
+    """frames (N+1, 12288) uint8, actions (N,) int, valid (N,) -> (encoder, stats)."""
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    enc = FrameEncoder(cfg.latent_dim, cfg.width)
+    opt = torch.optim.Adam(enc.parameters(), lr=cfg.lr)
+    idx = np.nonzero(valid)[0]
+    # positives for the temporal term: k in 1..time_window steps later along valid steps only
+    k_max = max(1, cfg.time_window)
+    ok = valid.astype(np.int64)
+    c = np.concatenate([[0], np.cumsum(ok)])
+    reach = np.zeros(len(valid), np.int64)           # how many valid steps follow t contiguously (capped)
+    for k in range(1, k_max + 1):
+        t = np.arange(len(valid))
+        good = (t + k <= len(valid)) & ((c[np.minimum(t + k, len(valid))] - c[t]) == k)
+        reach[good] = k
+    fr = torch.as_tensor(frames)
+    act = torch.as_tensor(actions, dtype=torch.long)
+    reach_t = torch.as_tensor(reach)
+    bar = progress_bar(cfg.steps, "encoder", progress, unit="step")
+    stats = {}
+    for step in range(cfg.steps):
+        b = torch.as_tensor(idx)[torch.randint(len(idx), (cfg.batch,), generator=g)]
+        kk = 1 + (torch.rand(len(b), generator=g) * reach_t[b]).long()       # 1..reach steps later
+        out = enc.losses(fr[b], fr[b + 1], act[b], cfg.w_inverse, fk=fr[b + kk], w_time=cfg.w_time)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            stats = {k: round(float(v.detach()), 5) for k, v in out.items()}
+            bar.set_postfix(recon=stats["recon"], inv_acc=stats["inverse_acc"])
+        bar.update(1)
+    bar.close()
+    return enc, stats

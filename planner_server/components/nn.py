@@ -17,6 +17,11 @@ def mlp(d_in: int, d_hidden: int, d_out: int, n_layers: int = 3, act=nn.SiLU) ->
     return nn.Sequential(*layers)
 
 
+def relu_mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
+    """``depth`` hidden ReLU layers of width ``hidden`` (the baselines' networks)."""
+    return mlp(inp, hidden, out, n_layers=depth + 1, act=nn.ReLU)
+
+
 class Scripted:
     """``fn`` compiled by TorchScript on first use (once per process), else ``fn`` itself.
 

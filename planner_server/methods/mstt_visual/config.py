@@ -1,0 +1,60 @@
+"""MSTT on pixels: its configuration (``--set encoder.FIELD=V``, ``tokenizer.FIELD``, ``plan.FIELD``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from planner_server.components.config import Config, check
+from planner_server.components.frames import EncoderConfig
+
+SELECTS = ("sampled", "nearest")
+
+
+@dataclass
+class TokenizerConfig(Config):
+    codebook_size: int = 64       # measured: 64 beats 240 here (docs/visualnav.md)
+    latent_dim: int = 16
+    hidden: int = 256
+    steps: int = 4000
+    batch: int = 256
+    lr: float = 1e-3
+
+
+@dataclass
+class PlanConfig(Config):
+    # measured (docs/visualnav.md): the 8 nearest options, not 32 drawn from a wider pool: the argmax
+    # of Q over a wide pool picks look-alike frames from nearer the goal (92 % vs 63 % goal)
+    n_candidates: int = 8         # options proposed per decision (drawn by the seed when the pool is larger)
+    pool: int = 64                # at most this many nearest dataset options form the pool
+    bank: int = 16                # successors per option in the critic's graph
+    succ_radius: float = 3.0      # ... kept when their start lies within this many steps of driving (latent)
+    pool_radius: float = 0.0      # the pool also takes every option starting within this many steps of driving
+    min_pool: int = 8             # ... and at least the nearest min_pool options
+    temperature: float = 0.0      # 0: argmax Q; > 0: softmax over Q / max Q among the feasible
+    replan_every: int = 4         # steps executed per decision (H = 8)
+    max_rounds: int = 2           # widen the pool x4 per round when no candidate is feasible
+    select: str = "sampled"       # "sampled": n_candidates drawn from the pool, argmax Q among the feasible;
+                                  # "nearest": the k_feasible nearest feasible options, argmax Q among them
+    k_feasible: int = 8           # (select = nearest) how many of the nearest feasible options compete
+
+    def validate(self) -> "PlanConfig":
+        check(self.select in SELECTS, f"plan.select must be 'sampled' or 'nearest', got {self.select!r}")
+        check(self.n_candidates >= 1 and self.pool >= 1 and self.min_pool >= 1 and self.k_feasible >= 1,
+              "plan.n_candidates, plan.pool, plan.min_pool and plan.k_feasible must be >= 1")
+        check(self.replan_every >= 1 and self.max_rounds >= 0, "plan.replan_every >= 1, plan.max_rounds >= 0")
+        check(self.temperature >= 0, "plan.temperature must be >= 0")
+        return self
+
+
+
+@dataclass
+class VisualConfig(Config):
+    horizon: int = 8
+    gamma: float = 0.99
+    seed: int = 0
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
+
+    @classmethod
+    def tiny(cls) -> "VisualConfig":
+        return cls(encoder=EncoderConfig(steps=60, batch=32), tokenizer=TokenizerConfig(steps=100, codebook_size=16))
