@@ -221,6 +221,7 @@ class _Ready:
     seed: Optional[int]
     n_candidates: Optional[int]
     candidates: bool = False
+    goal: Optional[np.ndarray] = None      # the request's goal (a planner whose info says takes_goal)
 
 
 def _payload_bytes(query) -> Optional[bytes]:
@@ -571,8 +572,11 @@ class PlannerService:
                     raise ProtocolError(ErrorCode.UNKNOWN_MASK,
                                         f"mask_id {req.mask_id!r} is not known to server {self.server_id} "
                                         f"(evicted, or the server restarted): send the demo again")
+            if req.goal is not None and not es.pinfo.takes_goal:
+                raise ProtocolError(ErrorCode.GOAL_NOT_TAKEN, f"the {es.env} planner plans for the world's fixed goal: "
+                                                              f"its info says takes_goal false, so a request takes no 'goal'")
             batch.append(_Ready(item, req.state, ctx, mid, req.request_id, req.seed, req.n_candidates,
-                                req.candidates))
+                                req.candidates, req.goal))
         except BaseException as e:
             self._fail(es, item, e)
 
@@ -618,9 +622,11 @@ class PlannerService:
     def _call_planner(self, es: _EnvServer, rows: list[_Ready], key: tuple) -> list:
         n_candidates, candidates = key
         states = np.stack([r.state for r in rows]).astype(np.float32, copy=False)
+        goals = [r.goal for r in rows]
         with es.lock:
             outs = es.planner.plan_batch(states, [r.context for r in rows], seeds=[r.seed for r in rows],
-                                         n_candidates=n_candidates, candidates=candidates)
+                                         n_candidates=n_candidates, candidates=candidates,
+                                         goals=goals if any(g is not None for g in goals) else None)
         outs = list(outs)
         if len(outs) != len(rows):
             raise RuntimeError(f"plan_batch returned {len(outs)} rows for {len(rows)} requests")

@@ -32,7 +32,7 @@ import numpy as np
 from shared import codec
 from shared.codec import CodecError, Limits as CodecLimits
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DEFAULT_PREFIX = "mstt"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -51,6 +51,9 @@ class ErrorCode(str, Enum):
     BAD_DTYPE = "bad_dtype"              # an array of a dtype outside the whitelist or the field's kind
     NOT_FINITE = "not_finite"            # NaN or infinity in state or demo
     DEMO_TOO_SHORT = "demo_too_short"    # fewer than 2 demo points
+    GOAL_WIDTH = "goal_width"            # a goal with the wrong number of coordinates (the spec's goal_dim)
+    GOAL_OUT_OF_BOUNDS = "goal_out_of_bounds"   # a goal outside the world's goal bounds
+    GOAL_NOT_TAKEN = "goal_not_taken"    # a goal sent to a planner whose info says takes_goal: false
     UNKNOWN_MASK = "unknown_mask"        # mask_id not in this server's cache: send the demo again
     SCHEMA_MISMATCH = "schema_mismatch"  # the request names a schema version this server does not speak
     OVERLOADED = "overloaded"            # queue full (or the request waited too long): retry later
@@ -232,15 +235,22 @@ DEFAULT_REQUEST_LIMITS = RequestLimits()
 
 @dataclass(frozen=True)
 class Dims:
-    """The dimensions a request is checked against (taken from a WorldSpec)."""
+    """The dimensions a request is checked against (taken from a WorldSpec): a goal has ``goal_dim``
+    coordinates within ``goal_low`` .. ``goal_high`` (None: unchecked)."""
 
     state_dim: int
     skill_dim: int
     horizon: int
+    goal_dim: Optional[int] = None
+    goal_low: Optional[tuple] = None
+    goal_high: Optional[tuple] = None
 
     @classmethod
     def from_spec(cls, spec) -> "Dims":
-        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon))
+        low, high = spec.goal_bounds
+        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
+                   goal_dim=int(spec.goal_dim), goal_low=tuple(float(v) for v in low),
+                   goal_high=tuple(float(v) for v in high))
 
 
 @dataclass(frozen=True)
@@ -257,11 +267,13 @@ class PlanRequest:
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
     candidates: bool = False              # also return the candidates the decision ranked
+    goal: Optional[np.ndarray] = None     # (goal_dim,) float32: plan for this goal (planners that take one)
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
 MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
+                                  "goal"})
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -359,6 +371,23 @@ def _parse_demo(value: Any, dims: Dims, limits: RequestLimits) -> np.ndarray:
     return demo
 
 
+def parse_goal(value: Any, dims: Dims) -> np.ndarray:
+    """A request's goal: a float array (or list of numbers) of ``dims.goal_dim`` finite coordinates within
+    the goal bounds; ``goal_width`` / ``goal_out_of_bounds`` / the array codes otherwise."""
+    width = dims.goal_dim if dims.goal_dim is not None else dims.skill_dim
+    if isinstance(value, (list, np.ndarray)) and np.ndim(value) == 1 and len(value) != width:
+        raise ProtocolError(ErrorCode.GOAL_WIDTH, f"'goal' must have {width} coordinates (the world's goal "
+                                                  f"coordinates), got {len(value)}")
+    goal = as_float_array(value, "goal", (width,), keep_float64=False)
+    if dims.goal_low is not None and dims.goal_high is not None:
+        low, high = np.asarray(dims.goal_low), np.asarray(dims.goal_high)
+        if np.any(goal < low) or np.any(goal > high):
+            raise ProtocolError(ErrorCode.GOAL_OUT_OF_BOUNDS,
+                                f"'goal' {np.round(goal.astype(np.float64), 4).tolist()} lies outside the world's "
+                                f"goal bounds {low.tolist()} .. {high.tolist()}")
+    return goal
+
+
 def _parse_request_id(obj: dict, limits: RequestLimits) -> Any:
     rid = obj.get("request_id")
     if rid is None:
@@ -402,6 +431,9 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     cands = obj.get("candidates", False)
     if not isinstance(cands, bool):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
+    goal = obj.get("goal")
+    if goal is not None:
+        goal = parse_goal(goal, dims)
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -410,6 +442,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         n_candidates=n_candidates,
         seed=seed,
         candidates=cands,
+        goal=goal,
     )
 
 
@@ -457,6 +490,7 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
         "server_version": str(server_version),
         "server_id": str(server_id),
         "spec": spec.to_dict(),
+        "goal": goal_info(spec),
         "planner": planner_info or {},
         "limits": limits.to_dict(),
         "batching": batching or {},
@@ -467,6 +501,17 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
     for k, v in (planner_info or {}).items():
         info.setdefault(str(k), v)
     return info
+
+
+def goal_info(spec) -> dict:
+    """What a client needs to send a goal: the state entries it is given in, its width, the bounds it
+    must lie in, the radius of "at the goal", and the task's own goal (used when a request has none and
+    its demo's end is not a goal)."""
+    low, high = spec.goal_bounds
+    a, b = spec.goal_dims
+    return {"dims": [int(a), int(b)], "dim": int(spec.goal_dim), "low": [float(v) for v in low],
+            "high": [float(v) for v in high], "radius": float(spec.goal_radius),
+            "default": [float(v) for v in spec.goal]}
 
 
 def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:

@@ -11,6 +11,9 @@ Shapes used everywhere (the "data interface" between task code and method code):
 - ``action``      (action_dim,) in [-1, 1]
 - an option       H steps: observations (H, state_dim), actions (H, action_dim)
 - a demo          (T, skill_dim), T >= 2 (resampled by arc length before use)
+- a goal          (goal_dim,)   in the world's goal coordinates: ``state[goal_slice]`` within
+                  ``goal_radius`` of it is "at the goal"; valid goals lie in ``goal_bounds``
+                  (the world's sampler of valid goals is ``World.sample_goals``)
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ class WorldSpec:
     action_dim: int
     skill_slice: Tuple[int, int]          # [start, stop) of the state used for skills and demos
     horizon: int                          # H: steps per option
-    goal: Tuple[float, ...]               # in skill coordinates
+    goal: Tuple[float, ...]               # the task's goal, in goal coordinates (below)
     goal_radius: float
     episode_len: int
     reward_kind: str                      # "inside_goal" (1 within radius, else 0) or "minus_one_until_goal"
@@ -38,6 +41,11 @@ class WorldSpec:
     obs_shape: Tuple[int, ...] = field(default_factory=tuple)
     # discrete actions: an action row is a one-hot vector over action_dim choices (argmax is applied)
     discrete_actions: bool = False
+    # The goal's coordinates: the state entries [start, stop) a goal is given in (empty = the skill
+    # slice), and the box valid goals lie in (empty = the demo bounds). ``goal`` is the task's default.
+    goal_slice: Tuple[int, ...] = field(default_factory=tuple)
+    goal_low: Tuple[float, ...] = field(default_factory=tuple)
+    goal_high: Tuple[float, ...] = field(default_factory=tuple)
 
     @property
     def skill_dim(self) -> int:
@@ -47,16 +55,55 @@ class WorldSpec:
         """The observation-only part of a state (works on numpy arrays and torch tensors, any batch shape)."""
         return state[..., self.skill_slice[0]:self.skill_slice[1]]
 
-    def reward(self, skill_obs):
-        """Per-step reward from skill observations (..., skill_dim) -> (...)."""
+    @property
+    def goal_dims(self) -> Tuple[int, int]:
+        """[start, stop) of the state a goal is given in."""
+        return tuple(self.goal_slice) if self.goal_slice else tuple(self.skill_slice)
+
+    @property
+    def goal_dim(self) -> int:
+        a, b = self.goal_dims
+        return b - a
+
+    @property
+    def goal_bounds(self) -> Tuple[Tuple[float, ...], Tuple[float, ...]]:
+        """(low, high): the box every valid goal lies in."""
+        return (tuple(self.goal_low) or tuple(self.bounds_low)), (tuple(self.goal_high) or tuple(self.bounds_high))
+
+    @property
+    def reward_values(self) -> Tuple[float, float]:
+        """(reward at the goal, reward elsewhere) of ``reward_kind``."""
+        if self.reward_kind == "inside_goal":
+            return 1.0, 0.0
+        if self.reward_kind == "minus_one_until_goal":
+            return 0.0, -1.0
+        raise ValueError(f"unknown reward_kind {self.reward_kind!r}")
+
+    def reward(self, goal_obs, goal=None):
+        """Per-step reward from the goal coordinates of states (``state[goal_dims]``, ..., goal_dim; the
+        skill part in every world here) for ``goal`` (default: the task's; any shape that broadcasts)."""
         import numpy as np
 
-        d = np.linalg.norm(np.asarray(skill_obs, dtype=np.float64) - np.asarray(self.goal), axis=-1)
-        if self.reward_kind == "inside_goal":
-            return (d <= self.goal_radius).astype(np.float64)
-        if self.reward_kind == "minus_one_until_goal":
-            return np.where(d <= self.goal_radius, 0.0, -1.0)
-        raise ValueError(f"unknown reward_kind {self.reward_kind!r}")
+        g = np.asarray(self.goal if goal is None else goal, dtype=np.float64)
+        d = np.linalg.norm(np.asarray(goal_obs, dtype=np.float64) - g, axis=-1)
+        at_goal, elsewhere = self.reward_values
+        return np.where(d <= self.goal_radius, at_goal, elsewhere).astype(np.float64)
+
+    def check_goal(self, goal):
+        """``goal`` as a float array of ``goal_dim`` inside ``goal_bounds``; ``ValueError`` (one line) if not."""
+        import numpy as np
+
+        g = np.asarray(goal, dtype=np.float64)
+        if g.shape != (self.goal_dim,):
+            raise ValueError(f"a {self.name} goal has {self.goal_dim} coordinates "
+                             f"(state[{self.goal_dims[0]}:{self.goal_dims[1]}]), got shape {tuple(g.shape)}")
+        if not np.isfinite(g).all():
+            raise ValueError(f"the goal {g.tolist()} is not finite")
+        low, high = (np.asarray(v, dtype=np.float64) for v in self.goal_bounds)
+        if np.any(g < low) or np.any(g > high):
+            raise ValueError(f"the goal {np.round(g, 4).tolist()} lies outside the {self.name} goal bounds "
+                             f"{[float(v) for v in low]} .. {[float(v) for v in high]}")
+        return g
 
     def to_dict(self) -> dict:
         d = asdict(self)

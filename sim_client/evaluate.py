@@ -47,13 +47,16 @@ class InProcess:
         ctx = self.planner.encode_demo(demo)
         return ctx, ctx.n_feasible
 
-    def plan_fn(self, handle):
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
         """A planner run without a demo (the source world's sanity row of a mask-free method) gets an
-        open mask and no demo data."""
+        open mask and no demo data. ``candidates``: plans carry the candidates the decision ranked;
+        ``goal``: plan for it (a planner whose info says ``takes_goal``)."""
         from planner_server.methods.base import DemoContext
 
         ctx = handle if handle is not None else DemoContext(mask=np.ones(self.pinfo.codebook_size, dtype=bool))
-        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates)
+        g = None if goal is None else np.asarray(goal, dtype=np.float32)
+        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates, goal=g,
+                                                     candidates=candidates)
 
     def close(self):
         pass
@@ -77,9 +80,9 @@ class OverZenoh:
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
-    def plan_fn(self, handle):
-        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
-                                                    n_candidates=self.n_candidates)
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
+        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed, n_candidates=self.n_candidates,
+                                                    candidates=candidates, goal=goal)
 
     def publish(self, rec: dict, episode: str) -> None:
         self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
@@ -99,20 +102,23 @@ def _rejection(episodes: List[dict]) -> Optional[float]:
 
 
 def summarize(env: str, episodes: List[dict]) -> dict:
+    """Return, Steps (first arrival), Goal % and the world's metrics of ``episodes``; for a planner's
+    episodes (``run_episode``) also its decisions' fallbacks, rejection rate and latency."""
     ret = np.array([e["return"] for e in episodes])
     steps = np.array([e["steps"] for e in episodes])
     goal = np.array([e["goal"] for e in episodes])
-    fb = [f for e in episodes for f in e["fallbacks"]]
-    n_dec = max(1, len(fb))
-    # decisions taken before the goal was first reached (the ones that decide success)
-    fb_pre = [f for e in episodes for f, t in zip(e["fallbacks"], e["plan_t"]) if not e["goal"] or t < e["steps"]]
     out = {"episodes": len(episodes), "goal_rate": float(goal.mean()),
            "return_mean": float(ret.mean()), "return_std": float(ret.std()),
-           "steps_mean": float(steps.mean()), "steps_std": float(steps.std()),
-           "decisions": len(fb), "fallback_rate": sum(f is not None for f in fb) / n_dec,
-           "fallback_rate_before_goal": sum(f is not None for f in fb_pre) / max(1, len(fb_pre)),
-           "rejection_rate": _rejection(episodes),
-           "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))}
+           "steps_mean": float(steps.mean()), "steps_std": float(steps.std())}
+    if "fallbacks" in episodes[0]:
+        fb = [f for e in episodes for f in e["fallbacks"]]
+        n_dec = max(1, len(fb))
+        # decisions taken before the goal was first reached (the ones that decide success)
+        fb_pre = [f for e in episodes for f, t in zip(e["fallbacks"], e["plan_t"]) if not e["goal"] or t < e["steps"]]
+        out.update({"decisions": len(fb), "fallback_rate": sum(f is not None for f in fb) / n_dec,
+                    "fallback_rate_before_goal": sum(f is not None for f in fb_pre) / max(1, len(fb_pre)),
+                    "rejection_rate": _rejection(episodes),
+                    "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))})
     world = get_world(env)
     if world.metrics is not None:
         out.update(world.metrics(episodes))
@@ -187,7 +193,11 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
-             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None) -> Dict[str, dict]:
+             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
+             send_goal: bool = True) -> Dict[str, dict]:
+    """The paper's protocol: every target with its demo, ``episodes`` seeded episodes. A planner whose
+    info says ``takes_goal`` is sent the task's goal (what the world's ``desired_goal`` says) unless
+    ``send_goal`` is off; it then plans for its demo's last point."""
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
@@ -201,6 +211,7 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         pool = EpisodePool(worker_spec, workers)
     info = planner.info()
     needs_demo = bool(info.get("needs_demo", info.get("needs_mask", True)))
+    goal = list(get_world(env).spec.goal) if send_goal and info.get("takes_goal") else None
     for target in targets:
         if demo_file:
             demo = load_demo(demo_file, env)
@@ -209,13 +220,13 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None
         handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
-        plan_fn = planner.plan_fn(handle)
+        plan_fn = planner.plan_fn(handle, goal=goal) if goal is not None else planner.plan_fn(handle)
         eps = []
         if pool is not None and demo is not None:
             with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:
                 eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo, "execution": execution,
-                                 "replan_every": replan_every, "tracking": tracking} for i in range(episodes)],
-                               progress=bar.update)
+                                 "replan_every": replan_every, "tracking": tracking, "plan_goal": goal}
+                                for i in range(episodes)], progress=bar.update)
             for i, rec in enumerate(eps if publish else []):
                 planner.publish(rec, f"{target}-{i:04d}")
         for i in tqdm(range(episodes if pool is None or demo is None else 0), desc=f"{env} {target}", disable=not progress,
@@ -233,6 +244,158 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
     if pool is not None:
         pool.close()
     return results
+
+
+def parse_goal(text: str, env: str) -> np.ndarray:
+    """``--goal X,Y[,Z]``: a goal in the world's goal coordinates, checked against its spec."""
+    spec = get_world(env).spec
+    try:
+        g = [float(v) for v in str(text).replace(" ", "").split(",") if v]
+    except ValueError:
+        raise ValueError(f"--goal {text!r}: expected {spec.goal_dim} comma-separated numbers") from None
+    return spec.check_goal(g)
+
+
+def _goal_rows(env: str, planner_eps: List[dict], expert_eps: List[dict], goal: np.ndarray) -> dict:
+    """One goal's row: the planner's summary, the expert's, and their ratios."""
+    ours = summarize(env, planner_eps)
+    exp = summarize(env, expert_eps)
+    row = {"goal": [float(v) for v in goal], "planner": ours, "expert": exp,
+           "reachable": exp["goal_rate"] > 0}
+    if exp["return_mean"] > 0:
+        row["return_ratio"] = ours["return_mean"] / exp["return_mean"]
+    if exp["goal_rate"] > 0:
+        row["steps_ratio"] = ours["steps_mean"] / exp["steps_mean"]
+    return row
+
+
+def goal_average(rows: List[dict]) -> dict:
+    """The average row over goals (reachable ones: the expert gets there): means of the planner's and the
+    expert's figures and of the per-goal ratios, and the worst goal rate."""
+    ok = [r for r in rows if r["reachable"]] or rows
+    out = {"goals": len(rows), "reachable": sum(r["reachable"] for r in rows)}
+    for who in ("planner", "expert"):
+        keys = [k for k, v in ok[0][who].items() if isinstance(v, float) and (k.endswith("_mean") or k.endswith("_rate"))]
+        out[who] = {k: float(np.mean([r[who][k] for r in ok])) for k in keys}
+    out["planner"]["goal_rate_min"] = float(min(r["planner"]["goal_rate"] for r in ok))
+    for k in ("return_ratio", "steps_ratio"):
+        vals = [r[k] for r in ok if k in r]
+        if vals:
+            out[k] = float(np.mean(vals))
+            out[k + "_max" if k == "steps_ratio" else k + "_min"] = float(max(vals) if k == "steps_ratio" else min(vals))
+    return out
+
+
+def evaluate_goals(env: str, targets: List[str], episodes: int, planner, goals: Optional[List[np.ndarray]] = None,
+                   n_goals: int = 0, seed: int = 0, goal_seed: int = 0, demo_file: Optional[str] = None,
+                   execution: str = "open_loop", progress: bool = True, replan_every: Optional[int] = None,
+                   workers: int = 1, worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
+                   send_goal: bool = True) -> Dict[str, dict]:
+    """Many goals: per target, ``goals`` (given) or ``n_goals`` seeded goals of the world's sampler
+    (``World.sample_goals``). Each goal gets a demo the world's controller drives there through the
+    target's open route (``World.goal_demo``; ``demo_file`` instead, for one given goal), ``episodes``
+    seeded episodes with that goal as the episode's goal (success, return, first arrival count against
+    it) and as the request's goal (a planner whose info says ``takes_goal``, unless ``send_goal`` is
+    off), and as many episodes of the route-knowing expert to it (``World.goal_policy``), the reference.
+    Returns ``{target: {"goals": [row per goal], "average": {...}}}``."""
+    from tqdm import tqdm
+
+    from sim_client.demos import load_demo
+    from sim_client.runner import make_world, run_episode, run_policy
+
+    world = get_world(env)
+    missing = [f for f in ("goal_demo", "goal_policy") + (() if goals else ("sample_goals",))
+               if getattr(world, f) is None]
+    if missing:
+        raise ValueError(f"{env} does not support goals other than its task's (its world entry has no "
+                         f"{', '.join(missing)})")
+    info = planner.info()
+    takes = bool(info.get("takes_goal")) and send_goal
+    pool = None
+    if workers > 1:
+        from sim_client.parallel import EpisodePool
+
+        pool = EpisodePool(worker_spec, workers)
+    world.register()
+    out: Dict[str, dict] = {}
+    try:
+        for target in targets:
+            world.check_target(target)
+            tgoals = [np.asarray(g, dtype=np.float64) for g in goals] if goals else \
+                list(np.asarray(world.sample_goals(target, n_goals, goal_seed), dtype=np.float64))
+            rows = []
+            sim = make_world(env, target)
+            try:
+                bar = tqdm(total=len(tgoals) * episodes, desc=f"{env} {target} goals", disable=not progress,
+                           mininterval=1.0)
+                for g in tgoals:
+                    demo = load_demo(demo_file, env) if demo_file else np.asarray(world.goal_demo(target, g, seed=seed))
+                    handle, n_tok = planner.mask(demo)
+                    goal = [float(v) for v in g]
+                    if pool is not None:
+                        eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo,
+                                         "execution": execution, "replan_every": replan_every, "tracking": tracking,
+                                         "goal": goal, "plan_goal": goal if takes else None}
+                                        for i in range(episodes)], progress=bar.update)
+                    else:
+                        plan_fn = planner.plan_fn(handle, goal=goal) if takes else planner.plan_fn(handle)
+                        eps = []
+                        for i in range(episodes):
+                            eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution,
+                                                   replan_every=replan_every, tracking=tracking, goal=goal, world=sim))
+                            bar.update(1)
+                    expert = [run_policy(env, target, world.goal_policy(target, g), seed=seed + i, goal=goal, world=sim)
+                              for i in range(episodes)]
+                    row = _goal_rows(env, eps, expert, g)
+                    row.update(feasible_tokens=n_tok, demo_points=int(len(demo)))
+                    rows.append(row)
+                bar.close()
+            finally:
+                sim.close()
+            out[target] = {"goals": rows, "average": goal_average(rows)}
+    finally:
+        if pool is not None:
+            pool.close()
+    return out
+
+
+def format_goal_table(env: str, results: Dict[str, dict]) -> str:
+    """Per target: one row per goal (the planner's Goal / Return / Steps and the world's other rates,
+    the expert's Return / Steps, their ratios) and the average over the reachable goals."""
+    world = get_world(env)
+    extra = [c for c in world.columns if c.kind == "percent" and c.key != "goal_rate"]
+    lines = []
+    for target, res in results.items():
+        rows = res["goals"]
+        gw = max(len(_fmt_goal(r["goal"])) for r in rows) + 2
+        hdr = (f"{target + ' goal':<{gw}}{'Goal':>6}" + "".join(f"{c.title:>9}" for c in extra)
+               + f"{'Return':>9}{'Steps':>8}   | expert{'Return':>8}{'Steps':>8}   | return/exp  steps/exp")
+        lines += [hdr, "-" * len(hdr)]
+        for r in rows + [None]:
+            if r is None:
+                a = res["average"]
+                p, e = a["planner"], a["expert"]
+                name = f"average ({a['reachable']}/{a['goals']})"
+                rr, sr = a.get("return_ratio"), a.get("steps_ratio")
+                lines.append("-" * len(hdr))
+            else:
+                p, e = r["planner"], r["expert"]
+                name = _fmt_goal(r["goal"]) + ("" if r["reachable"] else " *")
+                rr, sr = r.get("return_ratio"), r.get("steps_ratio")
+            lines.append(f"{name:<{gw}}{p['goal_rate'] * 100:>5.0f}%" + "".join(f"{p[c.key] * 100:>8.0f}%" for c in extra)
+                         + f"{p['return_mean']:>9.1f}{p['steps_mean']:>8.1f}   |       {e['return_mean']:>8.1f}"
+                         f"{e['steps_mean']:>8.1f}   | {'-' if rr is None else f'{rr:.2f}':>10} "
+                         f"{'-' if sr is None else f'{sr:.2f}':>10}")
+        a = res["average"]
+        lines.append(f"worst goal {a['planner']['goal_rate_min'] * 100:.0f}%"
+                     + (f", worst steps/exp {a['steps_ratio_max']:.2f}" if "steps_ratio_max" in a else "")
+                     + ("; * = the expert never gets there (left out of the average)" if a["reachable"] < a["goals"] else ""))
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+def _fmt_goal(g) -> str:
+    return "(" + ", ".join(f"{v:.2f}" for v in g) + ")"
 
 
 def add_parser(sub) -> None:
@@ -261,6 +424,16 @@ def add_parser(sub) -> None:
     e.add_argument("--methods", help="compare methods (comma-separated, or 'all'), in-process: the paper's Table 1/2 "
                                      "layout; artifacts from --artifacts-root/<env>/<method> (or the embedded ones)")
     e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
+    e.add_argument("--goal", metavar="X,Y[,Z]",
+                   help="one goal in the world's goal coordinates (its spec's goal dims): the episodes' goal, the "
+                        "demo driven there (unless --demo), the planner's goal; the table beside the expert's")
+    e.add_argument("--goals", type=int, metavar="K", default=0,
+                   help="K seeded goals per target from the world's sampler, each with its own demo and the "
+                        "route-knowing expert; one table row per goal and the average")
+    e.add_argument("--goal-seed", type=int, default=0, help="with --goals: the sampler's seed")
+    e.add_argument("--no-goal", action="store_true",
+                   help="send the planner no goal (one whose info says takes_goal then plans for its demo's last "
+                        "point); the episodes keep theirs")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
     e.add_argument("--quiet", action="store_true")
@@ -388,14 +561,37 @@ def _eval_cmd(args) -> int:
                            artifacts=args.artifacts, plan_overrides=over if args.in_process else None,
                            connect=args.connect, prefix=args.prefix, wait=args.wait,
                            manifest_hash=None if args.in_process else planner.remote.manifest_hash)
-        results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
-                           execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
-                           progress=not args.quiet, publish=not args.in_process,
-                           replan_every=replan_every, workers=args.workers, worker_spec=spec,
-                           tracking=info.get("tracking"))
+        if args.goal or args.goals:
+            results = evaluate_goals(args.env, targets, args.episodes, planner,
+                                     goals=[parse_goal(args.goal, args.env)] if args.goal else None,
+                                     n_goals=args.goals, seed=args.seed, goal_seed=args.goal_seed, demo_file=args.demo,
+                                     execution=execution, progress=not args.quiet, replan_every=replan_every,
+                                     workers=args.workers, worker_spec=spec, tracking=info.get("tracking"),
+                                     send_goal=not args.no_goal)
+        else:
+            results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
+                               execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
+                               progress=not args.quiet, publish=not args.in_process,
+                               replan_every=replan_every, workers=args.workers, worker_spec=spec,
+                               tracking=info.get("tracking"), send_goal=not args.no_goal)
         wall = time.perf_counter() - t0
     finally:
         planner.close()
+    if args.goal or args.goals:
+        print(format_goal_table(args.env, results))
+        sent = "the goal sent to the planner" if info.get("takes_goal") and not args.no_goal else \
+            "the planner plans from the demo alone (it takes no goal)" if not info.get("takes_goal") else "no goal sent"
+        print(f"({args.episodes} episodes per goal, seed {args.seed}, "
+              f"{'goal ' + args.goal if args.goal else f'{args.goals} goals per target (seed {args.goal_seed})'}; "
+              f"{sent}; {'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s)")
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({args.env: results, "meta": {
+                "episodes": args.episodes, "seed": args.seed, "goal_seed": args.goal_seed, "goals": args.goals,
+                "goal": args.goal, "sent_goal": bool(info.get("takes_goal")) and not args.no_goal,
+                "execution": execution, "replan_every": replan_every,
+                "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
+        return 0
     print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "

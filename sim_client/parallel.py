@@ -50,8 +50,8 @@ def _init(spec_bytes: bytes) -> None:
                            manifest_hash=spec["manifest_hash"])
         nc = spec["n_candidates"]
         _W["mask"] = lambda demo: pc.infer_mask(demo)[0]
-        _W["plan_fn"] = lambda handle: (lambda state, seed: pc.plan(state, mask_id=handle, seed=seed,
-                                                                     n_candidates=nc))
+        _W["plan_fn"] = lambda handle, goal=None: (lambda state, seed: pc.plan(state, mask_id=handle, seed=seed,
+                                                                                n_candidates=nc, goal=goal))
         _W["close"] = pc.close
     else:
         from sim_client.evaluate import InProcess
@@ -74,8 +74,9 @@ def _run(job_bytes: bytes) -> bytes:
     key = demo_digest(job["demo"])
     if key not in _W["masks"]:
         _W["masks"][key] = _W["mask"](job["demo"])
-    rec = run_episode(job["env"], job["target"], _W["plan_fn"](_W["masks"][key]), seed=job["seed"],
-                      execution=job["execution"], replan_every=job.get("replan_every"), tracking=job.get("tracking"))
+    rec = run_episode(job["env"], job["target"], _W["plan_fn"](_W["masks"][key], goal=job.get("plan_goal")),
+                      seed=job["seed"], execution=job["execution"], replan_every=job.get("replan_every"),
+                      tracking=job.get("tracking"), goal=job.get("goal"))
     return codec.encode(rec)
 
 

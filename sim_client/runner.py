@@ -22,14 +22,21 @@ def make_world(env: str, variant: str) -> gym.Env:
     return gym.make(world.env_id(variant))
 
 
+def reset_options(goal) -> Optional[dict]:
+    """The reset options of an episode with ``goal`` (None: the task's own goal)."""
+    return None if goal is None else {"goal": np.asarray(goal, dtype=np.float64)}
+
+
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "open_loop",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
-                replan_every: Optional[int] = None, tracking: Optional[dict] = None) -> dict:
+                replan_every: Optional[int] = None, tracking: Optional[dict] = None, goal=None) -> dict:
     """Run one episode; each plan is executed for ``replan_every`` steps (default: all of it).
 
     A plan's length is the planner's own horizon (``len(plan["actions"])``: H for MSTT, 1 for a
     reactive policy, the episode for Diffuser's open-loop plan). ``tracking``: keyword arguments of
-    the world's tracker (a planner's ``info()["tracking"]``, e.g. Diffuser's gains)."""
+    the world's tracker (a planner's ``info()["tracking"]``, e.g. Diffuser's gains). ``goal``: the
+    episode's goal (the world's reset option; None = the task's); success, return and first arrival
+    count against it (the planner learns of it through ``plan_fn``)."""
     entry = get_world(env)
     own = world is None
     world = world or make_world(env, target)
@@ -39,7 +46,7 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         track = entry.tracker
     else:
         track = None
-    obs, info = world.reset(seed=seed)
+    obs, info = world.reset(seed=seed, options=reset_options(goal))
     states, actions, rewards = [obs["observation"].copy()], [], []
     infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
@@ -80,7 +87,7 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
     if own:
         world.close()
     rec = {
-        "seed": seed, "target": target,
+        "seed": seed, "target": target, "goal_point": None if goal is None else np.asarray(goal, np.float32),
         "return": float(np.sum(rewards)), "steps": int(first if first is not None else t),
         "goal": first is not None, "cost": cost, "failed": failed,
         # pixel states stay uint8 (a 500-step episode of 64x64x3 frames is 6 MB, 25 MB as float32)
@@ -92,3 +99,30 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
     if publish is not None:
         publish(rec)
     return rec
+
+
+def run_policy(env: str, target: str, policy: Callable, seed: int, goal=None, world: Optional[gym.Env] = None) -> dict:
+    """One episode of a scripted policy ``obs -> action`` (a world's route-knowing expert), counted as
+    ``run_episode`` counts a planner's: return, first arrival (``steps``), goal, cost, failure."""
+    own = world is None
+    world = world or make_world(env, target)
+    obs, info = world.reset(seed=seed, options=reset_options(goal))
+    states, rewards = [obs["observation"].copy()], []
+    cost, failed, first, t = 0.0, False, None, 0
+    while True:
+        obs, r, term, trunc, info = world.step(np.clip(np.asarray(policy(obs), dtype=np.float64), -1, 1))
+        t += 1
+        states.append(obs["observation"].copy())
+        rewards.append(float(r))
+        cost += float(info.get("cost", 0.0))
+        failed = failed or bool(info.get("failed", False))
+        if info.get("success") and first is None:
+            first = t
+        if term or trunc:
+            break
+    if own:
+        world.close()
+    return {"seed": seed, "target": target, "goal_point": None if goal is None else np.asarray(goal, np.float32),
+            "return": float(np.sum(rewards)), "steps": int(first if first is not None else t),
+            "goal": first is not None, "cost": cost, "failed": failed,
+            "states": np.asarray(states, dtype=np.float32), "rewards": np.asarray(rewards, dtype=np.float32)}

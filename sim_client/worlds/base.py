@@ -52,6 +52,13 @@ class World:
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
     demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)
+    # Goals other than the task's (``sim-client eval --goal / --goals``, a planner whose info says
+    # takes_goal); goals are in the spec's goal coordinates (``WorldSpec.goal_dims``, ``goal_bounds``) and
+    # an episode's goal is set by ``reset(options={"goal": g})``:
+    sample_goals: Optional[Callable] = None        # sample_goals(target, k, seed) -> (k, goal_dim) valid goals, spread
+    goal_demo: Optional[Callable] = None           # goal_demo(target, goal, seed) -> (T, skill_dim) a demo driven to goal
+    goal_policy: Optional[Callable] = None         # goal_policy(target, goal) -> (obs -> action), the route-knowing
+                                                   # expert to goal for one episode (the reference of the goal table)
 
     @property
     def name(self) -> str:

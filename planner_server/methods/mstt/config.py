@@ -84,6 +84,16 @@ class CriticConfig(Config):
     # sample's option to the arrival) plus the stay codes there (``plan.stay_radius``). 0 = off.
     route_masks: float = 0.0
     route_max: int = 400
+    # Goal-conditioned critic Q(s, o, m, g): one set of weights for every goal. Goals are relabelled
+    # from the source data per sample: with probability ``goal_stretch_end`` (samples whose mask is a
+    # stretch holding their own option) the point where that stretch ends, as a demo's mask ends at
+    # its goal; else with probability ``goal_future`` a state the same trajectory reaches within
+    # ``goal_future_max`` steps of the option's start; else any dataset state. The reward, the
+    # known-reward rule and absorption are taken against that goal with the world's goal radius.
+    goal_conditioned: bool = False
+    goal_stretch_end: float = 0.6
+    goal_future: float = 0.6
+    goal_future_max: int = 400
 
     def validate(self):
         _check(self.mask_kind in ("stretch", "bernoulli", "mixed"),
@@ -94,6 +104,11 @@ class CriticConfig(Config):
         _check(0 <= self.holdout < 0.5, "critic.holdout must be in [0, 0.5)")
         _check(0 <= self.route_masks <= 1 and self.route_max >= 1, "critic.route_masks in [0, 1], route_max >= 1")
         _check(self.dead_end in ("terminal_reward", "min_return"), "critic.dead_end: terminal_reward or min_return")
+        _check(0 <= self.goal_stretch_end <= 1 and 0 <= self.goal_future <= 1,
+               "critic.goal_stretch_end and critic.goal_future must be in [0, 1]")
+        _check(self.goal_future_max >= 1, "critic.goal_future_max must be >= 1")
+        _check(not (self.goal_conditioned and self.route_masks > 0),
+               "critic.route_masks is for a critic of the world's fixed goal: set it to 0 with critic.goal_conditioned")
 
 
 @dataclass

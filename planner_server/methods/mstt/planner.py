@@ -10,6 +10,7 @@ Shapes: ``state`` (state_dim,), ``demo`` (T, skill_dim), ``mask`` (L,) bool; a p
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence
 
@@ -19,7 +20,8 @@ import torch
 from planner_server import artifacts as art
 from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.mstt.config import MSTTConfig
-from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
+from planner_server.methods.mstt.models.critic import (compose_q, goal_option_features, goal_rewards, goal_state_input,
+                                                       known_reward_terms, normalize_goal, option_features)
 from planner_server.components.tokenizer import code_distance, stay_codes
 from planner_server.methods.mstt.progress import demo_guide, progress_bonus
 from planner_server.components.normalize import Normalizer, TrajCodec
@@ -36,6 +38,16 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
     if s[-1] - q[-1] > 1e-9:
         q = np.append(q, s[-1])
     return np.stack([np.interp(q, s, points[:, i]) for i in range(points.shape[1])], axis=1)
+
+
+@dataclass(frozen=True)
+class DemoData:
+    """What MSTT keeps of a demo beside its mask (``DemoContext.data``): the demo polyline for the
+    progress term (None when it is off), and the demo's last point, the goal of a request that names
+    none (None when the goal coordinates are not the demo's)."""
+
+    guide: Optional[np.ndarray] = None
+    end: Optional[np.ndarray] = None
 
 
 class Planner(BasePlanner):
@@ -62,6 +74,9 @@ class Planner(BasePlanner):
 
         self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
         self.sample_steps = int(config.plan.sample_steps or diffuser.n_steps)
+        self.takes_goal = bool(config.critic.goal_conditioned)
+        self._goal_is_skill = tuple(spec.goal_dims) == tuple(spec.skill_slice)     # goals are demo points
+        self._goal_stay = {}                  # a goal's stay tokens (bytes of the goal -> (L,) bool), bounded
 
     def _code_error_threshold(self, q: float) -> float:
         """The distance (normalized MSE) a candidate may lie from its code's trajectory; 0 = unchecked."""
@@ -77,7 +92,7 @@ class Planner(BasePlanner):
         p = self.config.plan
         return PlannerInfo(
             spec=self.spec, method="mstt", manifest_hash=self.manifest_hash, codebook_size=self.codebook_size,
-            needs_mask=True, execution=p.execution, replan_every=p.replan_every,
+            needs_mask=True, takes_goal=self.takes_goal, execution=p.execution, replan_every=p.replan_every,
             extra={"n_candidates": p.n_candidates, "max_rounds": p.max_rounds, "data_speed": self.data_speed,
                    "code_error_quantile": p.code_error_quantile, "dataset_id": self.manifest.get("dataset_id"),
                    "code_version": self.manifest.get("code_version"), "device": str(self.device),
@@ -137,7 +152,37 @@ class Planner(BasePlanner):
         if self.config.plan.stay_tokens:
             mask[self.stay_tokens(demo[-1])] = True
         guide = demo_guide(demo, self.data_speed) if self.config.plan.progress_weight > 0 else None
-        return DemoContext(mask=mask, n_windows=len(win), data=guide)
+        end = demo[-1].astype(np.float32) if self._goal_is_skill else None
+        return DemoContext(mask=mask, n_windows=len(win), data=DemoData(guide=guide, end=end))
+
+    # ------------------------------------------------------------------ goals (a goal-conditioned critic)
+    def row_goals(self, contexts: Sequence[DemoContext], goals) -> Optional[np.ndarray]:
+        """Each row's goal (B, goal_dim) float32: the request's (checked against the spec's goal width
+        and bounds), else its demo's last point, else the world's goal; None for a critic of the
+        world's fixed goal (which refuses goals)."""
+        if not self.takes_goal:
+            no_goals(goals, "this mstt critic (trained for the world's fixed goal)")
+            return None
+        goals = [None] * len(contexts) if goals is None else list(goals)
+        if len(goals) != len(contexts):
+            raise ValueError(f"plan_batch: {len(goals)} goals for {len(contexts)} states")
+        out = np.empty((len(contexts), self.spec.goal_dim), np.float32)
+        for i, (c, g) in enumerate(zip(contexts, goals)):
+            end = c.data.end if isinstance(c.data, DemoData) else None
+            out[i] = self.spec.check_goal(g) if g is not None else end if end is not None else self.spec.goal
+        return out
+
+    def goal_stay_mask(self, goal: np.ndarray) -> np.ndarray:
+        """(L,) bool: the stay tokens of ``goal`` (``stay_tokens``), cached; a request's goal implies staying
+        there as a demo's end does."""
+        key = np.asarray(goal, np.float32).tobytes()
+        if key not in self._goal_stay:
+            if len(self._goal_stay) >= 4096:
+                self._goal_stay.clear()
+            m = np.zeros(self.codebook_size, dtype=bool)
+            m[self.stay_tokens(goal)] = True
+            self._goal_stay[key] = m
+        return self._goal_stay[key]
 
     def _progress(self, state: torch.Tensor, obs: torch.Tensor, guide) -> torch.Tensor:
         """The progress term of ``state``'s (S,) candidates (n, H, S) along ``guide`` (P, d), taken at
@@ -176,12 +221,16 @@ class Planner(BasePlanner):
         code_err = code_distance(skill, tokens, self._code_traj) if self.max_code_error > 0 else None
         return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens, code_err
 
-    def compose_q(self, heads: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+    def compose_q(self, heads: torch.Tensor, obs: torch.Tensor, goal: Optional[torch.Tensor] = None) -> torch.Tensor:
         """``critic.known_reward``: Q from the heads' output and the candidates' own states (B, H, S),
-        by the rule training uses (``known_reward_terms``)."""
-        a, b = self.spec.skill_slice
-        rew = torch.from_numpy(np.asarray(self.spec.reward(obs[..., a:b].cpu().numpy()), dtype=np.float32))
-        rew = rew.to(self.device)
+        by the rule training uses (``known_reward_terms``); rewards against ``goal`` (B, goal_dim) raw,
+        one per candidate, for a goal-conditioned critic, else against the world's goal."""
+        if goal is None:
+            a, b = self.spec.skill_slice
+            rew = torch.from_numpy(np.asarray(self.spec.reward(obs[..., a:b].cpu().numpy()), dtype=np.float32))
+            rew = rew.to(self.device)
+        else:
+            rew = goal_rewards(obs, goal[:, None], self.spec)
         absorb = self.reward_max if self.config.critic.absorb_best_reward else None
         known, absorbed, tail = known_reward_terms(rew, self.spec.gamma, absorb)
         return compose_q(heads, known, absorbed, tail)
@@ -193,16 +242,25 @@ class Planner(BasePlanner):
         adds the demo-progress term to the ranking of the feasible candidates."""
         t0 = time.perf_counter()
         dev = self.device
-        no_goals(goals, "mstt")
         states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim).to(dev)
         bsz = len(states)
         contexts = check_contexts(contexts, bsz, self.codebook_size)
-        masks_t = torch.as_tensor(np.stack([np.asarray(c.mask, dtype=bool) for c in contexts])).to(dev)
+        goal_np = self.row_goals(contexts, goals)
+        masks = np.stack([np.asarray(c.mask, dtype=bool) for c in contexts])
+        for i, g in enumerate(goals or []):       # a request's own goal: staying there is admitted too
+            if g is not None and self.config.plan.stay_tokens and self._goal_is_skill:
+                masks[i] |= self.goal_stay_mask(goal_np[i])
+        masks_t = torch.as_tensor(masks).to(dev)
         n = int(n_candidates or self.config.plan.n_candidates)
         seeds = seed_list(seeds, bsz)
         use_guide = self.config.plan.progress_weight > 0
-        guides = [c.data if use_guide else None for c in contexts]
+        guides = [c.data.guide if use_guide and isinstance(c.data, DemoData) else None for c in contexts]
         s_n = self.obs_norm(states)
+        goal_raw = goal_n = None
+        if goal_np is not None:     # Q(s, o, m, g): the critic's per-row input carries the goal
+            goal_raw = torch.as_tensor(goal_np).to(dev)
+            goal_n = normalize_goal(goal_raw, self.obs_norm, self.spec)
+            s_n = goal_state_input(s_n, goal_n)
         maskf = masks_t.float()
         emb = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
         best = [None] * bsz
@@ -229,9 +287,13 @@ class Planner(BasePlanner):
                 need[~feas.any(1)] = True
             sel = need.flatten().nonzero().squeeze(1)
             feat = option_features(obs_n[sel], self.spec.skill_slice)
+            g_sel = None
+            if goal_n is not None:
+                feat = goal_option_features(feat, goal_n[rows][sel // n], self.spec)
+                g_sel = goal_raw[rows][sel // n]
             q_sel = self.critic.q_min_grouped(s_n[rows], feat, (emb[0][rows], emb[1][rows]), group=sel // n)
             if self.config.critic.known_reward:     # the option's own rewards, from its states
-                q_sel = self.compose_q(q_sel, obs[sel])
+                q_sel = self.compose_q(q_sel, obs[sel], g_sel)
             q = torch.full((len(pending) * n,), float("-inf"), device=dev)
             q[sel] = q_sel
             q = q.view(len(pending), n)
@@ -300,7 +362,7 @@ class Planner(BasePlanner):
             step = np.zeros_like(start)
             step[0] = self.spec.max_step * self.spec.horizon
             guide = demo_guide(np.stack([start, start + step]), self.data_speed)
-        ctx = DemoContext(mask=np.ones(self.codebook_size, dtype=bool), n_windows=0, data=guide)
+        ctx = DemoContext(mask=np.ones(self.codebook_size, dtype=bool), n_windows=0, data=DemoData(guide=guide))
         for i in range(calls):
             self.plan(state, ctx, seed=i)
 

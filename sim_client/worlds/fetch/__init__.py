@@ -99,4 +99,7 @@ WORLD = World(
     train_presets={"mstt": MSTT_PRESET, "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.fetch.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.fetch.suite:suite_demos"),
+    sample_goals=lazy("sim_client.worlds.fetch.goals:sample_goals"),
+    goal_demo=lazy("sim_client.worlds.fetch.goals:goal_demo"),
+    goal_policy=lazy("sim_client.worlds.fetch.goals:goal_policy"),
 )

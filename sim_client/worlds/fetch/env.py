@@ -134,7 +134,8 @@ class FetchSim:
         self._mj = mujoco
         self.fetch = _make_fetch_reach(show_box, render_mode)
         self.fetch.reset(seed=0)                           # FetchReach-v4's own initial state
-        self.fetch.goal = GOAL.copy()                      # the red target site shows our goal
+        self.goal = GOAL.copy()                            # the red target site shows the episode's goal
+        self.fetch.goal = GOAL.copy()
         m = self.model = self.fetch.model
         self.data = self.fetch.data
         names = mujoco.mjtObj
@@ -202,7 +203,7 @@ class FetchSim:
         return max_steps
 
     def render(self):
-        self.fetch.goal = GOAL.copy()
+        self.fetch.goal = self.goal.copy()
         return self.fetch.render()
 
     def close(self):
@@ -223,6 +224,8 @@ class FetchReachBoxEnv(gym.Env):
     Reset: the simulator state with the gripper settled at ``START`` is computed once per env
     (FetchReach's initial pose driven there with FetchReach actions) and restored at every
     reset; ``start_noise`` > 0 then drives the gripper to ``START + U(-n, n)^3`` (a few steps).
+    ``options={"goal": xyz}`` sets the episode's goal (reward, ``success``, ``desired_goal``, the red
+    target site); without it the goal is ``GOAL``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
@@ -279,7 +282,11 @@ class FetchReachBoxEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         noise = float(options.get("start_noise", self.start_noise))
+        # the episode's goal: options["goal"] (a point of the goal bounds), else the task's GOAL
+        goal = options.get("goal")
+        self.goal = GOAL.copy() if goal is None else FETCH.check_goal(goal)
         self.sim.set_state(self._start_state)
+        self.sim.goal = self.goal.copy()
         self.sim.fetch.goal = self.goal.copy()
         self.last_reset_steps = 0
         target = np.asarray(options.get("start", START), dtype=np.float64)

@@ -16,4 +16,6 @@ SPEC = WorldSpec(
     max_step=0.03,
     gamma=0.99,
     targets=("Target",),
+    goal_low=(1.0, 0.4, 0.4),    # goals: the workspace (the gripper's own floor is about 0.415)
+    goal_high=(1.5, 1.1, 0.6),
 )

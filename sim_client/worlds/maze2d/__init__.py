@@ -69,4 +69,7 @@ WORLD = World(
                    "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
+    sample_goals=lazy("sim_client.worlds.maze2d.goals:sample_goals"),
+    goal_demo=lazy("sim_client.worlds.maze2d.goals:goal_demo"),
+    goal_policy=lazy("sim_client.worlds.maze2d.goals:goal_policy"),
 )

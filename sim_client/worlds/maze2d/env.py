@@ -141,7 +141,8 @@ class Maze2DEnv(gym.Env):
 
     Observation: ``{"observation": [x, y, vx, vy], "achieved_goal": [x, y], "desired_goal": [4, 4]}``.
     Reward 1.0 while within 0.5 of the goal, else 0; never terminates (the agent keeps earning);
-    the registered ids truncate at 350 steps.
+    the registered ids truncate at 350 steps. ``reset(options={"goal": (x, y)})`` sets the episode's
+    goal (reward, ``success``, ``desired_goal``); without it the goal is the task's (4, 4).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -197,6 +198,9 @@ class Maze2DEnv(gym.Env):
         if options and "start" in options:
             start = np.asarray(options["start"], dtype=np.float64)
         noise = self.np_random.uniform(-self.position_noise, self.position_noise, size=2)
+        # the episode's goal: options["goal"] (any point of the maze frame), else the task's (4, 4)
+        goal = options.get("goal") if options else None
+        self.goal = np.asarray(MAZE2D.goal if goal is None else MAZE2D.check_goal(goal), dtype=np.float64)
         # Let PointMaze seed its own generators, then put the ball and goal where we want them.
         self._pm.reset(seed=None if seed is None else int(seed),
                        options={"reset_cell": np.array(cell_rowcol(START)),

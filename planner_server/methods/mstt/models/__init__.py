@@ -52,7 +52,9 @@ def load_components(cfg: MSTTConfig, spec: WorldSpec, tensors: Mapping[str, Mapp
         if "critic" in tensors:
             if critic_option_dim is None or out.tokenizer is None:
                 raise KeyError("the critic needs the tokenizer and critic_option_dim")
-            out.critic = build_critic(cfg.critic, spec.state_dim, int(critic_option_dim), out.tokenizer.codebook_size)
+            goal_dim = spec.goal_dim if cfg.critic.goal_conditioned else 0
+            out.critic = build_critic(cfg.critic, spec.state_dim, int(critic_option_dim), out.tokenizer.codebook_size,
+                                      goal_dim)
             out.critic.load_state_dict(sub(tensors["critic"], "model"))
             out.critic.eval()
     except (RuntimeError, KeyError) as e:

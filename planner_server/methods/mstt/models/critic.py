@@ -1,8 +1,13 @@
-"""Mask-conditioned critic Q(s, o, m) (paper Eq. 4, Algorithm 1): two Q heads for clipped double Q.
+"""Mask-conditioned critic Q(s, o, m) (paper Eq. 4, Algorithm 1), or the goal-conditioned
+Q(s, o, m, g) (``CriticConfig.goal_conditioned``): two Q heads for clipped double Q.
 
 Inputs: ``state`` (B, state_dim) and ``option`` features (B, F) normalized; ``mask`` (B, L) in {0, 1}.
 The option enters through a fixed summary (``option_features``): its skill-space positions at a few
 steps and its end state, so the critic sees where the option goes without its full action sequence.
+With a goal, the state input is ``goal_state_input`` (the state and the normalized goal) and the
+option features gain the goal's offset from the option's end (``goal_option_features``): the same
+network, wider first layer. ``goal_rewards`` is the task's reward against any goal, the one rule
+training (relabelled goals) and planning (the request's goal) share.
 """
 from __future__ import annotations
 
@@ -20,6 +25,35 @@ def option_features(obs: torch.Tensor, skill_slice, n_points: int = 8) -> torch.
     idx = torch.linspace(h / n_points - 1, h - 1, n_points).round().long()
     pos = obs[:, idx, skill_slice[0]:skill_slice[1]].flatten(1)
     return torch.cat([pos, obs[:, -1]], -1)
+
+
+def goal_rewards(obs: torch.Tensor, goal: torch.Tensor, spec) -> torch.Tensor:
+    """The task's per-step reward of raw states ``obs`` (..., state_dim) for raw ``goal`` (..., goal_dim,
+    broadcast against them): ``spec.reward_values`` at the goal (within ``goal_radius`` of
+    ``state[goal_dims]``) or elsewhere."""
+    a, b = spec.goal_dims
+    at_goal, elsewhere = spec.reward_values
+    d = torch.linalg.vector_norm(obs[..., a:b] - goal, dim=-1)
+    return torch.where(d <= spec.goal_radius, at_goal, elsewhere).to(obs.dtype)
+
+
+def normalize_goal(goal: torch.Tensor, obs_norm, spec) -> torch.Tensor:
+    """Raw goals (B, goal_dim) in the normalized units of the state entries they name."""
+    a, b = spec.goal_dims
+    return (goal - obs_norm.mean[a:b]) / obs_norm.std[a:b]
+
+
+def goal_state_input(state_n: torch.Tensor, goal_n: torch.Tensor) -> torch.Tensor:
+    """The critic's per-row input with a goal: the normalized state, then the normalized goal."""
+    return torch.cat([state_n, goal_n], -1)
+
+
+def goal_option_features(feat: torch.Tensor, goal_n: torch.Tensor, spec) -> torch.Tensor:
+    """``option_features`` (N, F) plus the goal's offset from the option's last state (N, goal_dim),
+    in normalized units (the last ``state_dim`` entries of ``feat`` are that state)."""
+    a, b = spec.goal_dims
+    end = feat[..., feat.shape[-1] - spec.state_dim:]
+    return torch.cat([feat, goal_n - end[..., a:b]], -1)
 
 
 def in_option_return(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -107,7 +141,9 @@ class MaskedCritic(nn.Module):
                              self.q2.grouped(state, option, emb[1], group))
 
 
-def build_critic(cfg, state_dim: int, option_dim: int, codebook_size: int) -> MaskedCritic:
-    """The critic a ``CriticConfig`` describes."""
-    return MaskedCritic(state_dim, option_dim, codebook_size, hidden=cfg.hidden, n_layers=cfg.n_layers,
-                        mask_emb=cfg.mask_emb)
+def build_critic(cfg, state_dim: int, option_dim: int, codebook_size: int, goal_dim: int = 0) -> MaskedCritic:
+    """The critic a ``CriticConfig`` describes; ``goal_dim`` > 0 (goal-conditioned): its per-row
+    input is ``goal_state_input`` (state_dim + goal_dim wide) and ``option_dim`` counts the goal
+    offset of ``goal_option_features``."""
+    return MaskedCritic(state_dim + goal_dim, option_dim, codebook_size, hidden=cfg.hidden,
+                        n_layers=cfg.n_layers, mask_emb=cfg.mask_emb)

@@ -13,14 +13,15 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import torch
 import torch.nn.functional as F
 
 from planner_server.methods.mstt.config import CriticConfig
-from planner_server.methods.mstt.models.critic import (MaskedCritic, build_critic, compose_q, known_reward_terms,
-                                                       option_features)
+from planner_server.methods.mstt.models.critic import (MaskedCritic, build_critic, compose_q, goal_option_features,
+                                                       goal_rewards, goal_state_input, known_reward_terms,
+                                                       normalize_goal, option_features)
 from planner_server.components.normalize import Normalizer
 from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
 
@@ -42,6 +43,10 @@ class CriticTables:
     own_absorb: Optional[torch.Tensor] = None   # (M,) bool: the option's last own state is absorbing
     tail: float = 0.0                       # the value of staying there from then on (scaled)
     reward_max: Optional[float] = None      # the best reward of the data, where it is absorbing
+    # goal-conditioned: the raw stream, each window's start in it and the spec (rewards per batch)
+    obs: Optional[torch.Tensor] = None      # (N+1, state_dim)
+    t: Optional[torch.Tensor] = None        # (M,)
+    spec: Any = None
 
     def to(self, device) -> "CriticTables":
         """A copy with every tensor on ``device``."""
@@ -58,7 +63,9 @@ class CriticTables:
 def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_size: int,
                  gamma: float, vel_weight: float = 0.3, key_cap: int = 40_000, show_progress: bool = True,
                  dead_end: str = "terminal_reward", absorb_best_reward: bool = False,
-                 known_reward: bool = False) -> CriticTables:
+                 known_reward: bool = False, bank_cache: Optional[Path] = None) -> CriticTables:
+    """``bank_cache``: a file that keeps the bank (it depends on the data, the normalization and the bank
+    settings only) between runs of the critic stage; it is used when its key matches."""
     h, spec = win.horizon, win.spec
     starts = win.starts
     # windows whose end state is itself a window start keep a bank entry for their own continuation
@@ -91,13 +98,17 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
         key_pos = torch.arange(0, len(starts), stride)
         keys = obs_norm(win.obs[starts[key_pos]]) * w
         queries = s_end * w
-        bank = torch.empty(len(starts), bank_size, dtype=torch.long)
-        bar = progress(len(starts), "critic bank", show_progress)
-        for i in range(0, len(starts), 1024):
-            d = torch.cdist(queries[i:i + 1024], keys)
-            bank[i:i + 1024] = key_pos[d.topk(bank_size, largest=False).indices]
-            bar.update(min(1024, len(starts) - i))
-        bar.close()
+        key = bank_key(win, obs_norm, bank_size, vel_weight, key_cap)
+        bank = load_bank(bank_cache, key)
+        if bank is None:
+            bank = torch.empty(len(starts), bank_size, dtype=torch.long)
+            bar = progress(len(starts), "critic bank", show_progress)
+            for i in range(0, len(starts), 1024):
+                d = torch.cdist(queries[i:i + 1024], keys)
+                bank[i:i + 1024] = key_pos[d.topk(bank_size, largest=False).indices]
+                bar.update(min(1024, len(starts) - i))
+            bar.close()
+            save_bank(bank_cache, key, bank)
         # the true continuation is always a candidate when it exists
         pos_of = torch.full((len(win.obs) + 1,), -1, dtype=torch.long)
         pos_of[starts] = torch.arange(len(starts))
@@ -109,6 +120,38 @@ def build_tables(win: Windows, tokens: torch.Tensor, obs_norm: Normalizer, bank_
             absorb, v_absorb = rew[end] >= rew.max(), float(rew.max())
     return CriticTables(obs_norm(win.obs[starts]), feat, ret, s_end, r_end, tokens, bank, absorb, v_absorb,
                         known, own_absorb, tail, v_absorb if absorb is not None else None)
+
+
+def bank_key(win: Windows, obs_norm: Normalizer, bank_size: int, vel_weight: float, key_cap: int) -> str:
+    """What a bank depends on, hashed: the stream, the window starts, the normalization, the settings."""
+    import hashlib
+
+    h = hashlib.sha256(b"mstt-critic-bank-v1")
+    for t in (win.obs, win.starts, obs_norm.mean, obs_norm.std):
+        h.update(t.contiguous().numpy().tobytes())
+    h.update(f"{win.horizon},{bank_size},{vel_weight},{key_cap}".encode())
+    return h.hexdigest()
+
+
+def load_bank(path: Optional[Path], key: str) -> Optional[torch.Tensor]:
+    if path is None or not Path(path).is_file():
+        return None
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        if (f.metadata() or {}).get("key") != key:
+            return None
+        return f.get_tensor("bank")
+
+
+def save_bank(path: Optional[Path], key: str, bank: torch.Tensor) -> None:
+    if path is None:
+        return
+    from safetensors.torch import save_file
+
+    tmp = Path(str(path) + ".tmp")
+    save_file({"bank": bank.contiguous()}, str(tmp), metadata={"key": key})
+    tmp.replace(path)
 
 
 class MaskSampler:
@@ -135,19 +178,27 @@ class MaskSampler:
             self.arrival_stay = arrival_stay
 
     def __call__(self, pos: torch.Tensor) -> torch.Tensor:
+        return self.sample(pos)[0]
+
+    def sample(self, pos: torch.Tensor):
+        """Masks for the windows at ``pos`` (B,), and for goal relabelling where each stretch ends: ``end``
+        (B,) the position of its last window and ``own`` (B,) bool, the mask is a stretch that holds the
+        sample's own option (False for Bernoulli masks)."""
         b = len(pos)
         kind = self.cfg.mask_kind
+        end, own = pos.clone(), torch.zeros(b, dtype=torch.bool)
         if kind == "bernoulli":
             m = (torch.rand(b, self.L) < 0.5).float()
         else:
-            m = self._stretch(pos)
+            m, end, own = self._stretch(pos)
             if kind == "mixed":
                 bern = (torch.rand(b, self.L) < 0.5).float()
                 pick = (torch.rand(b, 1) < 0.5).float()
                 m = pick * bern + (1 - pick) * m
+                own = own & (pick[:, 0] < 0.5)
         if self.next_arr is not None:
             m = self._route(pos, m)
-        return m
+        return m, end, own
 
     def _route(self, pos: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         """Route masks, the shape of a demo's: the tokens of the data's own path from (a little before)
@@ -177,7 +228,7 @@ class MaskSampler:
         m[rows] = r
         return m
 
-    def _stretch(self, pos: torch.Tensor) -> torch.Tensor:
+    def _stretch(self, pos: torch.Tensor):
         c, b, m_total = self.cfg, len(pos), len(self.tokens)
         n_win = torch.randint(c.stretch_min, c.stretch_max + 1, (b,)) - self.h + 1
         n_win = n_win.clamp(min=1)
@@ -192,7 +243,8 @@ class MaskSampler:
         m = torch.zeros(b, self.L)
         m.scatter_(1, torch.where(valid, tok, tok[:, :1]), 1.0)
         m = torch.maximum(m, (torch.rand(b, self.L) < c.mask_extra).float())
-        return m
+        end = (lo + n_win - 1).clamp(max=m_total - 1)
+        return m, end, own & (end >= pos)
 
 
 def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask: torch.Tensor,
@@ -220,25 +272,137 @@ def td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, mask:
     return tab.ret[pos] + gamma_h * v, any_feas
 
 
+# ------------------------------------------------------------------ goal-conditioned: Q(s, o, m, g)
+
+
+class GoalSampler:
+    """Relabelled goals for training samples (hindsight from the source data), raw (B, goal_dim).
+
+    Per sample: where its mask is a stretch of driving that holds its own option, with probability
+    ``goal_stretch_end`` the point where that stretch ends (a demo's mask ends at its goal); else, with
+    probability ``goal_future``, a state its trajectory reaches 1 .. ``goal_future_max`` steps after the
+    option's start; else a state drawn from the whole dataset."""
+
+    def __init__(self, obs: torch.Tensor, starts: torch.Tensor, horizon: int, spec, cfg: CriticConfig):
+        a, b = spec.goal_dims
+        self.pts, self.starts, self.h, self.cfg = obs[:, a:b], starts, horizon, cfg
+
+    def __call__(self, pos: torch.Tensor, stretch_end: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
+        c, b, n = self.cfg, len(pos), len(self.pts)
+        t = self.starts[pos]
+        at_end = own & (torch.rand(b) < c.goal_stretch_end)
+        future = ~at_end & (torch.rand(b) < c.goal_future)
+        idx = torch.randint(0, n, (b,))                                                # any dataset state
+        ahead = t + 1 + (torch.rand(b) * c.goal_future_max).long()
+        idx = torch.where(future, ahead.clamp(max=n - 1), idx)
+        idx = torch.where(at_end, self.starts[stretch_end] + self.h, idx)              # the stretch's last state
+        return self.pts[idx]
+
+
+@dataclass
+class GoalBatch:
+    """One batch of a goal-conditioned critic step: the per-row critic input, the options' features with
+    the goal, and the known-reward terms of the options' own states (against each row's goal)."""
+
+    s_in: torch.Tensor                       # (B, S + G) goal_state_input at the option's start
+    o_in: torch.Tensor                       # (B, F + G) goal_option_features of the option
+    known: Optional[torch.Tensor] = None     # (B,) in-option return (known_reward)
+    own_absorb: Optional[torch.Tensor] = None
+
+
+def goal_td_targets(target: MaskedCritic, tab: CriticTables, pos: torch.Tensor, goal: torch.Tensor,
+                    mask: torch.Tensor, cfg: CriticConfig, obs_norm: Normalizer, gamma: float, horizon: int,
+                    noise: float, noise_clip: float):
+    """Masked Bellman targets y = R(o; g) + gamma^H * V^m(s'; g) for the options at ``pos`` and their goals
+    (Eq. 4 + Eq. 2, every reward taken against g); also the batch's critic inputs (``GoalBatch``)."""
+    spec, h = tab.spec, horizon
+    b = len(pos)
+    at_goal, elsewhere = spec.reward_values
+    absorbing = cfg.absorb_best_reward
+    g_n = normalize_goal(goal, obs_norm, spec)
+    t = tab.t[pos]
+    # the rewards of the option's states s_0 .. s_H against g; R(o) = the discounted sum over s_1 .. s_H
+    r = goal_rewards(tab.obs[t[:, None] + torch.arange(h + 1, device=t.device)], goal[:, None], spec)
+    disc = gamma ** torch.arange(h, dtype=r.dtype, device=r.device)
+    ret = (r[:, 1:] * disc).sum(1) * (1 - gamma)
+    batch = GoalBatch(goal_state_input(tab.s[pos], g_n), goal_option_features(tab.feat[pos], g_n, spec))
+    tail = 0.0
+    if cfg.known_reward:            # the option's own states s_0 .. s_{H-1}: the planner's rule
+        batch.known, batch.own_absorb, tail = known_reward_terms(r[:, :h], gamma, at_goal if absorbing else None)
+
+    def q_of(heads, known, absorbed):
+        return heads if known is None else compose_q(heads, known, absorbed, tail)
+
+    # V^m(s'; g): the best feasible bank option at the end state by target Q1, smoothed, then min(Q1', Q2')
+    bk = tab.bank[pos]                                                 # (B, K)
+    k = bk.shape[1]
+    feas = mask.gather(1, tab.tokens[bk]) > 0.5
+    s2 = goal_state_input(tab.s_end[pos], g_n)
+    o2 = goal_option_features(tab.feat[bk], g_n[:, None], spec)        # (B, K, F + G)
+    known2 = absorbed2 = None
+    if cfg.known_reward:
+        rb = goal_rewards(tab.obs[tab.t[bk][..., None] + torch.arange(h, device=t.device)], goal[:, None, None], spec)
+        known2, absorbed2, _ = known_reward_terms(rb.view(b * k, h), gamma, at_goal if absorbing else None)
+        known2, absorbed2 = known2.view(b, k), absorbed2.view(b, k)
+    e1, e2 = target.q1.embed(mask), target.q2.embed(mask)
+    q1 = target.q1(s2[:, None].expand(b, k, -1).reshape(b * k, -1), o2.reshape(b * k, -1),
+                   emb=e1[:, None].expand(b, k, -1).reshape(b * k, -1)).view(b, k)
+    q1 = q_of(q1, known2, absorbed2).masked_fill(~feas, float("-inf"))
+    j = q1.argmax(1)
+    rows = torch.arange(b, device=bk.device)
+    o_best = o2[rows, j]
+    if noise > 0:
+        o_best = o_best + (torch.randn_like(o_best) * noise).clamp(-noise_clip, noise_clip)
+    v = torch.minimum(target.q1(s2, o_best, emb=e1), target.q2(s2, o_best, emb=e2))
+    if known2 is not None:
+        v = compose_q(v, known2[rows, j], absorbed2[rows, j], tail)
+    any_feas = feas.any(1)
+    if cfg.dead_end == "min_return":         # no feasible option: the worst return, r_min / (1 - gamma), scaled
+        dead = torch.full_like(v, elsewhere)
+    else:                                    # Eq. 2: the terminal reward r(s'; g)
+        dead = r[:, h] * (1 - gamma)
+    v = torch.where(any_feas, v, dead)
+    if absorbing:                            # s' is at g: staying there, r_max / (1 - gamma), scaled
+        v = torch.where(r[:, h] >= at_goal, torch.full_like(v, at_goal), v)
+    return ret + gamma ** h * v, any_feas, batch, tail
+
+
+def goal_q(critic: MaskedCritic, batch: GoalBatch, mask: torch.Tensor, tail: float):
+    """(Q1, Q2) of a goal batch's options: the heads, plus their own rewards with ``known_reward``."""
+    q1, q2 = critic(batch.s_in, batch.o_in, mask)
+    if batch.known is None:
+        return q1, q2
+    return (compose_q(q1, batch.known, batch.own_absorb, tail), compose_q(q2, batch.known, batch.own_absorb, tail))
+
+
 def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_norm: Normalizer, cfg: CriticConfig,
                  gamma: float, seed: int = 0, log_dir: Optional[Path] = None, resume: bool = False,
                  show_progress: bool = True, stay_fn: Optional[Callable[[torch.Tensor], torch.Tensor]] = None,
                  device: str = "cpu"):
     """``stay_fn`` (B, skill_dim) raw points -> (B, L) bool stay codes, for route masks
     (``cfg.route_masks``): they then admit staying where the route arrives, as a demo's mask does.
+    With ``cfg.goal_conditioned`` the critic is Q(s, o, m, g) on relabelled goals (``GoalSampler``,
+    ``goal_td_targets``); else Q(s, o, m) for the world's fixed goal (``td_targets``).
 
-    The tables are built on the CPU and moved to ``device`` with the critics; sample positions and
-    masks are drawn on the CPU (the same draws on every device). The critic comes back on the CPU."""
+    The tables are built on the CPU and moved to ``device`` with the critics; sample positions, masks
+    and goals are drawn on the CPU (the same draws on every device). The critic comes back on the CPU."""
     torch.manual_seed(seed)
     dev = torch.device(device)
+    spec, goals = win.spec, cfg.goal_conditioned
     tab = build_tables(win, tokens, obs_norm, cfg.bank_size, gamma, show_progress=show_progress,
-                       dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward,
-                       known_reward=cfg.known_reward).to(dev)
+                       dead_end=cfg.dead_end, absorb_best_reward=cfg.absorb_best_reward and not goals,
+                       known_reward=cfg.known_reward and not goals,
+                       bank_cache=Path(log_dir) / "critic_bank.safetensors" if log_dir else None)
+    if goals:       # every reward is taken per batch against its goals, from the raw stream
+        tab.obs, tab.t, tab.spec = win.obs, win.starts, spec
+    tab = tab.to(dev)
+    obs_norm_dev = obs_norm.to(dev)
     m_total = len(win.starts)
     n_hold = int(m_total * cfg.holdout)
     train_pos = torch.arange(0, m_total - n_hold)
     hold_pos = torch.arange(m_total - n_hold, m_total)
-    critic = build_critic(cfg, win.obs.shape[1], tab.feat.shape[1], codebook_size).to(dev)
+    goal_dim = spec.goal_dim if goals else 0
+    critic = build_critic(cfg, win.obs.shape[1], tab.feat.shape[1] + goal_dim, codebook_size, goal_dim).to(dev)
     target = copy.deepcopy(critic).requires_grad_(False)
     opt = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
     ckpt = Checkpointer(log_dir, "critic", every=max(1, cfg.steps // 5))
@@ -255,20 +419,38 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
             pts = end_pos[arrival]
             arrival_stay = torch.cat([stay_fn(pts[i:i + 2048]) for i in range(0, len(pts), 2048)])
     sampler = MaskSampler(tokens, codebook_size, cfg, win.horizon, arrival, arrival_stay)
+    goal_sampler = GoalSampler(win.obs, win.starts, win.horizon, spec, cfg) if goals else None
     gamma_h = gamma ** win.horizon
+
+    def batch_loss(net, tgt, pos, noise, noise_clip):
+        """The masked Bellman loss of one batch of window positions (CPU): 0.5 (MSE(Q1, y) + MSE(Q2, y))
+        summed as two terms, the mean Q1, the mean target and the share without a feasible target."""
+        mask, end, own = sampler.sample(pos)
+        if goals:
+            goal = goal_sampler(pos, end, own).to(dev)
+            mask, pos = mask.to(dev), pos.to(dev)
+            with torch.no_grad():
+                y, any_feas, batch, tail = goal_td_targets(tgt, tab, pos, goal, mask, cfg, obs_norm_dev, gamma,
+                                                           win.horizon, noise, noise_clip)
+            q1, q2 = goal_q(net, batch, mask, tail)
+        else:
+            mask, pos = mask.to(dev), pos.to(dev)
+            with torch.no_grad():
+                y, any_feas = td_targets(tgt, tab, pos, mask, gamma_h, noise, noise_clip)
+            q1, q2 = net(tab.s[pos], tab.feat[pos], mask)
+            q1, q2 = tab.q(q1, pos), tab.q(q2, pos)
+        return F.mse_loss(q1, y) + F.mse_loss(q2, y), q1, y, any_feas
+
+    def holdout() -> Optional[float]:
+        return holdout_loss(critic, target, hold_pos, batch_loss)
+
     log = StepLogger(log_dir / "critic_log.csv" if log_dir else None, ["loss", "q_mean", "target_mean",
                                                                         "no_feasible_frac", "holdout_loss"])
     bar = progress(cfg.steps, "critic", show_progress, start)
     hold_loss, loss = None, None
     for step in range(start + 1, cfg.steps + 1):
         pos = train_pos[torch.randint(0, len(train_pos), (cfg.batch,))]
-        mask = sampler(pos).to(dev)
-        pos = pos.to(dev)
-        with torch.no_grad():
-            y, any_feas = td_targets(target, tab, pos, mask, gamma_h, cfg.target_noise, cfg.target_noise_clip)
-        q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
-        q1, q2 = tab.q(q1, pos), tab.q(q2, pos)
-        loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        loss, q1, y, any_feas = batch_loss(critic, target, pos, cfg.target_noise, cfg.target_noise_clip)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -276,7 +458,7 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
             for p, tp in zip(critic.parameters(), target.parameters()):
                 tp.lerp_(p, cfg.tau)
         if step % 200 == 0 or step == cfg.steps:
-            hold_loss = holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h)
+            hold_loss = holdout()
         if step % 10 == 0 or step == cfg.steps:
             log.log(step, loss=loss.item(), q_mean=q1.mean().item(), target_mean=y.mean().item(),
                     no_feasible_frac=1 - any_feas.float().mean().item(),
@@ -287,24 +469,25 @@ def train_critic(win: Windows, tokens: torch.Tensor, codebook_size: int, obs_nor
             bar.set_postfix(loss=f"{loss.item():.5f}", q=f"{q1.mean().item():.3f}")
     bar.close()
     log.close()
-    stats = {"holdout_masked_bellman_loss": holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h),
+    reward_max = (spec.reward_values[0] if cfg.absorb_best_reward else None) if goals else tab.reward_max
+    stats = {"holdout_masked_bellman_loss": holdout(),
              "final_train_loss": None if loss is None else float(loss.item()), "n_windows": m_total, "n_holdout": n_hold,
-             "reward_max": tab.reward_max}
+             "reward_max": reward_max, "goal_conditioned": bool(goals)}
     return critic.cpu().eval(), stats
 
 
 @torch.no_grad()
-def holdout_loss(critic, target, tab, hold_pos, sampler, gamma_h, n: int = 2048) -> Optional[float]:
+def holdout_loss(critic, target, hold_pos, batch_loss, n: int = 2048) -> Optional[float]:
+    """The masked Bellman loss on held-out windows (the stream's last ``holdout`` share), with fixed
+    draws (positions, masks, goals) and no target smoothing; the training RNG is left as it was."""
     if len(hold_pos) == 0:
         return None
     g = torch.Generator().manual_seed(1234)
     pos = hold_pos[torch.randint(0, len(hold_pos), (min(n, len(hold_pos)),), generator=g)]
     state = torch.get_rng_state()
     torch.manual_seed(4321)
-    mask = sampler(pos).to(tab.s.device)
-    pos = pos.to(tab.s.device)
-    y, _ = td_targets(target, tab, pos, mask, gamma_h, 0.0, 0.0)
-    torch.set_rng_state(state)
-    q1, q2 = critic(tab.s[pos], tab.feat[pos], mask)
-    q1, q2 = tab.q(q1, pos), tab.q(q2, pos)
-    return float(0.5 * (F.mse_loss(q1, y) + F.mse_loss(q2, y)))
+    try:
+        loss = batch_loss(critic, target, pos, 0.0, 0.0)[0]
+    finally:
+        torch.set_rng_state(state)
+    return float(0.5 * loss)

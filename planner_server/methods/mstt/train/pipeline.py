@@ -96,7 +96,8 @@ def train(args, spec, data, world_preset=None) -> dict:
         critic, st = train_critic(win, tokens, tok.codebook_size, obs_norm, cfg.critic, spec.gamma, cfg.seed,
                                   work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec),
                                   device=device)
-        option_dim = critic.q1.net[0].in_features - spec.state_dim - cfg.critic.mask_emb
+        goal_dim = spec.goal_dim if cfg.critic.goal_conditioned else 0
+        option_dim = critic.q1.net[0].in_features - spec.state_dim - goal_dim - cfg.critic.mask_emb
         save_file(prefixed("model", critic.state_dict()), str(work / "stage_critic.safetensors"))
         timings["critic_s"] = round(time.perf_counter() - t0, 1)
         (work / "stage_critic.json").write_text(json.dumps({**st, "seconds": timings["critic_s"],

@@ -1,0 +1,211 @@
+"""One model, any goal: the goal coordinates of a spec, the goal on the wire (typed errors), the
+goal-conditioned critic (relabelled goals, rewards against g) and its planner, the worlds' goal
+samplers, demos and experts, and ``sim-client eval --goal / --goals``."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from planner_server.methods.base import DemoContext
+from shared import codec
+from shared.protocol import Dims, ErrorCode, ProtocolError, parse_plan_request
+from sim_client.worlds import get_world
+
+MAZE = get_world("maze2d").spec
+FETCH = get_world("fetch").spec
+
+
+# ---------------------------------------------------------------------------------------- the spec
+
+def test_spec_goal_coordinates_reward_and_checks():
+    assert MAZE.goal_dims == (0, 2) and MAZE.goal_dim == 2 and FETCH.goal_dim == 3
+    low, high = FETCH.goal_bounds
+    assert low == (1.0, 0.4, 0.4) and high == (1.5, 1.1, 0.6)
+    assert MAZE.goal_bounds == (MAZE.bounds_low, MAZE.bounds_high)          # default: the demo bounds
+    pts = np.array([[4.0, 4.0], [4.4, 4.0], [1.0, 1.0]])
+    assert MAZE.reward(pts).tolist() == [1.0, 1.0, 0.0]                     # the task's goal
+    assert MAZE.reward(pts, goal=[1.0, 1.2]).tolist() == [0.0, 0.0, 1.0]    # any goal
+    assert FETCH.reward(np.array([[1.1, 1.1, 0.6], [1.0, 0.5, 0.5]])).tolist() == [0.0, -1.0]
+    assert MAZE.check_goal([2, 3]).tolist() == [2.0, 3.0]
+    with pytest.raises(ValueError, match="has 2 coordinates"):
+        MAZE.check_goal([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="outside the maze2d goal bounds"):
+        MAZE.check_goal([9.0, 1.0])
+    from shared.specs import WorldSpec
+
+    assert WorldSpec.from_dict(FETCH.to_dict()) == FETCH
+    old = {k: v for k, v in MAZE.to_dict().items() if k not in ("goal_slice", "goal_low", "goal_high")}  # before goals
+    assert WorldSpec.from_dict(old).goal_dims == (0, 2)
+
+
+# ---------------------------------------------------------------------------------------- the wire
+
+def _plan_payload(**kw):
+    body = {"state": np.zeros(4, np.float32), "mask_id": "m" * 8}
+    body.update(kw)
+    return codec.encode(body)
+
+
+def test_goal_in_plan_requests_and_its_typed_errors():
+    dims = Dims.from_spec(MAZE)
+    req = parse_plan_request(_plan_payload(goal=np.array([2.0, 3.0], np.float32)), dims)
+    assert req.goal.tolist() == [2.0, 3.0] and req.goal.dtype == np.float32
+    assert parse_plan_request(_plan_payload(goal=[1, 4]), dims).goal.tolist() == [1.0, 4.0]
+    assert parse_plan_request(_plan_payload(), dims).goal is None
+    for goal, code in (([1.0, 2.0, 3.0], ErrorCode.GOAL_WIDTH), (np.zeros(1, np.float32), ErrorCode.GOAL_WIDTH),
+                       ([9.0, 1.0], ErrorCode.GOAL_OUT_OF_BOUNDS), ([0.0, 1.0], ErrorCode.GOAL_OUT_OF_BOUNDS),
+                       ([float("nan"), 1.0], ErrorCode.NOT_FINITE), ("here", ErrorCode.BAD_DTYPE)):
+        with pytest.raises(ProtocolError) as e:
+            parse_plan_request(_plan_payload(goal=goal), dims)
+        assert e.value.code == code.value, (goal, e.value)
+
+
+def test_info_reply_says_how_to_send_a_goal():
+    from shared.protocol import SCHEMA_VERSION, goal_info, info_reply
+
+    assert SCHEMA_VERSION == 3
+    g = goal_info(FETCH)
+    assert g == {"dims": [0, 3], "dim": 3, "low": [1.0, 0.4, 0.4], "high": [1.5, 1.1, 0.6], "radius": 0.05,
+                 "default": [1.1, 1.1, 0.6]}
+    info = info_reply(env="fetch", spec=FETCH, codebook_size=240, manifest_hash="h", server_version="v", server_id="s")
+    assert info["goal"] == g
+
+
+# ---------------------------------------------------------------------------------------- training
+
+def test_goal_sampler_relabels_from_the_stream():
+    from planner_server.methods.mstt.config import CriticConfig
+    from planner_server.methods.mstt.train.critic import GoalSampler
+
+    obs = torch.arange(200, dtype=torch.float32)[:, None].repeat(1, 4)     # state t = (t, t, t, t)
+    starts = torch.arange(0, 190)
+    cfg = CriticConfig(goal_stretch_end=1.0, goal_future=1.0, goal_future_max=20)
+    gs = GoalSampler(obs, starts, 8, MAZE, cfg)
+    pos = torch.tensor([5, 10, 50])
+    end = torch.tensor([30, 12, 60])
+    g = gs(pos, end, torch.tensor([True, True, False]))
+    assert g.shape == (3, 2)
+    assert g[0, 0] == 38 and g[1, 0] == 20                                  # the stretch's last state
+    assert 51 <= g[2, 0] <= 70                                              # a later state of the trajectory
+    g = GoalSampler(obs, starts, 8, MAZE, CriticConfig(goal_stretch_end=0.0, goal_future=0.0))(
+        pos.repeat(100), end.repeat(100), torch.ones(300, dtype=torch.bool))
+    assert len(torch.unique(g[:, 0])) > 50                                  # any dataset state
+
+
+def test_goal_rewards_and_known_reward_against_the_goal():
+    from planner_server.methods.mstt.models.critic import goal_rewards, known_reward_terms
+
+    obs = torch.zeros(2, 5, 4)
+    obs[0, :, 0] = torch.tensor([0.0, 1.0, 2.0, 3.0, 3.0])                  # arrives at x = 3 at step 3
+    goal = torch.tensor([[3.0, 0.0], [9.0, 9.0]])
+    r = goal_rewards(obs, goal[:, None], MAZE)
+    assert r.tolist() == [[0, 0, 0, 1, 1], [0, 0, 0, 0, 0]]
+    known, absorbed, tail = known_reward_terms(r, MAZE.gamma, 1.0)
+    assert absorbed.tolist() == [True, False] and known[1] == 0 and known[0] > 0
+    rf = goal_rewards(obs, goal[:, None], FETCH.__class__(**{**FETCH.__dict__, "goal_slice": (0, 2)}))
+    assert rf.tolist() == [[-1, -1, -1, 0, 0], [-1] * 5]
+
+
+@pytest.fixture(scope="module")
+def gc_artifacts(maze_data_dir, tmp_path_factory):
+    """Tiny goal-conditioned Maze2D artifacts, trained by the real CLI."""
+    from planner_server.train_cli import main
+
+    out = tmp_path_factory.mktemp("art") / "maze2d_gc"
+    assert main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(out), "--tiny", "--quiet",
+                 "--set", "critic.goal_conditioned=true"]) == 0
+    return out
+
+
+def test_goal_conditioned_planner(gc_artifacts):
+    from planner_server.methods.mstt.planner import DemoData, load_planner
+
+    p = load_planner(gc_artifacts)
+    assert p.info().takes_goal and p.info().to_dict()["takes_goal"] is True
+    assert p.critic.q1.net[0].in_features == 4 + 2 + (8 * 2 + 4 + 2) + p.config.critic.mask_emb
+    demo = np.array([[1.0, 1.0], [1.0, 4.0], [4.0, 4.0]])
+    ctx = p.encode_demo(demo)
+    assert isinstance(ctx.data, DemoData) and ctx.data.end.tolist() == [4.0, 4.0]
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    # no goal: the demo's last point; the same plan as naming it
+    a, b = p.plan(s, ctx, seed=3), p.plan(s, ctx, seed=3, goal=[4.0, 4.0])
+    assert a["q"] == b["q"] and np.array_equal(a["observations"], b["observations"])
+    assert p.row_goals([ctx, DemoContext(mask=ctx.mask)], None).tolist() == [[4.0, 4.0], list(MAZE.goal)]
+    c = p.plan(s, ctx, seed=3, goal=[5.0, 1.0])                             # another goal, another value
+    assert c["q"] != a["q"]
+    # a row's answer does not depend on the batch or the other rows' goals
+    outs = p.plan_batch(np.stack([s, s]), [ctx, ctx], seeds=[3, 3], goals=[[5.0, 1.0], None])
+    assert outs[0]["q"] == pytest.approx(c["q"], abs=1e-5) and outs[1]["q"] == pytest.approx(a["q"], abs=1e-5)
+    # the request's goal admits staying there
+    stay = p.goal_stay_mask(np.array([5.0, 1.0], np.float32))
+    assert stay.any() and not (stay <= ctx.mask).all()
+    for bad, match in (([1.0, 2.0, 3.0], "has 2 coordinates"), ([9.0, 9.0], "outside")):
+        with pytest.raises(ValueError, match=match):
+            p.plan(s, ctx, seed=0, goal=bad)
+
+
+def test_fixed_goal_critic_refuses_goals(tiny_artifacts, gc_artifacts):
+    from planner_server.methods.mstt.planner import load_planner
+    from planner_server.methods.mstt.models import load_components  # noqa: F401  (the shared loader)
+
+    p = load_planner(tiny_artifacts, plan_overrides=None)
+    p.takes_goal = False           # a critic of the world's fixed goal (every artifact before goals)
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    with pytest.raises(ValueError, match="does not take a goal"):
+        p.plan(s, DemoContext(mask=np.ones(p.codebook_size, bool)), goal=[2.0, 2.0])
+
+
+# ---------------------------------------------------------------------------------------- the worlds
+
+def test_maze_goals_demo_and_expert():
+    from sim_client.runner import run_policy
+    from sim_client.worlds.maze2d.env import START, cell_of, free_cells
+    from sim_client.worlds.maze2d.goals import goal_demo, goal_policy, sample_goals
+
+    g = sample_goals("T2", 20, seed=0)
+    assert g.shape == (20, 2) and np.array_equal(g, sample_goals("T2", 20, seed=0))
+    cells = {tuple(c) for c in cell_of(g).tolist()}
+    open_ = set(free_cells("T2")) - {START}
+    assert cells <= open_ and len(cells) == len(open_)                     # spread over every open cell
+    goal = np.array([5.1, 3.2])                                            # T2: up route A, round the top
+    demo = goal_demo("T2", goal, seed=0)
+    assert np.linalg.norm(demo[-1] - goal) < 0.2 and demo[:, 0].min() < 1.3   # through x = 1 (route B is not C)
+    rec = run_policy("maze2d", "T2", goal_policy("T2", goal), seed=0, goal=goal)
+    assert rec["goal"] and rec["return"] > 100
+
+
+def test_fetch_goals_demo_and_expert():
+    from sim_client.runner import run_policy
+    from sim_client.worlds.fetch.env import box_distance, in_box
+    from sim_client.worlds.fetch.goals import GOAL_BOX_CLEARANCE, goal_demo, goal_policy, sample_goals
+
+    g = sample_goals("Target", 6, seed=0)
+    assert g.shape == (6, 3) and (box_distance(g) >= GOAL_BOX_CLEARANCE).all()
+    assert (g[::2, 1] > 1.0).all() and np.ptp(g[:, 2]) > 0.05            # beyond the box; several heights
+    demo = goal_demo("Target", g[0], seed=0)
+    assert np.linalg.norm(demo[-1] - g[0]) < 0.02 and not in_box(demo).any()
+    rec = run_policy("fetch", "Target", goal_policy("Target", g[0]), seed=0, goal=g[0])
+    assert rec["goal"] and not rec["failed"]
+
+
+# ---------------------------------------------------------------------------------------- eval
+
+def test_eval_goals_cli(gc_artifacts, tmp_path, capsys):
+    import json
+
+    from sim_client.cli import main
+
+    out = tmp_path / "g.json"
+    assert main(["eval", "--env", "maze2d", "--in-process", "--artifacts", str(gc_artifacts), "--targets", "T1",
+                 "--goals", "2", "--episodes", "1", "--quiet", "--png-dir", "", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "average (2/2)" in text and "expert" in text and "the goal sent to the planner" in text
+    res = json.loads(out.read_text())["maze2d"]["T1"]
+    assert len(res["goals"]) == 2 and "return_ratio" in res["average"]
+    assert main(["eval", "--env", "maze2d", "--in-process", "--artifacts", str(gc_artifacts), "--targets", "T1",
+                 "--goal", "3,1", "--episodes", "1", "--quiet", "--png-dir", ""]) == 0
+    assert "(3.00, 1.00)" in capsys.readouterr().out
+    assert main(["eval", "--env", "maze2d", "--in-process", "--artifacts", str(gc_artifacts), "--goal", "3,1,1",
+                 "--episodes", "1", "--quiet", "--png-dir", ""]) == 2
+    assert "has 2 coordinates" in capsys.readouterr().err
