@@ -5,11 +5,14 @@ Dependencies: eclipse-zenoh, msgpack, numpy (nothing from this repository).
 
     python examples/external_client.py --connect tcp/127.0.0.1:7447 --env maze2d --steps 3
     python examples/external_client.py --publish-run my-run     # also publish the executed trajectory
+    python examples/external_client.py --goal 3,1               # plan for a goal of your own
 
 It waits for a live planner (liveliness), reads the info handshake, sends a straight-line demo to
 ``/mask``, asks ``/plan`` for a few options (chaining each option's last observation as the next
 state, a stand-in for a simulator), and can publish the result as a trajectory message that a
-``sim-client record`` recorder will store.
+``sim-client record`` recorder will store. With ``--goal`` each plan request carries a goal in the
+world's goal coordinates (``info["goal"]``), where the planner's info says ``takes_goal``; the demo
+then ends there.
 """
 import argparse
 import hashlib
@@ -21,7 +24,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-SCHEMA = 2
+SCHEMA = 3
 DTYPES = {"float32": "<f4", "float64": "<f8", "int32": "<i4", "int64": "<i8", "bool": "|b1"}
 
 
@@ -94,6 +97,8 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for a live planner")
     p.add_argument("--publish-run", default=None, help="publish the trajectory under this run id")
+    p.add_argument("--goal", default=None, metavar="X,Y[,Z]",
+                   help="plan for this goal (the world's goal coordinates, info['goal']); a planner must say takes_goal")
     args = p.parse_args(argv)
 
     conf = zenoh.Config()
@@ -120,6 +125,16 @@ def main(argv=None):
         lo, hi = np.array(info["spec"]["bounds_low"]), np.array(info["spec"]["bounds_high"])
         t = np.linspace(0.0, 1.0, 2 * H)[:, None]
         demo = lo + (hi - lo) * (0.3 + 0.4 * t)                     # (2H, skill_dim), inside the bounds
+        goal = None
+        if args.goal:
+            g = info["goal"]                   # {"dims", "dim", "low", "high", "radius", "default"}
+            goal = np.array([float(v) for v in args.goal.split(",")], np.float32)
+            if not info.get("takes_goal"):
+                print(f"the {args.env} planner takes no goal (it plans for {g['default']})", file=sys.stderr)
+                return 2
+            print(f"goal {goal.tolist()} (coordinates state[{g['dims'][0]}:{g['dims'][1]}], within {g['radius']})")
+            if g["dims"] == [a, b]:            # the goal is a demo point: end the demo there
+                demo = demo[0] + (goal - demo[0]) * t
         m = query(session, f"{base}/mask", {"demo": demo})
         print(f"mask {m['mask_id'][:12]}: {len(m['feasible_tokens'])} feasible tokens from {m['n_windows']} windows")
 
@@ -127,7 +142,10 @@ def main(argv=None):
         state[a:b] = demo[0]
         observations, actions = [state[None]], []
         for step in range(args.steps):
-            out = query(session, f"{base}/plan", {"state": state, "mask_id": m["mask_id"], "seed": args.seed + step})
+            req = {"state": state, "mask_id": m["mask_id"], "seed": args.seed + step}
+            if goal is not None:
+                req["goal"] = goal              # (goal_dim,) float32; wrong width / out of bounds: typed errors
+            out = query(session, f"{base}/plan", req)
             print(f"step {step}: token={out['token']} q={out['q']} n_feasible={out['n_feasible']} "
                   f"fallback={out['fallback']} server_ms={out['timing']['server_ms']:.2f}")
             observations.append(out["observations"])

@@ -209,3 +209,56 @@ def test_eval_goals_cli(gc_artifacts, tmp_path, capsys):
     assert main(["eval", "--env", "maze2d", "--in-process", "--artifacts", str(gc_artifacts), "--goal", "3,1,1",
                  "--episodes", "1", "--quiet", "--png-dir", ""]) == 2
     assert "has 2 coordinates" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------- over Zenoh
+
+def test_goal_over_zenoh_and_the_external_client(serve, gc_artifacts, tiny_artifacts, capsys):
+    """The service passes a request's goal to a planner that takes goals (the same plan as in
+    process), refuses one of the wrong width or out of bounds, and a planner trained for its world's
+    fixed goal answers goal_not_taken; the external client (docs/protocol.md alone) sends one."""
+    import importlib.util
+
+    from planner_server.methods.mstt.planner import load_planner
+    from sim_client.planner_client import PlannerClient
+
+    served, local = load_planner(gc_artifacts), load_planner(gc_artifacts)
+    fixed = load_planner(tiny_artifacts, plan_overrides={"n_candidates": 8})
+    fixed.takes_goal = False                    # as every artifact trained before goals
+    fixed.spec = fixed.spec.__class__(**{**fixed.spec.__dict__, "name": "fixedgoal"})
+    ep, prefix = serve([served, fixed])
+    demo = np.array([[1.0, 1.0], [1.0, 4.0], [4.0, 4.0]])
+    s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    pc = PlannerClient("maze2d", ep, prefix=prefix, wait_s=30)
+    try:
+        info = pc.info()
+        assert info["takes_goal"] is True and info["goal"]["dim"] == 2
+        mid, _ = pc.infer_mask(demo)
+        out = pc.plan(s, mask_id=mid, seed=4, goal=[5.0, 1.0])
+        ref = local.plan(s, local.encode_demo(demo), seed=4, goal=[5.0, 1.0])
+        assert np.array_equal(out["observations"], ref["observations"]) and out["token"] == ref["token"]
+        for goal, code in (([1.0, 2.0, 3.0], "goal_width"), ([0.1, 1.0], "goal_out_of_bounds")):
+            with pytest.raises(ProtocolError) as e:
+                pc.plan(s, mask_id=mid, seed=4, goal=goal)
+            assert e.value.code == code
+    finally:
+        pc.close()
+    pf = PlannerClient("fixedgoal", ep, prefix=prefix, wait_s=30)
+    try:
+        mid, _ = pf.infer_mask(demo)
+        assert pf.info()["takes_goal"] is False
+        assert pf.plan(s, mask_id=mid, seed=1)["token"] >= 0
+        with pytest.raises(ProtocolError) as e:
+            pf.plan(s, mask_id=mid, seed=1, goal=[2.0, 2.0])
+        assert e.value.code == "goal_not_taken"
+    finally:
+        pf.close()
+    spec = importlib.util.spec_from_file_location("external_client", "examples/external_client.py")
+    ext = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ext)
+    capsys.readouterr()
+    assert ext.main(["--connect", ep, "--prefix", prefix, "--env", "maze2d", "--steps", "2", "--goal", "3,1"]) == 0
+    text = capsys.readouterr().out
+    assert "goal [3.0, 1.0]" in text and "step 1:" in text
+    assert ext.main(["--connect", ep, "--prefix", prefix, "--env", "maze2d", "--steps", "1", "--goal", "9,9"]) == 2
+    assert "goal_out_of_bounds" in capsys.readouterr().err
