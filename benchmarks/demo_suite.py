@@ -56,7 +56,9 @@ def suite_worlds() -> List[str]:
 
 
 def run_suite(env: str, planner, demos: list, episodes: int, seed: int, folder: Path,
-              execution: str, replan_every, progress: bool = True) -> List[dict]:
+              execution: str, replan_every, progress: bool = True, goal=None) -> List[dict]:
+    """``goal``: sent with every plan request (a planner whose info says takes_goal: the task's goal,
+    as ``sim-client eval`` sends it); None: the planner plans for each demo's last point."""
     from tqdm import tqdm
 
     from sim_client.demos import load_demo
@@ -70,7 +72,7 @@ def run_suite(env: str, planner, demos: list, episodes: int, seed: int, folder: 
         demo = load_demo(path, env)
         t0 = time.perf_counter()
         handle, n_tok = planner.mask(demo)
-        plan_fn = planner.plan_fn(handle)
+        plan_fn = planner.plan_fn(handle, goal=goal) if goal is not None else planner.plan_fn(handle)
         eps = [run_episode(env, d.target, plan_fn, seed=seed + i, execution=execution, replan_every=replan_every)
                for i in tqdm(range(episodes), desc=d.name, disable=not progress, mininterval=1.0, leave=False)]
         res = summarize(env, eps)
@@ -118,6 +120,9 @@ def main(argv=None) -> int:
                     help="override a test-time plan setting, e.g. --set plan.n_candidates=64")
     ap.add_argument("--demo-dir", help="keep the generated demo files here (default: a temporary folder)")
     ap.add_argument("--list", action="store_true", help="list the demos and exit")
+    ap.add_argument("--no-goal", action="store_true",
+                    help="send a goal-conditioned planner no goal: it plans for each demo's last point "
+                         "(default: the task's goal, as sim-client eval sends it)")
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -145,15 +150,18 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="demo-suite-") as tmp:
         folder = Path(args.demo_dir or tmp)
         folder.mkdir(parents=True, exist_ok=True)
+        goal = list(get_world(args.env).spec.goal) if info.get("takes_goal") and not args.no_goal else None
         rows = run_suite(args.env, planner, demos, args.episodes, args.seed, folder, info["execution"],
-                         info["replan_every"], progress=not args.quiet)
+                         info["replan_every"], progress=not args.quiet, goal=goal)
     print(format_table(rows))
-    print(f"({args.episodes} episodes per demo, seed {args.seed}, {time.perf_counter() - t0:.0f} s, "
+    print(f"({args.episodes} episodes per demo, seed {args.seed}, "
+          f"{'goal ' + str(goal) + ' sent' if goal is not None else 'no goal sent'}, {time.perf_counter() - t0:.0f} s, "
           f"artifacts {planner.planner.path}, manifest {info['manifest_hash'][:12]})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"env": args.env, "episodes": args.episodes, "seed": args.seed,
-                                               "plan_overrides": over, "planner": info, "rows": rows}, indent=2))
+                                               "plan_overrides": over, "planner": info, "goal": goal, "rows": rows},
+                                              indent=2))
     return 0
 
 

@@ -79,12 +79,15 @@ def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
     off = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 0.0})
     on = load_planner(tiny_artifacts, plan_overrides={"progress_weight": 500.0, "progress_off_weight": 0.5})
     demo = maze2d_demo("T1")
-    assert off.encode_demo(demo).data is None            # the weight off: the context keeps no guide
+    from planner_server.methods.mstt.planner import DemoData
+
+    assert off.encode_demo(demo).data.guide is None      # the weight off: the context keeps no guide
     ctx = on.encode_demo(demo)
-    guide = ctx.data
+    guide = ctx.data.guide
     assert guide.ndim == 2 and guide.shape[1] == 2 and np.allclose(guide[0], demo[0], atol=1e-6)
     mask = ctx.mask
-    bare = DemoContext(mask=mask, n_windows=ctx.n_windows)   # the same mask without its guide
+    # the same mask (and demo end, the goal of a goal-conditioned critic) without its guide
+    bare = DemoContext(mask=mask, n_windows=ctx.n_windows, data=DemoData(end=ctx.data.end))
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     changed = 0
     for seed in range(6):
@@ -123,7 +126,7 @@ def test_in_process_handle_carries_the_guide(tiny_artifacts):
     ip = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 200.0})
     demo = maze2d_demo("T2")
     handle, n = ip.mask(demo)
-    assert isinstance(handle, DemoContext) and int(handle.mask.sum()) == n and handle.data is not None
+    assert isinstance(handle, DemoContext) and int(handle.mask.sum()) == n and handle.data.guide is not None
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     out = ip.plan_fn(handle)(s, 4)
     ref = ip.planner.plan(s, ip.planner.encode_demo(demo), seed=4)

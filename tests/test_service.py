@@ -566,8 +566,10 @@ def test_real_planner_over_zenoh_matches_in_process(router, prefix, tiny_artifac
     demo = demo_for(local.spec)
     ctx = local.encode_demo(demo)
     mask = ctx.mask
-    assert ctx.data is not None                     # the guide, kept with the mask
-    bare = DemoContext(mask=mask, n_windows=ctx.n_windows)
+    from planner_server.methods.mstt.planner import DemoData
+
+    assert ctx.data.guide is not None               # the guide, kept with the mask
+    bare = DemoContext(mask=mask, n_windows=ctx.n_windows, data=DemoData(end=ctx.data.end))   # no guide
     with serving(router, [served], prefix=prefix, max_batch=8, max_wait_ms=20):
         clients = [remote(router, prefix, timeout_s=30), remote(router, prefix, timeout_s=30)]
         try:

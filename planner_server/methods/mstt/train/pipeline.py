@@ -104,6 +104,11 @@ def train(args, spec, data, world_preset=None) -> dict:
                                                             "option_dim": option_dim}))
     ct = load_file(str(work / "stage_critic.safetensors"))
     stats["critic"] = json.loads((work / "stage_critic.json").read_text())
+    trained_gc = bool(stats["critic"].get("goal_conditioned", False))
+    if trained_gc != bool(cfg.critic.goal_conditioned):
+        raise ValueError(f"{work}: its critic stage was trained with critic.goal_conditioned={str(trained_gc).lower()}, "
+                         f"this configuration says {str(cfg.critic.goal_conditioned).lower()}: retrain it "
+                         f"(--only critic) or --set critic.goal_conditioned={str(trained_gc).lower()}")
 
     config = {"method": "mstt", "mstt": cfg.to_dict(), "spec": spec.to_dict(), "data_speed": stats["tokenizer"]["data_speed"],
               "critic_option_dim": stats["critic"]["option_dim"],
