@@ -8,6 +8,8 @@ survives a replica being SIGKILLed.
 
 Every process is separate: a zenoh router (``python -c`` an in-process router), the replicas
 (``planner-server --connect``, one torch thread each) and the clients, so nothing shares a GIL.
+It builds that topology on free loopback ports itself, so it takes none of the Zenoh endpoint flags
+of the other programs.
 
 throughput: in one run, ``--clients`` client threads (one zenoh session and one ``PlannerClient``
 each) send plan requests back to back for ``--duration`` seconds against one replica, then, after
@@ -66,7 +68,7 @@ def start_replica(args, ep, rid, prefix):
     if args.fake:
         cmd += ["--planner-factory", f"tests.fakes:fake_{args.env}"]
     else:
-        cmd += ["--artifacts", args.artifacts, "--torch-threads", "1"]
+        cmd += ["--artifacts", args.artifacts, "--threads", "1"]
     if args.pin:        # replica k on core k-1 (of the cores this process may use), round robin
         cores = sorted(os.sched_getaffinity(0))
         cmd += ["--cpus", str(cores[(int(rid.removeprefix("rep") or 1) - 1) % len(cores)])]

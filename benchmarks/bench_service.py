@@ -4,8 +4,8 @@ without batching.
 
     python benchmarks/bench_service.py --fake                        # FakePlanner (no torch)
     python benchmarks/bench_service.py --fake --fake-delay-ms 5 --fake-per-row-ms 0.5
-    python benchmarks/bench_service.py --artifacts runs/maze2d --torch-threads 1
-    python benchmarks/bench_service.py --artifacts runs/maze2d --torch-threads 1 --server-cpus 1
+    python benchmarks/bench_service.py --artifacts runs/maze2d --threads 1
+    python benchmarks/bench_service.py --artifacts runs/maze2d --threads 1 --server-cpus 1
 
 1. latency: the same plan query answered in-process (``planner.plan``) and over Zenoh
    (``RemotePlanner.plan`` -> ``planner-server`` in another process, which is its own router), one
@@ -16,7 +16,8 @@ without batching.
    completed plans per second, p50 / p99 latency and the mean batch size the server saw.
 
 The server runs as ``python -m planner_server.cli`` (its own router on a free 127.0.0.1 port), so
-server and clients do not share a GIL. The FakePlanner's cost model (``--fake-delay-ms`` per
+server and clients do not share a GIL. The benchmark builds that topology itself, so it takes none
+of the Zenoh endpoint flags of the other programs (``--connect``/``--listen``/``--config``). The FakePlanner's cost model (``--fake-delay-ms`` per
 ``plan_batch`` call plus ``--fake-per-row-ms`` per row, spent in ``time.sleep`` which releases
 the GIL like torch) stands in for a batched forward pass.
 """
@@ -40,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from sim_client.worlds import get_world  # noqa: E402
+from shared.cliargs import add_threads  # noqa: E402
 from shared.zenoh_config import free_port  # noqa: E402
 
 
@@ -64,8 +66,8 @@ def start_server(args, ep, max_batch):
         cmd += ["--planner-factory", f"tests.fakes:fake_{args.env}"]
     else:
         cmd += ["--artifacts", args.artifacts]
-    if args.torch_threads:
-        cmd += ["--torch-threads", str(args.torch_threads)]
+    if args.threads:
+        cmd += ["--threads", str(args.threads)]
     if args.server_cpus:
         cmd += ["--cpus", args.server_cpus]
     return subprocess.Popen(cmd, cwd=ROOT, env=env)
@@ -84,10 +86,10 @@ def local_planner(args):
         from tests.fakes import FakePlanner
 
         return FakePlanner(args.env, delay_s=args.fake_delay_ms / 1e3, per_row_s=args.fake_per_row_ms / 1e3)
-    if args.torch_threads:
+    if args.threads:
         import torch
 
-        torch.set_num_threads(args.torch_threads)
+        torch.set_num_threads(args.threads)
     from planner_server.methods import load_planner
 
     return load_planner(args.artifacts)
@@ -198,7 +200,7 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=3.0, help="throughput: seconds per configuration")
     p.add_argument("--clients", default="1,4,16")
     p.add_argument("--max-wait-ms", type=float, default=2.0)
-    p.add_argument("--torch-threads", type=int, default=None)
+    add_threads(p, None, help="torch threads of the in-process planner and of the server (--threads) (default: torch's)")
     p.add_argument("--server-cpus", default=None,
                    help="planner-server --cpus LIST (pin the server; the in-process phase stays unpinned)")
     p.add_argument("--skip-throughput", action="store_true")

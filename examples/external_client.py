@@ -85,29 +85,54 @@ def query(session, key, body=None, timeout=10.0):
     raise PlannerError(f"no reply on {key}")
 
 
+def zenoh_arguments(p):
+    """The Zenoh flags every MSTT process takes (docs/deploy.md, "One CLI grammar"), written out
+    here so this file needs nothing from the repository."""
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--config", metavar="FILE.json5", default=None,
+                   help="a zenoh JSON5 config file as the base; the flags below override it (default: none)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
+                   help="endpoint to connect to (repeatable; default: tcp/127.0.0.1:7447 without --config)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                   help="endpoint to listen on (repeatable; default: none)")
+    g.add_argument("--mode", choices=("client", "peer", "router"), default=None,
+                   help="zenoh mode (default: client, or the config file's)")
+    g.add_argument("--scouting", action="store_true", default=None, help="turn multicast scouting on (default: off)")
+    g.add_argument("--wait", type=float, default=30.0, metavar="SECONDS",
+                   help="seconds to wait for a router and a live planner (default: 30)")
+    g.add_argument("--prefix", default="mstt", help="key-expression prefix (default: mstt)")
+
+
+def zenoh_config(args):
+    conf = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
+    if args.mode or not args.config:
+        conf.insert_json5("mode", json.dumps(args.mode or "client"))
+    if args.connect or not args.config:
+        conf.insert_json5("connect/endpoints", json.dumps(args.connect or ["tcp/127.0.0.1:7447"]))
+    if args.listen or not args.config:
+        conf.insert_json5("listen/endpoints", json.dumps(args.listen or []))
+    if args.scouting or not args.config:
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.scouting)))
+    conf.insert_json5("connect/timeout_ms", str(int(args.wait * 1000)))
+    return conf
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447")
-    p.add_argument("--prefix", default="mstt")
-    p.add_argument("--env", default="maze2d")
-    p.add_argument("--steps", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for a live planner")
-    p.add_argument("--publish-run", default=None, help="publish the trajectory under this run id")
+    p.add_argument("--env", default="maze2d", help="the world to plan for (default: maze2d)")
+    p.add_argument("--steps", type=int, default=3, help="options to ask for (default: 3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first plan request (default: 0)")
+    p.add_argument("--publish-run", default=None, help="publish the trajectory under this run id (default: none)")
+    zenoh_arguments(p)
     args = p.parse_args(argv)
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/timeout_ms", str(int(args.wait * 1000)))
-    session = zenoh.open(conf)
+    session = zenoh.open(zenoh_config(args))
     base = f"{args.prefix}/planner/{args.env}"
     try:
         deadline = time.monotonic() + args.wait
         while not [r for r in session.liveliness().get(f"{base}/alive/*", timeout=2.0) if r.ok is not None]:
             if time.monotonic() > deadline:
-                print(f"no live planner for {args.env} at {args.connect}", file=sys.stderr)
+                print(f"no live planner for {args.env} at {args.connect or args.config}", file=sys.stderr)
                 return 1
             time.sleep(0.2)
 

@@ -35,54 +35,55 @@ import threading
 from pathlib import Path
 from typing import Optional
 
+from shared.overrides import OverrideError, plan_overrides
+from shared.cliargs import HelpFormatter, add_log_level, add_threads, print_config
 from shared.protocol import DEFAULT_ENDPOINT, RequestLimits
-from shared.zenoh_config import MODES, config_summary, make_config
+from shared.zenoh_config import add_zenoh_arguments, config_summary, make_config, zenoh_settings
 
 log = logging.getLogger("mstt.planner_server")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="planner-server", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="planner-server", description=__doc__, formatter_class=HelpFormatter)
     p.add_argument("--artifacts", action="append", metavar="DIR", default=None,
-                   help="an artifact folder (repeatable: one env each); default: the embedded artifacts")
+                   help="an artifact folder (repeatable: one env each; default: the embedded artifacts)")
     p.add_argument("--planner-factory", action="append", metavar="MODULE:CALLABLE", default=None,
                    help="load planners from a callable instead of artifacts (repeatable)")
-    z = p.add_argument_group("zenoh")
-    z.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                   help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT} when routing)")
-    z.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                   help="router endpoint to connect to (repeatable); makes the server a zenoh client")
-    z.add_argument("--mode", choices=MODES, default=None, help="zenoh mode (overrides the rules above)")
-    z.add_argument("--config", metavar="FILE.json5", default=None, help="a zenoh JSON5 config (flags override it)")
-    z.add_argument("--scouting", action="store_true", help="turn multicast scouting on (off by default)")
+    p.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
+                   help="override a test-time setting of every artifact folder loaded, e.g. --set "
+                        "plan.n_candidates=64 (repeatable; default: the folders' own settings)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved configuration as JSON and exit (loads nothing, opens no session)")
+    z = add_zenoh_arguments(
+        p, mode_help="zenoh mode (default: router, or client when --connect is given, or the config file's)",
+        connect_help="router endpoint to connect to (repeatable; default: none, the server is its own router); "
+                     "makes the server a zenoh client",
+        listen_help=f"endpoint to listen on (repeatable; default: {DEFAULT_ENDPOINT} when routing)",
+        wait_help="as a client: seconds to keep trying to reach the router (default: forever, logging each try)")
     z.add_argument("--router", action="store_true", help="also act as a zenoh router listening on --listen")
-    z.add_argument("--prefix", default="mstt", help="key-expression prefix (default mstt)")
     z.add_argument("--method-prefixes", action="store_true",
                    help="serve each method under PREFIX/<method> (several methods of one env side by side; "
                         "clients use --prefix PREFIX/<method>)")
     b = p.add_argument_group("service")
-    b.add_argument("--max-batch", type=int, default=16, help="rows per plan_batch call (default 16; 1 = no batching)")
-    b.add_argument("--max-wait-ms", type=float, default=2.0, help="longest wait to fill a batch (default 2 ms)")
-    b.add_argument("--workers", type=int, default=1, help="plan workers per env (default 1)")
+    b.add_argument("--max-batch", type=int, default=16, help="rows per plan_batch call (1 = no batching)")
+    b.add_argument("--max-wait-ms", type=float, default=2.0, help="longest wait to fill a batch, in ms")
+    b.add_argument("--workers", type=int, default=1, help="plan workers per env")
     b.add_argument("--queue-limit", type=int, default=256, help="waiting requests per env before 'overloaded'")
-    b.add_argument("--mask-cache", type=int, default=1024, help="masks kept per env (LRU, default 1024)")
-    b.add_argument("--max-payload-bytes", type=int, default=RequestLimits.max_payload_bytes)
+    b.add_argument("--mask-cache", type=int, default=1024, help="masks kept per env (LRU)")
+    b.add_argument("--max-payload-bytes", type=int, default=RequestLimits.max_payload_bytes,
+                   help="largest request accepted, in bytes")
     b.add_argument("--server-id", default=None, help="replica id in keys and liveliness (default: the zenoh session id)")
     b.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
-                   help="where artifact planners run (default cpu; auto = cuda when available)")
+                   help="where artifact planners run (auto = cuda when available)")
     b.add_argument("--metrics-port", type=int, default=None,
                    help="serve Prometheus metrics on this port (default: off; 0 = any free port)")
-    b.add_argument("--metrics-addr", default="127.0.0.1", help="address for --metrics-port (default 127.0.0.1)")
-    z.add_argument("--wait", type=float, default=None,
-                   help="as a client: seconds to keep trying to reach the router (default: forever)")
-    b.add_argument("--torch-threads", type=int, default=1,
-                   help="torch.set_num_threads for artifact planners (default 1: measured fastest on 2 cores)")
+    b.add_argument("--metrics-addr", default="127.0.0.1", help="address for --metrics-port")
+    add_threads(b, 1, help="torch.set_num_threads for artifact planners (1: measured fastest on 2 cores)")
     b.add_argument("--cpus", default=None, metavar="LIST",
                    help="pin the server's threads to these CPUs, e.g. 0 or 0,2 or 0-3 (Linux sched_setaffinity; "
                         "default: no pinning). One replica per core keeps a decision's weights in that core's "
                         "cache (docs/deploy.md)")
-    p.add_argument("--log-level", default="INFO")
+    add_log_level(p)
     return p
 
 
@@ -144,17 +145,64 @@ def load_planners(args) -> list[tuple[object, str]]:
         if not path.is_dir():
             raise SystemExit(f"planner-server: --artifacts {path}: not a folder")
     if paths:
-        if args.torch_threads:
+        if args.threads:
             import torch
 
-            torch.set_num_threads(int(args.torch_threads))
+            torch.set_num_threads(int(args.threads))
         from planner_server.methods import load_planner
 
         device = resolve_device(getattr(args, "device", "cpu"))
         args.resolved_device = device
+        over = server_plan_overrides(args) or None
         for path in paths:
-            found.append((load_planner(path, device=device), str(path)))
+            try:
+                found.append((load_planner(path, plan_overrides=over, device=device), str(path)))
+            except Exception as e:
+                if not over:
+                    raise
+                sets = " ".join(f"--set {x}" for x in args.overrides)
+                raise SystemExit(f"planner-server: {sets}: cannot load {path} with it: {type(e).__name__}: {e}") from None
+    elif args.overrides:
+        raise SystemExit("planner-server: --set changes the settings of artifact folders; planners from "
+                         "--planner-factory take their own")
     return found
+
+
+def server_plan_overrides(args) -> dict:
+    """``--set plan.FIELD=VALUE`` -> ``{FIELD: VALUE}`` (a clear exit for anything else)."""
+    try:
+        return plan_overrides(args.overrides)
+    except OverrideError as e:
+        raise SystemExit(f"planner-server: {e}") from None
+
+
+def artifact_paths(args) -> list:
+    """The artifact folders this command would load (the embedded ones when none is named)."""
+    if args.artifacts or args.planner_factory:
+        return [str(Path(a)) for a in args.artifacts or []]
+    try:
+        from planner_server.methods import embedded_artifacts
+    except (ImportError, AttributeError):
+        return []
+    return [str(p) for p in embedded_artifacts()]
+
+
+def resolved_config(args) -> dict:
+    """What ``--print-config`` prints: every setting after defaults and rules are applied."""
+    return {
+        "program": "planner-server",
+        "artifacts": artifact_paths(args),
+        "planner_factory": list(args.planner_factory or []),
+        "plan_overrides": server_plan_overrides(args),
+        "zenoh": {**zenoh_settings(args), "router": bool(args.router), "method_prefixes": bool(args.method_prefixes),
+                  "resolved": config_summary(zenoh_config_from_args(args))},
+        "service": {"max_batch": args.max_batch, "max_wait_ms": args.max_wait_ms, "workers": args.workers,
+                    "queue_limit": args.queue_limit, "mask_cache": args.mask_cache,
+                    "max_payload_bytes": args.max_payload_bytes, "server_id": args.server_id},
+        "device": args.device, "threads": args.threads, "cpus": args.cpus,
+        "metrics": None if args.metrics_port is None else {"port": args.metrics_port, "addr": args.metrics_addr},
+        "log_level": args.log_level,
+    }
 
 
 def parse_cpus(spec: str) -> set:
@@ -194,8 +242,11 @@ def pin_cpus(spec: str) -> set:
 
 def main(argv: Optional[list] = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.print_config:
+        return print_config(resolved_config(args))
+    server_plan_overrides(args)            # a malformed --set fails before anything loads
     cpus = pin_cpus(args.cpus) if args.cpus is not None else None     # before torch and zenoh start threads
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+    logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     if logging.getLogger().level > logging.DEBUG:
         logging.getLogger("zenoh").setLevel(logging.WARNING)

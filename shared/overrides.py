@@ -74,3 +74,20 @@ def _coerce(cur: Any, val: Any, key: str) -> Any:
     elif cur is None:
         return val
     raise OverrideError(f"{key}: expected a value like {json.dumps(cur)}, got {json.dumps(val)}")
+
+
+# the test-time settings a request can carry over the wire (``shared.protocol``'s plan request)
+PER_REQUEST_PLAN_FIELDS = ("n_candidates",)
+
+
+def plan_overrides(items: Optional[Iterable[str]]) -> Dict[str, Any]:
+    """``--set plan.FIELD=VALUE`` items -> ``{FIELD: VALUE}``, the plan overrides of a loaded planner
+    (test-time settings only: any other section is refused, naming ``mstt-train --set``)."""
+    over: Dict[str, Any] = {}
+    for key, val in parse_overrides(items).items():
+        section, _, field = key.partition(".")
+        if section != "plan" or "." in field:
+            raise OverrideError(f"--set {key}: only test-time settings (plan.FIELD) can change at evaluation; "
+                                f"retrain with 'mstt-train --set {key}=...' for the others")
+        over[field] = val
+    return over

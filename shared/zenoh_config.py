@@ -21,7 +21,7 @@ from typing import Iterable, Optional, Sequence
 
 import zenoh
 
-from shared.protocol import DEFAULT_ENDPOINT
+from shared.protocol import DEFAULT_ENDPOINT, DEFAULT_PREFIX
 
 MODES = ("client", "peer", "router")
 RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
@@ -138,27 +138,55 @@ def config_summary(cfg: zenoh.Config) -> dict:
     }
 
 
-def add_zenoh_arguments(parser, *, default_connect: Optional[str] = DEFAULT_ENDPOINT, default_mode: str = "client") -> None:
-    """The standard ``--connect/--listen/--mode/--config/--scouting`` flags."""
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                   help=f"endpoint to connect to (repeatable; default {default_connect} for clients)")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                   help="endpoint to listen on (repeatable)")
-    g.add_argument("--mode", choices=MODES, default=None, help=f"zenoh mode (default {default_mode})")
+def add_zenoh_arguments(parser, *, default_mode: str = "client", mode_help: Optional[str] = None,
+                        connect_help: Optional[str] = None, listen_help: Optional[str] = None,
+                        wait: Optional[float] = None, wait_help: Optional[str] = None,
+                        prefix: bool = True):
+    """The Zenoh flags every MSTT process takes, in one ``zenoh`` argument group (returned, so a
+    program may add its own, e.g. ``planner-server --router``):
+
+    ``--config FILE.json5`` (the base), repeatable ``--connect`` and ``--listen``, ``--mode``,
+    ``--scouting``, ``--wait SECONDS`` and ``--prefix``. The flags override the file; without a
+    file a client connects to ``tcp/127.0.0.1:7447`` and listens nowhere, multicast scouting off.
+    ``*_help`` replace the role-specific parts of the help texts; ``wait`` is ``--wait``'s default
+    (None: keep trying forever)."""
+    g = parser.add_argument_group("zenoh", "Where the process meets the others (a zenoh JSON5 file, then flags "
+                                           "that override it).")
     g.add_argument("--config", metavar="FILE.json5", default=None,
-                   help="a zenoh JSON5 config file; the flags above override it")
+                   help="a zenoh JSON5 config file as the base, e.g. compose/config/client-tls.json5; the flags "
+                        "below override it (default: none, the rules of shared/zenoh_config.py)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
+                   help=connect_help or f"endpoint to connect to (repeatable; default: {DEFAULT_ENDPOINT} "
+                                        "without --config)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                   help=listen_help or "endpoint to listen on (repeatable; default: none as a client, "
+                                       f"{DEFAULT_ENDPOINT} as a router)")
+    g.add_argument("--mode", choices=MODES, default=None,
+                   help=mode_help or f"zenoh mode (default: {default_mode}, or the config file's)")
     g.add_argument("--scouting", action="store_true", default=None,
-                   help="turn multicast scouting on (off by default)")
-    g.add_argument("--prefix", default="mstt", help="key-expression prefix (default mstt)")
+                   help="turn multicast scouting on (default: off)")
+    g.add_argument("--wait", type=float, default=wait, metavar="SECONDS",
+                   help=wait_help or ("seconds to keep trying to reach the router at start (default: "
+                                      + ("forever, logging each try)" if wait is None else f"{wait:g})")))
+    if prefix:
+        g.add_argument("--prefix", default=DEFAULT_PREFIX, help=f"key-expression prefix (default: {DEFAULT_PREFIX})")
+    return g
 
 
-def config_from_args(args, *, default_mode: str = "client") -> zenoh.Config:
+def config_from_args(args, *, default_mode: str = "client", connect_timeout_s: Optional[float] = None) -> zenoh.Config:
+    """The zenoh config for the flags of :func:`add_zenoh_arguments`."""
     mode = args.mode
     if mode is None and args.config is None:
         mode = default_mode
     return make_config(mode, connect=args.connect, listen=args.listen, config_file=args.config,
-                       scouting=True if args.scouting else None)
+                       scouting=True if args.scouting else None, connect_timeout_s=connect_timeout_s)
+
+
+def zenoh_settings(args) -> dict:
+    """The zenoh flags as given (for ``--print-config`` and worker processes)."""
+    return {"config": args.config, "connect": list(args.connect) if args.connect else None,
+            "listen": list(args.listen) if args.listen else None, "mode": args.mode,
+            "scouting": bool(args.scouting), "wait": args.wait, "prefix": getattr(args, "prefix", DEFAULT_PREFIX)}
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -56,35 +56,39 @@ def _demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from shared.cliargs import HelpFormatter
     from sim_client.worlds import world_names
 
     worlds = world_names()
-    p = argparse.ArgumentParser(prog="sim-client", description=__doc__)
+    p = argparse.ArgumentParser(prog="sim-client", description=__doc__, formatter_class=HelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    c = sub.add_parser("collect", help="collect an offline dataset in a source world (Minari format)")
-    c.add_argument("--env", choices=worlds, required=True)
-    c.add_argument("--steps", type=int, default=200_000)
-    c.add_argument("--seed", type=int, default=0)
+    c = sub.add_parser("collect", help="collect an offline dataset in a source world (Minari format)",
+                       formatter_class=HelpFormatter)
+    c.add_argument("--env", choices=worlds, required=True, help="the world")
+    c.add_argument("--steps", type=int, default=200_000, help="steps to collect")
+    c.add_argument("--seed", type=int, default=0, help="the collector's seed")
     c.add_argument("--out", required=True, help="dataset folder to create (replaced if it exists)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--expert", action="store_true",
                    help="instead: action-labelled episodes of the world's scripted expert in --variant (BC_ta, DARA)")
     c.add_argument("--variant", help="with --expert: the target world, e.g. T1")
-    c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes (default 20)")
+    c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes")
     c.add_argument("--workers", type=int, default=1,
                    help="collect in N processes (worker k: seed + 1000003*k), merged into one dataset")
     c.set_defaults(func=_collect)
 
-    s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")
-    s.add_argument("--data", required=True)
+    s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route",
+                       formatter_class=HelpFormatter)
+    s.add_argument("--data", required=True, help="a dataset folder (sim-client collect --out)")
     s.add_argument("--out", help="PNG path (default DATA/dataset.png)")
     s.set_defaults(func=_show_data)
 
-    d = sub.add_parser("demo", help="write one observation-only demonstration in a target world")
-    d.add_argument("--env", choices=worlds, required=True)
+    d = sub.add_parser("demo", help="write one observation-only demonstration in a target world",
+                       formatter_class=HelpFormatter)
+    d.add_argument("--env", choices=worlds, required=True, help="the world")
     d.add_argument("--target", required=True, help="one of the world's targets (its spec's 'targets')")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="the demo's seed")
     d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
     d.set_defaults(func=_demo)
 

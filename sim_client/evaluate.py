@@ -67,11 +67,15 @@ class InProcess:
 class OverZenoh:
     """A planner server reached over Zenoh (sim_client.remote.RemotePlanner)."""
 
-    def __init__(self, env: str, connect: str, timeout: float, n_candidates: Optional[int], run: str,
-                 prefix: str = "mstt"):
+    def __init__(self, env: str, zenoh: dict, n_candidates: Optional[int], run: str):
+        """``zenoh``: the flags of ``shared.zenoh_config.add_zenoh_arguments`` (``zenoh_settings``)."""
         from sim_client.remote import RemotePlanner
 
-        self.remote = RemotePlanner(env=env, connect=[connect], prefix=prefix, run_id=run, wait_s=timeout)
+        self.remote = RemotePlanner(env=env, connect=zenoh.get("connect"), config_file=zenoh.get("config"),
+                                    mode=zenoh.get("mode"), listen=zenoh.get("listen"),
+                                    scouting=True if zenoh.get("scouting") else None,
+                                    prefix=zenoh.get("prefix") or "mstt", run_id=run,
+                                    wait_s=float(zenoh.get("wait") or 10.0))
         self.n_candidates = n_candidates
 
     def info(self) -> dict:
@@ -240,49 +244,49 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
 
 
 def add_parser(sub) -> None:
+    from shared.cliargs import HelpFormatter
+    from shared.zenoh_config import add_zenoh_arguments
     from sim_client.worlds import world_names
 
-    e = sub.add_parser("eval", help="evaluate a planner on target worlds (paper protocol)")
-    e.add_argument("--env", choices=world_names(), required=True)
+    e = sub.add_parser("eval", help="evaluate a planner on target worlds (paper protocol)",
+                       description=__doc__, formatter_class=HelpFormatter)
+    e.add_argument("--env", choices=world_names(), required=True, help="the world")
     e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
-    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--episodes", type=int, default=100, help="episodes per target")
     e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=int, default=0, help="episode i of a target runs with seed SEED + i")
     e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
     e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
-    e.add_argument("--connect", default="tcp/127.0.0.1:7447", help="Zenoh endpoint of a router or server")
-    e.add_argument("--prefix", default="mstt")
-    e.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a live planner")
-    e.add_argument("--run", default=None, help="run id used in the published key expressions")
-    e.add_argument("--n-candidates", type=int, default=None)
+    e.add_argument("--run", default=None, help="run id used in the published key expressions (default: a fresh one)")
+    e.add_argument("--n-candidates", type=int, default=None,
+                   help="candidates per decision (default: the planner's plan.n_candidates); the same as "
+                        "--set plan.n_candidates=N")
     e.add_argument("--execution", choices=["track", "open_loop"], default=None,
                    help="how an option is executed (default: the artifact's plan.execution)")
     e.add_argument("--replan-every", type=int, default=None,
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
-                   help="with --in-process: override a test-time setting, e.g. --set plan.max_rounds=2")
+                   help="override a test-time setting, e.g. --set plan.max_rounds=2 (repeatable). In-process any "
+                        "plan field; over Zenoh the fields a request carries (plan.n_candidates), the others with "
+                        "'planner-server --set' (default: none)")
     e.add_argument("--workers", type=int, default=1, help="episodes in N processes (same table as 1)")
     e.add_argument("--methods", help="compare methods (comma-separated, or 'all'), in-process: the paper's Table 1/2 "
                                      "layout; artifacts from --artifacts-root/<env>/<method> (or the embedded ones)")
     e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
     e.add_argument("--json", help="write the results JSON here")
-    e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
-    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target ('' for none)")
+    e.add_argument("--quiet", action="store_true", help="no progress bars")
+    e.add_argument("--print-config", action="store_true",
+                   help="print the resolved configuration as JSON and exit (loads no planner, opens no session)")
+    add_zenoh_arguments(e, wait=10.0, wait_help="seconds to wait for a router and a live planner")
     e.set_defaults(func=_eval_cmd)
 
 
 def plan_overrides(items) -> dict:
-    """``--set plan.FIELD=VALUE`` items -> the plan overrides of the loaded planner (test-time settings only)."""
-    from shared.overrides import OverrideError, parse_overrides
+    """``--set plan.FIELD=VALUE`` items -> the plan overrides of the loaded planner (``shared.overrides``)."""
+    from shared.overrides import plan_overrides as parse
 
-    over = {}
-    for key, val in parse_overrides(items).items():
-        section, _, field = key.partition(".")
-        if section != "plan" or "." in field:
-            raise OverrideError(f"--set {key}: only test-time settings (plan.FIELD) can change at evaluation; "
-                                f"retrain with 'mstt-train --set {key}=...' for the others")
-        over[field] = val
-    return over
+    return parse(items)
 
 
 def method_artifacts(env: str, method: str, root: Path, target: Optional[str] = None) -> Optional[Path]:
@@ -362,7 +366,78 @@ def _compare_cmd(args) -> int:
     return 0 if not missing else 3
 
 
+def zenoh_plan_settings(over: dict, n_candidates: Optional[int]) -> Optional[int]:
+    """Over Zenoh, ``--set plan.FIELD=VALUE`` travels per request where the protocol carries FIELD
+    (``n_candidates``); any other field is a setting of the server's planner (a one-line error)."""
+    from shared.overrides import PER_REQUEST_PLAN_FIELDS
+
+    other = sorted(set(over) - set(PER_REQUEST_PLAN_FIELDS))
+    if other:
+        sets = " ".join(f"--set plan.{k}={json.dumps(over[k])}" for k in other)
+        raise ValueError(f"--set plan.{other[0]}: a plan request carries only {', '.join(PER_REQUEST_PLAN_FIELDS)}; "
+                         f"start the server with 'planner-server {sets}' (or evaluate with --in-process)")
+    if "n_candidates" in over:
+        v = over["n_candidates"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"--set plan.n_candidates: want a positive integer, got {json.dumps(v)}")
+        if n_candidates is not None and n_candidates != v:
+            raise ValueError(f"--n-candidates {n_candidates} and --set plan.n_candidates={v} disagree")
+        n_candidates = v
+    return n_candidates
+
+
+def eval_config(args) -> dict:
+    """The resolved settings of one ``sim-client eval`` (what ``--print-config`` prints)."""
+    from shared.zenoh_config import config_from_args, config_summary, zenoh_settings
+
+    world = get_world(args.env)
+    over = plan_overrides(args.overrides)
+    n_candidates = args.n_candidates
+    if not args.in_process:
+        n_candidates = zenoh_plan_settings(over, n_candidates)
+    out = {"program": "sim-client eval", "env": args.env,
+           "targets": args.targets.split(",") if args.targets else list(world.targets),
+           "episodes": args.episodes, "seed": args.seed, "demo": args.demo,
+           "transport": "in-process" if args.in_process else "zenoh",
+           "n_candidates": n_candidates, "execution": args.execution or "the artifact's plan.execution",
+           "replan_every": args.replan_every or "the artifact's plan.replan_every",
+           "workers": args.workers, "run": args.run, "json": args.json, "png_dir": args.png_dir or None,
+           "methods": args.methods}
+    if args.in_process:
+        out["plan_overrides"] = over
+        if args.methods:
+            out["artifacts_root"] = args.artifacts_root
+        else:
+            out["artifacts"] = args.artifacts or next(
+                (str(p) for p in _embedded() if p.name == args.env), None)
+    else:
+        out["per_request"] = {"n_candidates": n_candidates}
+        out["zenoh"] = {**zenoh_settings(args),
+                        "resolved": config_summary(config_from_args(args, default_mode="client"))}
+    return out
+
+
+def _embedded():
+    try:
+        from planner_server.methods import embedded_artifacts
+    except ImportError:             # the client role: no planner here
+        return []
+    return list(embedded_artifacts())
+
+
+def _where(zs: dict) -> str:
+    """Where an over-Zenoh run connected, for its closing line."""
+    eps = ", ".join(zs.get("connect") or [])
+    if zs.get("config"):
+        return f"{eps} ({zs['config']})" if eps else zs["config"]
+    return eps or "tcp/127.0.0.1:7447"
+
+
 def _eval_cmd(args) -> int:
+    if args.print_config:
+        from shared.cliargs import print_config
+
+        return print_config(eval_config(args))
     if args.methods:
         return _compare_cmd(args)
     world = get_world(args.env)
@@ -370,17 +445,18 @@ def _eval_cmd(args) -> int:
     for t in targets:
         if t not in world.env_ids or (t not in world.targets and not args.in_process):
             world.check_target(t)    # the source world is allowed in-process (a sanity row for mask-free planners)
+    from shared.zenoh_config import zenoh_settings
     from sim_client.remote import default_run_id
 
     run = args.run or default_run_id()
     over = plan_overrides(args.overrides)
-    if over and not args.in_process:
-        raise ValueError("--set changes the planner loaded here: use it with --in-process "
-                         "(a planner server takes its settings from its own artifacts)")
+    n_candidates = args.n_candidates
+    zs = zenoh_settings(args)
     if args.in_process:
-        planner = InProcess(args.artifacts, args.env, args.n_candidates, plan_overrides=over or None)
+        planner = InProcess(args.artifacts, args.env, n_candidates, plan_overrides=over or None)
     else:
-        planner = OverZenoh(args.env, args.connect, args.wait, args.n_candidates, run, args.prefix)
+        n_candidates = zenoh_plan_settings(over, n_candidates)
+        planner = OverZenoh(args.env, zs, n_candidates, run)
     try:
         info = planner.info()
         execution = args.execution or info.get("execution", "open_loop")
@@ -388,10 +464,9 @@ def _eval_cmd(args) -> int:
         t0 = time.perf_counter()
         from sim_client.parallel import worker_spec
 
-        spec = worker_spec(in_process=args.in_process, env=args.env, n_candidates=args.n_candidates,
+        spec = worker_spec(in_process=args.in_process, env=args.env, n_candidates=n_candidates,
                            artifacts=args.artifacts, plan_overrides=over if args.in_process else None,
-                           connect=args.connect, prefix=args.prefix, wait=args.wait,
-                           manifest_hash=None if args.in_process else planner.remote.manifest_hash)
+                           zenoh=zs, manifest_hash=None if args.in_process else planner.remote.manifest_hash)
         results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
@@ -403,7 +478,7 @@ def _eval_cmd(args) -> int:
     print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
-          f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
+          f"{'in-process' if args.in_process else 'over Zenoh ' + _where(zs)}, {wall:.1f} s; "
           f"{'PNGs in ' + args.png_dir if args.png_dir else 'no PNGs'})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -7,7 +7,8 @@ Each worker is a fresh interpreter (``spawn``: nothing of the parent's zenoh ses
 is inherited) that builds its own planner from ``worker_spec`` once and opens its own Zenoh
 session there, after the start:
 
-- ``{"kind": "zenoh", "env", "connect", "prefix", "wait", "n_candidates", "manifest_hash"}``: a
+- ``{"kind": "zenoh", "env", "connect", "config", "mode", "scouting", "prefix", "wait", "n_candidates",
+  "manifest_hash"}``: a
   ``PlannerClient`` pinned to the parent's manifest hash, so all workers plan with the artifacts
   the parent's run is pinned to (and spread over the replicas like any client);
 - ``{"kind": "in_process", "env", "artifacts", "n_candidates", "plan_overrides"}``: the planner
@@ -31,14 +32,17 @@ _W: dict = {}           # the worker's planner and its masks (one per demo)
 
 
 def worker_spec(*, in_process: bool, env: str, n_candidates: Optional[int], artifacts: Optional[str] = None,
-                plan_overrides: Optional[dict] = None, connect: Optional[str] = None, prefix: str = "mstt",
-                wait: float = 30.0, manifest_hash: Optional[str] = None) -> dict:
-    """How a worker builds its planner (see the module docstring)."""
+                plan_overrides: Optional[dict] = None, zenoh: Optional[dict] = None,
+                manifest_hash: Optional[str] = None) -> dict:
+    """How a worker builds its planner (see the module docstring). ``zenoh``: the parent's zenoh
+    flags (``shared.zenoh_config.zenoh_settings``); a worker uses them but listens nowhere."""
     if in_process:
         return {"kind": "in_process", "env": env, "artifacts": artifacts, "n_candidates": n_candidates,
                 "plan_overrides": plan_overrides or None}
-    return {"kind": "zenoh", "env": env, "connect": connect, "prefix": prefix, "wait": float(wait),
-            "n_candidates": n_candidates, "manifest_hash": manifest_hash}
+    z = dict(zenoh or {})
+    return {"kind": "zenoh", "env": env, "connect": z.get("connect"), "config": z.get("config"),
+            "mode": z.get("mode"), "scouting": bool(z.get("scouting")), "prefix": z.get("prefix") or "mstt",
+            "wait": float(z.get("wait") or 30.0), "n_candidates": n_candidates, "manifest_hash": manifest_hash}
 
 
 def _init(spec_bytes: bytes) -> None:
@@ -46,8 +50,9 @@ def _init(spec_bytes: bytes) -> None:
     if spec["kind"] == "zenoh":
         from sim_client.planner_client import PlannerClient
 
-        pc = PlannerClient(spec["env"], spec["connect"], prefix=spec["prefix"], wait_s=spec["wait"],
-                           manifest_hash=spec["manifest_hash"])
+        pc = PlannerClient(spec["env"], spec["connect"], config_file=spec["config"], mode=spec["mode"],
+                           listen=[], scouting=True if spec["scouting"] else None, prefix=spec["prefix"],
+                           wait_s=spec["wait"], manifest_hash=spec["manifest_hash"])
         nc = spec["n_candidates"]
         _W["mask"] = lambda demo: pc.infer_mask(demo)[0]
         _W["plan_fn"] = lambda handle: (lambda state, seed: pc.plan(state, mask_id=handle, seed=seed,

@@ -116,6 +116,7 @@ class PlannerClient:
         wait_s: float = 30.0,
         manifest_hash: Optional[str] = None,
         rng: Optional[random.Random] = None,
+        scouting: Optional[bool] = None,
     ):
         """
         env: the world to plan for; connect: router/planner endpoint(s) (default tcp/127.0.0.1:7447).
@@ -124,6 +125,8 @@ class PlannerClient:
         wait_s: how long to wait for a router at start and for a live planner (at start and after
             the replicas went away).
         manifest_hash: pin the run to these artifacts (default: the first replica's, logged).
+        config_file / mode / listen / scouting: the zenoh settings of ``shared.zenoh_config.make_config``
+            (the flags of ``add_zenoh_arguments``), when no ``session`` is given.
         """
         self.env = check_chunk(env, "env")
         self.keys = Keys(prefix)
@@ -139,7 +142,7 @@ class PlannerClient:
         self._owns_session = session is None
         if session is None:
             session = open_client_session(self.connect, config_file=config_file, mode=mode, listen=listen,
-                                          wait_s=self.wait_s)
+                                          wait_s=self.wait_s, scouting=scouting)
         self.session = session
         self._closed = False
         self._rng = rng or random.Random()
@@ -575,10 +578,10 @@ def _float_demo(demo) -> np.ndarray:
 
 
 def open_client_session(connect: Sequence[str], *, config_file: Optional[str] = None, mode: Optional[str] = None,
-                        listen=None, wait_s: float = 30.0) -> zenoh.Session:
+                        listen=None, wait_s: float = 30.0, scouting: Optional[bool] = None) -> zenoh.Session:
     """A zenoh session for a client; ``PlannerUnavailable`` (saying what to do) if no router answers."""
     cfg = make_config(mode if (mode or config_file) else "client", connect=list(connect) or None,
-                      listen=listen, config_file=config_file, connect_timeout_s=wait_s)
+                      listen=listen, config_file=config_file, connect_timeout_s=wait_s, scouting=scouting)
     try:
         return zenoh.open(cfg)
     except Exception as e:

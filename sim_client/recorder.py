@@ -419,20 +419,20 @@ class Recorder:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``record`` to a ``sim-client`` sub-parser set; ``func`` is ``run``."""
+    from shared.cliargs import HelpFormatter, add_log_level
     from shared.zenoh_config import add_zenoh_arguments
 
     p = subparsers.add_parser("record", help="record published demos and trajectories to disk (msgpack + index)",
                               description="Subscribe to <prefix>/sim/<env>/*/traj/* and demos and write them "
-                                          "to OUT (format: see sim_client/recorder.py and docs/protocol.md).")
+                                          "to OUT (format: see sim_client/recorder.py and docs/protocol.md).",
+                              formatter_class=HelpFormatter)
     p.add_argument("--out", required=True, help="output folder (created; reused idempotently on restart)")
     p.add_argument("--env", default="*", help="only this env (default: all)")
     p.add_argument("--recorder-id", default=None, help="liveliness id (default: random)")
-    p.add_argument("--resync-s", type=float, default=2.0, help="catch-up period in seconds (default 2)")
+    p.add_argument("--resync-s", type=float, default=2.0, help="catch-up period in seconds")
     p.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
     p.add_argument("--no-fsync", action="store_true", help="do not fsync each file (faster, less durable)")
-    p.add_argument("--wait", type=float, default=None,
-                   help="seconds to keep trying to reach the router at start (default: forever, logging each try)")
-    p.add_argument("--log-level", default="INFO")
+    add_log_level(p)
     add_zenoh_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -441,7 +441,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from shared.zenoh_config import config_from_args, config_summary, open_session
 
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper()),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if logging.getLogger().level > logging.DEBUG:
         logging.getLogger("zenoh").setLevel(logging.WARNING)

@@ -57,8 +57,9 @@ class RemotePlanner:
         history_max_bytes: int = 512 << 20,
         flush_timeout_s: float = 10.0,
         manifest_hash: Optional[str] = None,
+        scouting: Optional[bool] = None,
     ):
-        """See ``PlannerClient`` (env, connect, session, timeouts, retries, wait_s, manifest_hash)
+        """See ``PlannerClient`` (env, connect, session, zenoh settings, timeouts, retries, wait_s, manifest_hash)
         and ``RunPublisher`` (run_id, history limits, flush_timeout_s)."""
         if connect is None and config_file is None and session is None:
             connect = DEFAULT_ENDPOINT
@@ -66,7 +67,7 @@ class RemotePlanner:
         self._owns_session = session is None
         if session is None:
             session = open_client_session(connect, config_file=config_file, mode=mode, listen=listen,
-                                          wait_s=float(wait_s))
+                                          wait_s=float(wait_s), scouting=scouting)
         self.session = session
         self._closed = False
         try:

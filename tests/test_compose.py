@@ -127,7 +127,7 @@ def test_sim_client_eval_command_parses_with_our_cli(services):
     except ImportError:
         pytest.skip("sim_client.evaluate (sim-client eval) is not there yet")
     args = sim_parser().parse_args(cmd[1:])
-    assert args.cmd == "eval" and not args.in_process and args.connect == "tcp/router:7447"
+    assert args.cmd == "eval" and not args.in_process and args.connect == ["tcp/router:7447"]
 
 
 def test_console_scripts_point_at_our_mains():

@@ -33,8 +33,8 @@ def test_worker_processes_give_the_same_episodes_as_one_process():
         mid, _ = pc.infer_mask(demo)
         plan_fn = lambda state, seed: pc.plan(state, mask_id=mid, seed=seed)   # noqa: E731
         local = [run_episode("maze2d", target, plan_fn, seed=s_, execution="open_loop") for s_ in (3, 4, 5)]
-        spec_w = worker_spec(in_process=False, env="maze2d", n_candidates=None, connect=ep, prefix=prefix,
-                             wait=20, manifest_hash=pc.manifest_hash)
+        spec_w = worker_spec(in_process=False, env="maze2d", n_candidates=None,
+                             zenoh={"connect": [ep], "prefix": prefix, "wait": 20}, manifest_hash=pc.manifest_hash)
         done = []
         with EpisodePool(spec_w, workers=2) as pool:
             remote = pool.run([{"env": "maze2d", "target": target, "seed": s_, "demo": demo,
