@@ -3,7 +3,8 @@
 Kept in ``shared`` so the planner (training) and the sim side (plots) read data the same way;
 ``minari`` is imported lazily, so importing this module needs numpy only.
 
-Shapes: ``observations`` (N+1, state_dim) — the contiguous stream of full states; ``actions``
+Shapes: ``observations`` (N+1, state_dim) — the contiguous stream of full states (an image world's
+frames, stored in Minari as the env gives them, e.g. (64, 64, 3), flattened row-major); ``actions``
 (N, action_dim); ``valid`` (N,) bool — step t is usable (``observations[t+1]`` follows from
 ``observations[t]`` and ``actions[t]``).
 """
@@ -61,6 +62,7 @@ def load_offline(path) -> OfflineData:
         for ep in ds.iterate_episodes():
             o = ep.observations["observation"] if isinstance(ep.observations, dict) else ep.observations
             o = np.asarray(o, dtype=np.float32)
+            o = o.reshape(len(o), -1)           # an image world's frames, flattened row-major (state_dim)
             a = np.asarray(ep.actions, dtype=np.float32)
             if prev_last is not None and not np.allclose(prev_last, o[0]):
                 # not contiguous with the previous episode: keep its last observation as a dead step

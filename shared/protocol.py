@@ -237,10 +237,12 @@ class Dims:
     state_dim: int
     skill_dim: int
     horizon: int
+    obs_shape: tuple = ()                 # an image world's frame shape: a state may come in it too
 
     @classmethod
     def from_spec(cls, spec) -> "Dims":
-        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon))
+        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
+                   obs_shape=tuple(int(n) for n in getattr(spec, "obs_shape", ()) or ()))
 
 
 @dataclass(frozen=True)
@@ -250,7 +252,7 @@ class MaskRequest:
 
 @dataclass(frozen=True)
 class PlanRequest:
-    state: np.ndarray                     # (state_dim,) float32, finite
+    state: np.ndarray                     # (state_dim,) float32, finite (an image frame flattened row-major)
     demo: Optional[np.ndarray] = None     # exactly one of demo / mask_id
     mask_id: Optional[str] = None
     request_id: Optional[Any] = None      # str or int, echoed back
@@ -382,7 +384,10 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
                        limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> PlanRequest:
     obj = decode_map(payload, limits)
     _check_fields(obj, frozenset({"state"}), PLAN_FIELDS_OPTIONAL, "plan")
-    state = as_float_array(obj["state"], "state", (dims.state_dim,), keep_float64=False)
+    raw = obj["state"]
+    if dims.obs_shape and isinstance(raw, np.ndarray) and tuple(raw.shape) == dims.obs_shape:
+        raw = raw.reshape(-1)               # an image world's frame as the env gives it: flattened row-major
+    state = as_float_array(raw, "state", (dims.state_dim,), keep_float64=False)
     demo = obj.get("demo")
     mask_id = obj.get("mask_id")
     if demo is None and mask_id is None:

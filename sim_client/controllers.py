@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim_client.worlds.base import state_of
+
 
 def pd_action(pos, vel, target, p_gain: float = 10.0, d_gain: float = -1.0) -> np.ndarray:
     """D4RL's waypoint PD law: ``p_gain * (target - pos) + d_gain * vel``, clipped to [-1, 1]."""
@@ -49,14 +51,14 @@ def scripted_episodes(env, make_policy, episodes: int, steps: int, seed: int = 0
     for i in tqdm(range(episodes), desc=desc, disable=not progress):
         obs, _ = env.reset(seed=seed * 100_000 + i)
         policy = make_policy()
-        states, actions, rewards = [obs["observation"].copy()], [], []
+        states, actions, rewards = [np.array(state_of(obs))], [], []
         for _ in range(steps):
             a = np.array(policy(obs), dtype=np.float64)
             k = len(a) if noise_dims is None else noise_dims
             a[:k] += rng.normal(0.0, action_noise, k)
             a = np.clip(a, -1.0, 1.0)
             obs, r, *_ = env.step(a)
-            states.append(obs["observation"].copy())
+            states.append(np.array(state_of(obs)))
             actions.append(a)
             rewards.append(r)
         out.append({"observations": np.asarray(states), "actions": np.asarray(actions),

@@ -6,11 +6,13 @@ chunks only because Minari stores episodes (chunk k+1 starts where chunk k ended
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 import shutil
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Dict, Optional
 
@@ -33,10 +35,14 @@ def _hash_arrays(arrays: Dict[str, np.ndarray]) -> str:
 
 def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.ndarray],
                  obs_builder: Callable[[Dict[str, np.ndarray], slice], dict], chunk: int,
-                 meta: dict, description: str, segments: Optional[list] = None) -> Path:
+                 meta: dict, description: str, segments: Optional[list] = None,
+                 eval_env_id: Optional[str] = None) -> Path:
     """Store a contiguous stream as a Minari dataset under ``out`` (written to a temp dir, then moved).
 
-    ``obs_builder(stream, sl)`` returns the Gymnasium dict observation for rows ``sl`` of the stream.
+    ``obs_builder(stream, sl)`` returns the env's observations for rows ``sl`` of the stream (a dict
+    observation, or an array such as an image world's frames, stored losslessly).
+    ``eval_env_id``: the env Minari records as the dataset's evaluation env (default: ``env_id``);
+    ``sim-client collect`` names the world's first target, where the methods are evaluated.
     ``segments``: the action ranges ``[start, stop)`` to store (default: all of it), each cut into
     episodes of ``chunk`` steps on its own (``sim_client.parallel.collect_parallel`` joins parts so).
     Also writes ``out/mstt_dataset.json`` with the metadata and a content hash.
@@ -44,7 +50,8 @@ def write_minari(out: Path, dataset_id: str, env_id: str, stream: Dict[str, np.n
     segments = segments or [(0, len(stream["actions"]))]
     pieces = [(stream, st, min(st + chunk, b)) for a, b in segments for st in range(a, b, chunk)]
     content = {k: stream[k] for k in ("observations", "actions")}
-    return _write_pieces(Path(out), dataset_id, env_id, pieces, obs_builder, meta, description, content)
+    return _write_pieces(Path(out), dataset_id, env_id, pieces, obs_builder, meta, description, content,
+                         eval_env_id=eval_env_id)
 
 
 def write_minari_episodes(out: Path, dataset_id: str, env_id: str, episodes, obs_builder, meta: dict,
@@ -57,7 +64,7 @@ def write_minari_episodes(out: Path, dataset_id: str, env_id: str, episodes, obs
 
 
 def _write_pieces(out: Path, dataset_id: str, env_id: str, pieces, obs_builder, meta: dict, description: str,
-                  content: Dict[str, np.ndarray]) -> Path:
+                  content: Dict[str, np.ndarray], eval_env_id: Optional[str] = None) -> Path:
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
@@ -81,10 +88,18 @@ def _write_pieces(out: Path, dataset_id: str, env_id: str, pieces, obs_builder, 
     os.environ["MINARI_DATASETS_PATH"] = str(tmp)
     try:
         env = gym.make(env_id)
-        minari.create_dataset_from_buffers(
-            dataset_id=dataset_id, buffer=buffers, env=env, algorithm_name=meta.get("controller", "scripted"),
-            author="mstt", description=description,
-        )
+        kw = {}
+        if "jpeg_encoding" in inspect.signature(minari.create_dataset_from_buffers).parameters:
+            kw["jpeg_encoding"] = False     # image observations stay exact (Minari's default JPEG is lossy)
+        with warnings.catch_warnings():
+            # written here, by whoever runs the collector: there is no author e-mail or public code link
+            # to record (the dataset's mstt_dataset.json carries the world's spec and collector settings)
+            for field in ("author_email", "code_permalink"):
+                warnings.filterwarnings("ignore", message=rf"`{field}` is set to None", category=UserWarning)
+            minari.create_dataset_from_buffers(
+                dataset_id=dataset_id, buffer=buffers, env=env, eval_env=eval_env_id or env_id,
+                algorithm_name=meta.get("controller", "scripted"), author="mstt", description=description, **kw,
+            )
         env.close()
         meta = dict(meta, dataset_id=dataset_id, n_steps=int(n), n_episodes=len(buffers),
                     content_sha256=_hash_arrays(content))
@@ -117,7 +132,8 @@ def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool
     meta = dict(meta, world=world.name, collect_seconds=round(time.perf_counter() - t0, 3),
                 spec=world.spec.to_dict(), train_presets={k: dict(v) for k, v in world.train_presets.items()})
     write_minari(out, world.dataset_id, world.env_id("Source"), stream, world.obs_builder,
-                 int(meta.get("chunk", 5000)), meta, world.description, segments=segments)
+                 int(meta.get("chunk", 5000)), meta, world.description, segments=segments,
+                 eval_env_id=world.env_id(world.targets[0]) if world.targets else None)
     meta = json.loads((Path(out) / DATASET_META).read_text())
     meta["total_seconds"] = round(time.perf_counter() - t0, 3)
     return meta

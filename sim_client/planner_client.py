@@ -494,7 +494,10 @@ class PlannerClient:
         """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline)."""
         if (mask_id is None) == (demo is None):
             raise ValueError("pass exactly one of mask_id= or demo=")
-        state = np.ascontiguousarray(state, dtype=np.float32).reshape(-1)
+        state = np.asarray(state)
+        # a frame travels as its uint8 pixels (a quarter of float32's bytes; the server reads them
+        # exactly), flattened row-major; anything else as float32
+        state = np.ascontiguousarray(state if state.dtype == np.uint8 else state.astype(np.float32)).reshape(-1)
         with self._lock:
             self._req_n += 1
             rid = request_id if request_id is not None else f"{id(self):x}:{self._req_n}"

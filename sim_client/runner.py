@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from sim_client.worlds import get_world
+from sim_client.worlds.base import state_of
 
 
 def make_world(env: str, variant: str) -> gym.Env:
@@ -40,14 +41,14 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
     else:
         track = None
     obs, info = world.reset(seed=seed)
-    states, actions, rewards = [obs["observation"].copy()], [], []
+    states, actions, rewards = [np.array(state_of(obs))], [], []
     infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
     options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
     cost, failed, first = 0.0, False, None
     t, k = 0, 0
     done = False
     while not done:
-        state = obs["observation"]
+        state = state_of(obs)
         t0 = time.perf_counter()
         plan = plan_fn(state, seed * 1000 + k)
         plan_ms.append((time.perf_counter() - t0) * 1000)
@@ -61,11 +62,11 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         acts = np.asarray(plan["actions"], dtype=np.float64)
         steps_per_option = min(len(acts), replan_every or len(acts))
         for h in range(steps_per_option):
-            s = obs["observation"]
+            s = state_of(obs)
             a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
             obs, r, term, trunc, info = world.step(a)
             t += 1
-            states.append(obs["observation"].copy())
+            states.append(np.array(state_of(obs)))
             actions.append(np.asarray(a, dtype=np.float32))
             rewards.append(float(r))
             for key in entry.info_keys:

@@ -65,6 +65,8 @@ def test_source_route_fails_in_target_and_works_in_source():
 
 
 def test_rendering_is_deterministic_and_target_shows_the_blocker():
+    from gymnasium import spaces
+
     from sim_client.worlds.visualnav.env import VisualNavEnv
 
     actions = [2, 2, 0, 2, 1, 1, 2, 2, 0, 2]
@@ -72,13 +74,15 @@ def test_rendering_is_deterministic_and_target_shows_the_blocker():
     for variant in ("Source", "Source", "Target"):
         env = VisualNavEnv(variant)
         obs, _ = env.reset(seed=3)
-        frames = [obs["observation"]]
+        assert env.observation_space == spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        assert env.observation_space.contains(obs)
+        frames = [obs.copy()]
         for a in actions:
             obs, *_ = env.step(np.eye(3)[a])          # one-hot vectors are actions too
-            frames.append(obs["observation"])
+            frames.append(obs.copy())
         env.close()
         runs.append(np.stack(frames))
-    assert runs[0].dtype == np.uint8 and runs[0].shape == (11, 64 * 64 * 3)
+    assert runs[0].dtype == np.uint8 and runs[0].shape == (11, 64, 64, 3)
     assert np.array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0], runs[2])      # the red box is visible through the A-D doorway
     assert runs[0].std() > 10                         # textured frames, not a blank buffer
@@ -115,7 +119,11 @@ def test_collector_and_minari_round_trip(tmp_path):
     out = write_minari(tmp_path / "ds", DATASET_ID, ENV_IDS["Source"], stream, WORLD.obs_builder, 100, meta, "test")
     data = load_offline(out)
     assert data.observations.shape == (301, 64 * 64 * 3)
-    assert np.array_equal(data.observations.astype(np.uint8), stream["observations"])
+    assert np.array_equal(data.observations.astype(np.uint8), stream["observations"])   # lossless, no JPEG
+    import json
+
+    md = json.loads(next(out.rglob("metadata.json")).read_text())      # Minari's record: the env's image space
+    assert '"shape": [64, 64, 3]' in md["observation_space"] and md["jpeg_encoding"] is False
     assert data.valid.all()
 
 

@@ -3,8 +3,11 @@
 Adding a world = a folder ``sim_client/worlds/<name>/`` whose package defines ``WORLD`` (a
 :class:`sim_client.worlds.base.World`) plus one line here (docs/architecture.md). Generic code asks
 :func:`get_world`. Importing this package registers every world's Gymnasium ids, once, in
-:func:`register_all` (as Gymnasium-Robotics does: ``import sim_client.worlds`` or
-``gym.make("sim_client.worlds:mstt/Maze2D-T1-v0")``); the env classes load only when made.
+:func:`register_all` (as Gymnasium-Robotics does), so ``import sim_client.worlds``,
+``import sim_client`` (which imports this package where Gymnasium is installed) and
+``gym.make("sim_client.worlds:mstt/Maze2D-T1-v0")`` each make every world's ids available; the env
+classes (and their simulators) load only when an env is made. ``tests/test_gym_registration.py``
+checks each of the three and runs Gymnasium's ``check_env`` on every id.
 """
 from __future__ import annotations
 

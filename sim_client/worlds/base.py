@@ -4,6 +4,8 @@ main_job) asks the registry for the entry and never names a world.
 
 The data interface between a world and every method (shapes):
 
+- an env observation: a dict whose ``"observation"`` is the state (goal-conditioned worlds) or the
+  state itself, e.g. an image world's (64, 64, 3) uint8 frame (:func:`state_of` reads either);
 - a collected stream: ``observations`` (N+1, state_dim), ``actions`` (N, action_dim) in [-1, 1],
   ``rewards`` (N,), contiguous (row k+1 follows row k), plus any extra arrays the world keeps;
 - a demo: (T, skill_dim) positions (observation-only), T >= 2;
@@ -71,6 +73,12 @@ class World:
         if target not in self.spec.targets:
             raise ValueError(f"unknown target {target!r} for {self.name}; choose from {', '.join(self.spec.targets)}")
         return target
+
+
+def state_of(obs):
+    """The state in an env's observation: ``obs["observation"]`` of a goal-conditioned dict
+    observation (Maze2D, FetchReach), else the observation itself (an image world's frame)."""
+    return obs["observation"] if isinstance(obs, Mapping) else obs
 
 
 def lazy(entry: str) -> Callable:

@@ -42,11 +42,11 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
     env = VisualNavEnv("Source", max_episode_steps=10 ** 9)
     obs, info = env.reset(seed=cfg.seed)
     n = cfg.steps
-    observations = np.empty((n + 1, obs["observation"].size), np.uint8)
+    observations = np.empty((n + 1, obs.size), np.uint8)         # the stream keeps frames flat (state_dim)
     actions = np.zeros((n, 3), np.float32)
     positions = np.empty((n + 1, 2))
     headings = np.empty(n + 1)
-    observations[0], positions[0], headings[0] = obs["observation"], info["pos"], info["dir"]
+    observations[0], positions[0], headings[0] = obs.reshape(-1), info["pos"], info["dir"]
 
     def new_goal(pos):
         while True:
@@ -70,7 +70,7 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
             a = int(rng.integers(3))
         obs, _, _, _, info = env.step(a)
         actions[t] = one_hot(a)
-        observations[t + 1], positions[t + 1], headings[t + 1] = obs["observation"], info["pos"], info["dir"]
+        observations[t + 1], positions[t + 1], headings[t + 1] = obs.reshape(-1), info["pos"], info["dir"]
         if bump:
             bump += 1
             blocked = a == 2 and np.linalg.norm(info["pos"] - positions[t]) < 1e-4
@@ -104,5 +104,9 @@ def collect(steps: int = 5000, seed: int = 0, progress: bool = True, **overrides
     return stream, meta
 
 
-def obs_builder(stream, sl) -> dict:
-    return {"observation": np.ascontiguousarray(stream["observations"][sl], dtype=np.uint8)}
+def obs_builder(stream, sl) -> np.ndarray:
+    """Rows ``sl`` of the stream as the env's observations, (n, 64, 64, 3) uint8 frames."""
+    from sim_client.worlds.visualnav.env import OBS_SHAPE
+
+    rows = np.ascontiguousarray(stream["observations"][sl], dtype=np.uint8)
+    return rows.reshape((len(rows),) + OBS_SHAPE)

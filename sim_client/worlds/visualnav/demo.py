@@ -23,11 +23,11 @@ def record_demo(target: str = "Target", seed: int = 0) -> Tuple[np.ndarray, np.n
     if path is None:
         raise RuntimeError(f"no route from start to goal in {target}")
     follower = L.Follower(path)
-    frames, pos = [obs["observation"].reshape(IMG_SHAPE)], [info["pos"]]
+    frames, pos = [obs.reshape(IMG_SHAPE)], [info["pos"]]
     for _ in range(L.EPISODE_LEN):
         x, z, d = env.pose()
         obs, _, term, trunc, info = env.step(follower.act((x, z), d))
-        frames.append(obs["observation"].reshape(IMG_SHAPE))
+        frames.append(obs.reshape(IMG_SHAPE))
         pos.append(info["pos"])
         if term or trunc:
             break

@@ -4,11 +4,12 @@ Headless rendering goes through pyglet's EGL mode, which must be switched on bef
 anything, so this module sets ``pyglet.options["headless"]`` before it imports miniworld (set
 ``MSTT_PYGLET_WINDOW=1`` to get a normal window instead).
 
-Spaces (so the generic runner and the Minari writer need no special case):
+Spaces:
 
-- observation: ``{"observation": Box(0, 255, (64*64*3,), uint8)}`` — the frame, row-major
-  (64, 64, 3) flattened; nothing else. Position and heading are in ``info`` only (``pos`` (x, z),
-  ``dir`` radians, ``room``), for evaluation and plots.
+- observation: ``Box(0, 255, (64, 64, 3), uint8)`` — the RGB frame, as an image (so Gymnasium's
+  image wrappers apply); nothing else. Position and heading are in ``info`` only (``pos`` (x, z),
+  ``dir`` radians, ``room``), for evaluation and plots. A method that wants a vector flattens it
+  (row-major: ``state_dim`` = 12288 in the world's spec).
 - action: ``Box(-1, 1, (3,))``, read as the argmax over (turn_left, turn_right, move_forward) — a
   one-hot vector is exactly one discrete action; a plain int 0/1/2 is accepted too.
 
@@ -36,6 +37,7 @@ from miniworld.params import DEFAULT_PARAMS  # noqa: E402
 from sim_client.worlds.visualnav import layout as L  # noqa: E402
 
 IMG = 64
+OBS_SHAPE = (IMG, IMG, 3)
 OBS_DIM = IMG * IMG * 3
 
 
@@ -79,8 +81,7 @@ class VisualNavEnv(MiniWorldEnv):
                          window_width=256, window_height=256, params=make_params(),
                          domain_rand=False, render_mode=render_mode)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-        self.observation_space = spaces.Dict(
-            {"observation": spaces.Box(0, 255, (OBS_DIM,), np.uint8)})
+        self.observation_space = spaces.Box(0, 255, OBS_SHAPE, np.uint8)
 
     # MiniWorld builds the world in reset() through this hook
     def _gen_world(self):
@@ -110,13 +111,12 @@ class VisualNavEnv(MiniWorldEnv):
 
     def reset(self, *, seed=None, options=None):
         frame, _ = super().reset(seed=seed, options=options)
-        return {"observation": frame.reshape(-1)}, self._info(self._goal_dist() <= L.GOAL_RADIUS)
+        return frame, self._info(self._goal_dist() <= L.GOAL_RADIUS)
 
     def step(self, action):
         frame, _, _, trunc, _ = super().step(action_id(action))
         success = self._goal_dist() <= L.GOAL_RADIUS
-        return ({"observation": frame.reshape(-1)}, float(success), bool(success), bool(trunc and not success),
-                self._info(success))
+        return frame, float(success), bool(success), bool(trunc and not success), self._info(success)
 
     def frame(self) -> np.ndarray:
         """The current (64, 64, 3) uint8 view."""
