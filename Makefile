@@ -7,9 +7,10 @@ BIN := $(VENV)/bin
 
 .PHONY: install run test clean
 
-$(BIN)/.installed: pyproject.toml
+# the exact releases in constraints.txt (pyproject.toml keeps ranges)
+$(BIN)/.installed: pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q -e '.[all,test]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[all,test]'
 	touch $@
 
 install: $(BIN)/.installed

@@ -111,7 +111,6 @@ def train(args, spec, data, world_preset=None) -> dict:
                         extra_json={"train_stats": stats},
                         manifest_extra={"seed": cfg.seed, "dataset_id": data.meta.get("dataset_id"),
                                         "dataset_sha256": data.meta.get("content_sha256"),
-                                        "dataset_path": str(Path(args.data).resolve()),
                                         "env": spec.name})
     summary = {"out": str(out), "device": device, "timings": timings, "total_s": round(time.perf_counter() - t_all, 1),
                "tokenizer": {k: stats["tokenizer"].get(k) for k in ("codebook_used", "perplexity", "recon_mse")},
