@@ -81,6 +81,29 @@ def state_of(obs):
     return obs["observation"] if isinstance(obs, Mapping) else obs
 
 
+def import_gymnasium_robotics():
+    """``import gymnasium_robotics``, without the notice its releases 1.2.1-1.4.2 print to stderr
+    on every import (through ``farama_notifications``) about the Adroit hand envs' rewards. The
+    worlds here use PointMaze and FetchReach only, so that notice is answered here, once, by
+    dropping the entry for the installed release before the first import."""
+    import importlib
+    import sys
+
+    if "gymnasium_robotics" not in sys.modules:
+        try:
+            from importlib.metadata import version
+
+            import farama_notifications
+
+            notes = farama_notifications.notifications.get("gymnasium_robotics", {})
+            msg = notes.get(version("gymnasium-robotics"), "")
+            if "Adroit" in msg:
+                notes.pop(version("gymnasium-robotics"))
+        except Exception:          # no notifications package, or another release: nothing to answer
+            pass
+    return importlib.import_module("gymnasium_robotics")
+
+
 def lazy(entry: str) -> Callable:
     """``"package.module:function"`` -> a callable that imports the module on first call, so a world's
     entry (and the registry) stays cheap to import: no simulator is loaded until it is used."""

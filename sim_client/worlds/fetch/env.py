@@ -99,6 +99,10 @@ def _make_fetch_reach(show_box: bool, render_mode: Optional[str] = None):
     drawn only in the Target variant. Sites take no part in the physics.
     """
     import mujoco
+
+    from sim_client.worlds.base import import_gymnasium_robotics
+
+    import_gymnasium_robotics()        # (quietly: see there)
     from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
 
     class _FetchReachWithBox(MujocoFetchReachEnv):

@@ -148,6 +148,9 @@ class Maze2DEnv(gym.Env):
 
     def __init__(self, variant: str = "Source", render_mode: Optional[str] = None,
                  position_noise: float = 0.25):
+        from sim_client.worlds.base import import_gymnasium_robotics
+
+        import_gymnasium_robotics()        # (quietly: see there)
         from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
 
         self.variant = check_variant(variant)

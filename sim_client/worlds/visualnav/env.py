@@ -30,8 +30,10 @@ if not os.environ.get("MSTT_PYGLET_WINDOW"):
 
 import gymnasium as gym  # noqa: E402
 from gymnasium import spaces  # noqa: E402
+import miniworld.miniworld as _mw  # noqa: E402
 from miniworld.entity import Box as MWBox  # noqa: E402
 from miniworld.miniworld import MiniWorldEnv  # noqa: E402
+from miniworld.opengl import FrameBuffer as _FrameBuffer  # noqa: E402
 from miniworld.params import DEFAULT_PARAMS  # noqa: E402
 
 from sim_client.worlds.visualnav import layout as L  # noqa: E402
@@ -39,6 +41,28 @@ from sim_client.worlds.visualnav import layout as L  # noqa: E402
 IMG = 64
 OBS_SHAPE = (IMG, IMG, 3)
 OBS_DIM = IMG * IMG * 3
+
+
+def _gl_max_samples():
+    """The GL context's multisample limit (None where multisampled frame buffers are unsupported)."""
+    from pyglet.gl import GLint, gl_info, glGetIntegerv
+
+    if not gl_info.have_extension("GL_EXT_framebuffer_multisample"):
+        return None
+    v = GLint()
+    glGetIntegerv(0x8D57, v)            # GL_MAX_SAMPLES_EXT
+    return int(v.value) or None
+
+
+class _FittedFrameBuffer(_FrameBuffer):
+    """MiniWorld's frame buffer with its sample count fitted to the context beforehand: MiniWorld
+    asks for 8 and 16 samples and, where the context allows fewer (4 under headless EGL here),
+    prints "Falling back to num_samples=4" for each buffer of each env it builds. The buffers are
+    the same either way (MiniWorld then uses the limit too); only that print is gone."""
+
+    def __init__(self, width, height, num_samples=1):
+        m = _gl_max_samples()
+        super().__init__(width, height, num_samples if m is None else min(num_samples, m))
 
 
 def make_params():
@@ -77,9 +101,13 @@ class VisualNavEnv(MiniWorldEnv):
         self.variant = variant
         self.start = tuple(start) if start is not None else L.START
         self.start_dir = float(start_dir) if start_dir is not None else L.START_DIR
-        super().__init__(max_episode_steps=max_episode_steps, obs_width=IMG, obs_height=IMG,
-                         window_width=256, window_height=256, params=make_params(),
-                         domain_rand=False, render_mode=render_mode)
+        _mw.FrameBuffer = _FittedFrameBuffer          # for the two buffers MiniWorld builds here
+        try:
+            super().__init__(max_episode_steps=max_episode_steps, obs_width=IMG, obs_height=IMG,
+                             window_width=256, window_height=256, params=make_params(),
+                             domain_rand=False, render_mode=render_mode)
+        finally:
+            _mw.FrameBuffer = _FrameBuffer
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = spaces.Box(0, 255, OBS_SHAPE, np.uint8)
 
