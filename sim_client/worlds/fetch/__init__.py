@@ -42,13 +42,10 @@ MSTT_PRESET = {
     "plan.replan_every": 3, "plan.n_candidates": 320, "plan.max_rounds": 4, "plan.execution": "track",
     "plan.code_error_quantile": 0.9,
     # Candidates denoised in 6 of the trained schedule's 16 steps by the deterministic DDIM update
-    # (one Gaussian draw per candidate): with 320 candidates the protocol (100 % / 0 %, return
-    # -21.46 vs -21.38 with 8 DDPM steps) and every suite demo (>= 98 %) hold, at about 70 % of the
-    # decision time of 8 DDPM steps (docs/method.md, "Speed of one decision").
+    # (one Gaussian draw per candidate; docs/method.md, "Speed of one decision", "Quality by setting").
     "plan.sample_steps": 6, "plan.sampler": "ddim",
-    # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA):
-    # 100 % / 0 %, return -24.50 vs -24.64 in float32, at about half the decision time
-    # (docs/method.md, "Speed of one decision").
+    # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA;
+    # the same section).
     "plan.sample_dtype": "auto",
     # Demo progress leads the decision here and Q breaks ties: the critic's values are nearly flat
     # along long detours, which need nearly full speed to fit the 50-step episode (docs/method.md,

@@ -30,12 +30,11 @@ PAPER = {
 }
 FLOORS = {"T1": 120, "T2": 120, "T3": 160}      # physical floor of Steps (route length / max speed)
 
-# Diffuser on this world (docs/baselines.md): its Maze2D controller a = (plan[t+1][:2] - pos) +
-# (plan[t+1][2:] - vel) in this world's tracker (control.py), and (vx, vy) = d(x, y)/dt for the
-# observation-only demo of Diffuser_t; a horizon of 192 steps (the source data's start-to-goal
-# transits take 166 steps at the median; route C's 8 cells fit at 0.042/step), 32 knots; for the
-# 10-minute budget on one core, a U-Net of dims 32·(1, 2, 2) trained 14k steps with the fused Adam
-# (81 % / 73 % goal over 100 source episodes, seeds 0 / 1000; 32·(1, 2, 4) at 10k steps: 72 %).
+# Diffuser on this world: its Maze2D controller a = (plan[t+1][:2] - pos) + (plan[t+1][2:] - vel)
+# in this world's tracker (control.py), and (vx, vy) = d(x, y)/dt for the observation-only demo of
+# Diffuser_t; a horizon of 192 steps (it covers the source data's start-to-goal transits), 32 knots;
+# a U-Net of dims 32·(1, 2, 2) with the fused Adam, sized for a 10-minute budget on one core.
+# The measurements behind each choice: docs/baselines.md ("The methods as built", "Results").
 DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": false}',
                    "diffuser.velocity_dims": [2, 3], "diffuser.horizon": 192, "diffuser.stride": 6,
                    "diffuser.dim_mults": [1, 2, 2], "diffuser.steps": 14000, "diffuser.fused_adam": True}
@@ -56,14 +55,10 @@ WORLD = World(
     plot_target=lazy("sim_client.worlds.maze2d.plots:plot_target"),
     show_data=lazy("sim_client.worlds.maze2d.plots:show_data"),
     # known reward with absorption: with stay tokens in the mask (the planner's default) an option
-    # that ends in the goal may stay there, and Q counts the option's own rewards exactly
-    # (docs/method.md, "Demo robustness": return 172/144/129 -> 206/204/163 over 100 episodes).
-    # 48 candidates with the diffuser's network in bfloat16 where the CPU runs it fast
-    # (plan.sample_dtype=auto): return 218/210/173, first arrival 129/138/171 over 100 episodes,
-    # against 218/202/167 and 130/142/173 with 32 in float32, for about 1 ms more per decision.
-    # Its 16 steps by the deterministic DDIM update (plan.sampler=ddim, one draw per candidate):
-    # return 221/211/178 against 218/210/173 with DDPM's, about 1 ms less per decision
-    # (docs/method.md, "Speed of one decision").
+    # that ends in the goal may stay there, and Q counts the option's own rewards exactly; 48
+    # candidates, the diffuser's network in bfloat16 where the CPU runs it fast
+    # (plan.sample_dtype=auto), its 16 steps by the deterministic DDIM update (plan.sampler=ddim).
+    # What each setting measured: docs/method.md ("Demo robustness", "Speed of one decision").
     train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
                             "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "ddim"},
                    "diffuser": DIFFUSER_PRESET},
