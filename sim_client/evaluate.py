@@ -7,6 +7,7 @@ beside them come from the world's entry (``World.columns``, ``World.paper``).
 """
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
@@ -258,9 +259,8 @@ def add_parser(sub) -> None:
     e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
     e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
     e.add_argument("--run", default=None, help="run id used in the published key expressions (default: a fresh one)")
-    e.add_argument("--n-candidates", type=int, default=None,
-                   help="candidates per decision (default: the planner's plan.n_candidates); the same as "
-                        "--set plan.n_candidates=N")
+    # (the older spelling of --set plan.n_candidates=N, kept for scripts; not in --help: one name per concept)
+    e.add_argument("--n-candidates", type=int, default=None, help=argparse.SUPPRESS)
     e.add_argument("--execution", choices=["track", "open_loop"], default=None,
                    help="how an option is executed (default: the artifact's plan.execution)")
     e.add_argument("--replan-every", type=int, default=None,
