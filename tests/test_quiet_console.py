@@ -27,7 +27,7 @@ def test_making_the_mujoco_worlds_prints_no_adroit_notice():
 
 
 def test_building_visualnav_envs_prints_nothing():
-    pytest.importorskip("miniworld")
+    pytest.importorskip("sim_client.worlds.visualnav.env")    # (headless EGL before miniworld loads)
     r = _run("from sim_client.worlds.visualnav.env import VisualNavEnv\n"
              "for v in ('Source', 'Target', 'Target'):\n"
              "    e = VisualNavEnv(v); e.reset(seed=0); e.close()\n"
