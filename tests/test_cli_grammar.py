@@ -161,7 +161,7 @@ def test_server_set_reaches_every_artifact_folder_it_loads():
     args = build_parser().parse_args(["--artifacts", str(emb / "maze2d"), "--artifacts", str(emb / "fetch"),
                                       "--set", "plan.n_candidates=7"])
     loaded = load_planners(args)
-    assert [p.info()["n_candidates"] for p, _ in loaded] == [7, 7]
+    assert [p.info().to_dict()["n_candidates"] for p, _ in loaded] == [7, 7]
     args = build_parser().parse_args(["--artifacts", str(emb / "maze2d"), "--set", "plan.no_such_field=1"])
     with pytest.raises(SystemExit) as e:
         load_planners(args)
@@ -178,9 +178,9 @@ class CountingPlanner:
         p.seen = []
         orig = p.plan_batch
 
-        def plan_batch(states, masks, seeds=None, n_candidates=None):
+        def plan_batch(states, contexts, seeds=None, n_candidates=None, **kw):
             p.seen.append(n_candidates)
-            return orig(states, masks, seeds=seeds, n_candidates=n_candidates)
+            return orig(states, contexts, seeds=seeds, n_candidates=n_candidates, **kw)
 
         p.plan_batch = plan_batch
         return p

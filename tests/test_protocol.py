@@ -243,3 +243,22 @@ def test_json_replies_for_stock_tools():
                       server_id="s1")
     back = json.loads(json_bytes({**info, "x": np.arange(3), "q": float("nan")}))
     assert back["env"] == "maze2d" and back["x"] == [0, 1, 2] and back["q"] is None
+
+
+def test_an_image_state_travels_as_its_frame_or_flattened():
+    """VisualNav's env gives (64, 64, 3) uint8 frames: a plan request may carry one as it is or
+    flattened row-major, as uint8 or float32; the server reads the same (state_dim,) float32 state."""
+    from shared.protocol import Dims, parse_plan_request
+    from sim_client.worlds import get_world
+
+    spec = get_world("visualnav").spec
+    dims = Dims.from_spec(spec)
+    assert dims.obs_shape == (64, 64, 3)
+    frame = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    states = [parse_plan_request(codec.encode({"state": s, "mask_id": "m"}), dims).state
+              for s in (frame, frame.reshape(-1), frame.astype(np.float32), frame.reshape(-1).astype(np.float32))]
+    for s in states:
+        assert s.dtype == np.float32 and s.shape == (spec.state_dim,) and np.array_equal(s, states[0])
+    assert np.array_equal(states[0], frame.reshape(-1).astype(np.float32))
+    with pytest.raises(ProtocolError):                  # any other shape is still refused
+        parse_plan_request(codec.encode({"state": frame[:32], "mask_id": "m"}), dims)
