@@ -115,11 +115,20 @@ def test_pyproject_has_ranges_and_every_pin_is_inside_its_range():
     assert not missing, f"constraints.txt has no pin for {missing}"
 
 
-def _imports(folder: Path) -> dict:
-    """top-level module -> files importing it, for the third-party imports under ``folder``."""
-    local = {"shared", "sim_client", "planner_server", "tests", "benchmarks", "examples", "compose"}
+def _own_packages(folder: Path) -> list:
+    """Folders under ``folder`` that are packages of their own (a pyproject.toml: examples/plugin_world)."""
+    return [p.parent for p in folder.rglob("pyproject.toml") if p.parent != ROOT]
+
+
+def _imports(folder: Path, local_extra=()) -> dict:
+    """top-level module -> files importing it, for the third-party imports under ``folder`` (not in
+    a package of its own below it)."""
+    local = {"shared", "sim_client", "planner_server", "tests", "benchmarks", "examples", "compose", *local_extra}
+    own = [d for d in _own_packages(folder) if d != folder]
     out: dict = {}
     for p in folder.rglob("*.py"):
+        if any(d in p.parents for d in own):
+            continue
         for node in ast.walk(ast.parse(p.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else [])
@@ -155,6 +164,16 @@ def test_every_imported_package_is_declared_in_its_role(folder):
             continue
         assert any(n in declared for n in names), f"{folder} imports {module} ({sorted(files)[0]}) but " \
                                                   f"pyproject.toml's {role} role does not declare {names}"
+
+
+@pytest.mark.parametrize("pkg", [p.name for p in _own_packages(ROOT / "examples")])
+def test_an_example_package_declares_what_it_imports(pkg):
+    folder = ROOT / "examples" / pkg
+    meta = tomllib.loads((folder / "pyproject.toml").read_text())
+    declared = set(_req_names(meta["project"].get("dependencies", [])))
+    mine = {p.parent.name for p in folder.rglob("__init__.py")}
+    for module, files in sorted(_imports(folder, local_extra=mine).items()):
+        assert module.lower().replace("_", "-") in declared, f"examples/{pkg} imports {module} ({sorted(files)[0]})"
 
 
 def test_license_and_citation():
