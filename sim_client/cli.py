@@ -1,4 +1,4 @@
-"""``sim-client``: collect data, draw it, write demos, evaluate a planner, record trajectories."""
+"""``sim-client``: collect data, draw it, write demos, evaluate a planner, record trajectories, open the studio."""
 from __future__ import annotations
 
 import argparse
@@ -88,10 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
     d.set_defaults(func=_demo)
 
-    from sim_client import evaluate, recorder
+    from sim_client import evaluate, recorder, studio
 
     evaluate.add_parser(sub)
     recorder.add_parser(sub)
+    studio.add_parser(sub)
     return p
 
 

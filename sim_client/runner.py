@@ -2,7 +2,12 @@
 
 The planner side is reached through two callables so the runner never knows which it is:
 ``plan_fn(state, seed) -> plan dict`` (observations (H, state_dim), actions (H, action_dim), token,
-q, n_feasible, fallback) and, optionally, ``publish(episode_record)``.
+q, n_feasible, fallback) and, optionally, ``publish(episode_record)``. ``on_decision(event)``, when
+given, is called after each option has been executed (the studio streams it; it may block to pause
+the episode, or raise to stop it): ``event`` holds ``k`` (decision index), ``t`` (the step it was
+taken at), ``plan``, ``states`` (the states from the decision on, first included), ``rewards`` of its
+steps, ``info`` (per ``info_keys`` entry, as ``states``), ``return``, ``cost``, ``failed``,
+``goal_step`` (first step in the goal, or None), ``done`` and ``plan_ms``.
 """
 from __future__ import annotations
 
@@ -24,7 +29,8 @@ def make_world(env: str, variant: str) -> gym.Env:
 
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "open_loop",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
-                replan_every: Optional[int] = None, tracking: Optional[dict] = None) -> dict:
+                replan_every: Optional[int] = None, tracking: Optional[dict] = None,
+                on_decision: Optional[Callable[[dict], None]] = None) -> dict:
     """Run one episode; each plan is executed for ``replan_every`` steps (default: all of it).
 
     A plan's length is the planner's own horizon (``len(plan["actions"])``: H for MSTT, 1 for a
@@ -39,46 +45,53 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         track = entry.tracker
     else:
         track = None
-    obs, info = world.reset(seed=seed)
-    states, actions, rewards = [obs["observation"].copy()], [], []
-    infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
-    options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
-    cost, failed, first = 0.0, False, None
-    t, k = 0, 0
-    done = False
-    while not done:
-        state = obs["observation"]
-        t0 = time.perf_counter()
-        plan = plan_fn(state, seed * 1000 + k)
-        plan_ms.append((time.perf_counter() - t0) * 1000)
-        k += 1
-        plan_t.append(t)
-        options.append(np.asarray(plan["observations"], dtype=np.float32))
-        tokens.append(int(plan["token"]))
-        fallbacks.append(plan.get("fallback"))
-        n_feas.append(int(plan.get("n_feasible", 0)))
-        n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
-        acts = np.asarray(plan["actions"], dtype=np.float64)
-        steps_per_option = min(len(acts), replan_every or len(acts))
-        for h in range(steps_per_option):
-            s = obs["observation"]
-            a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
-            obs, r, term, trunc, info = world.step(a)
-            t += 1
-            states.append(obs["observation"].copy())
-            actions.append(np.asarray(a, dtype=np.float32))
-            rewards.append(float(r))
-            for key in entry.info_keys:
-                infos[key].append(np.asarray(info[key]).copy())
-            cost += float(info.get("cost", 0.0))
-            failed = failed or bool(info.get("failed", False))
-            if info.get("success") and first is None:
-                first = t
-            if term or trunc:
-                done = True
-                break
-    if own:
-        world.close()
+    try:
+        obs, info = world.reset(seed=seed)
+        states, actions, rewards = [obs["observation"].copy()], [], []
+        infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
+        options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
+        cost, failed, first = 0.0, False, None
+        t, k = 0, 0
+        done = False
+        while not done:
+            state = obs["observation"]
+            t0 = time.perf_counter()
+            plan = plan_fn(state, seed * 1000 + k)
+            plan_ms.append((time.perf_counter() - t0) * 1000)
+            k += 1
+            plan_t.append(t)
+            options.append(np.asarray(plan["observations"], dtype=np.float32))
+            tokens.append(int(plan["token"]))
+            fallbacks.append(plan.get("fallback"))
+            n_feas.append(int(plan.get("n_feasible", 0)))
+            n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
+            acts = np.asarray(plan["actions"], dtype=np.float64)
+            steps_per_option = min(len(acts), replan_every or len(acts))
+            seg = len(states) - 1
+            for h in range(steps_per_option):
+                s = obs["observation"]
+                a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
+                obs, r, term, trunc, info = world.step(a)
+                t += 1
+                states.append(obs["observation"].copy())
+                actions.append(np.asarray(a, dtype=np.float32))
+                rewards.append(float(r))
+                for key in entry.info_keys:
+                    infos[key].append(np.asarray(info[key]).copy())
+                cost += float(info.get("cost", 0.0))
+                failed = failed or bool(info.get("failed", False))
+                if info.get("success") and first is None:
+                    first = t
+                if term or trunc:
+                    done = True
+                    break
+            if on_decision is not None:
+                on_decision({"k": k - 1, "t": plan_t[-1], "plan": plan, "states": states[seg:], "rewards": rewards[seg:],
+                             "info": {key: v[seg:] for key, v in infos.items()}, "return": float(np.sum(rewards)),
+                             "cost": cost, "failed": failed, "goal_step": first, "done": done, "plan_ms": plan_ms[-1]})
+    finally:
+        if own:
+            world.close()
     rec = {
         "seed": seed, "target": target,
         "return": float(np.sum(rewards)), "steps": int(first if first is not None else t),

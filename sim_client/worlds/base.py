@@ -10,6 +10,26 @@ The data interface between a world and every method (shapes):
 - a plan (from any planner): ``observations`` (H, state_dim), ``actions`` (H, action_dim), ``token``,
   ``q``, ``n_feasible``, ``fallback``, ``diagnostics``;
 - an episode record (``sim_client.runner.run_episode``): states, actions, rewards, options, tokens, ...
+
+A world's geometry (``World.geometry(variant) -> dict``) is plain JSON-able data that the studio
+(``sim-client studio``), the episode videos (``sim-client eval --video``) and any other drawing code
+read instead of knowing a world. Coordinates are the world's *position* coordinates (``dims``)::
+
+    {"dims": ["x", "y"],                              names of the position coordinates
+     "position": {"from": "state", "index": [0, 1]}   the position is these entries of the state (an
+                | {"from": "info", "key": "pos"},     option's planned observations give its path the
+                                                      same way), or an ``info`` entry the runner records
+                                                      per step (``info_keys``; options are then not drawn)
+     "demo": "positions" | "path",                    a drawn path is the demo itself, or the world turns
+                                                      it into its demo (``World.demo_from_path``)
+     "views": [{"name", "title", "axes": [i, j],      each view draws position dims i (to the right) and
+                "bounds": [xmin, ymin, xmax, ymax]}], j (upward) inside these bounds
+     "shapes": [{"kind": "box", "role", "low": [...], "high": [...], "label"?}, ...],
+                                                      in every position dim (a view draws its two axes);
+                                                      roles: wall, blocked, forbidden, table, workspace,
+                                                      room, door, box
+     "start": [...], "goal": [...], "goal_radius": r,
+     "draw_low": [...], "draw_high": [...]}           where the points of a drawn demo must lie
 """
 from __future__ import annotations
 
@@ -52,6 +72,9 @@ class World:
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
     demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)
+    geometry: Optional[Callable[[str], dict]] = None   # geometry(variant) -> plain data (the schema above)
+    # worlds whose demo is not the drawn positions (geometry "demo": "path", e.g. image worlds):
+    demo_from_path: Optional[Callable] = None      # demo_from_path(target, points (T, len(dims))) -> (demo, positions seen)
 
     @property
     def name(self) -> str:

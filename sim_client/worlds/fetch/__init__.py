@@ -99,4 +99,5 @@ WORLD = World(
     train_presets={"mstt": MSTT_PRESET, "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.fetch.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.fetch.suite:suite_demos"),
+    geometry=lazy("sim_client.worlds.fetch.geometry:geometry"),
 )

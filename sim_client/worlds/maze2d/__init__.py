@@ -69,4 +69,5 @@ WORLD = World(
                    "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
+    geometry=lazy("sim_client.worlds.maze2d.geometry:geometry"),
 )

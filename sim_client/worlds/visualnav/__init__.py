@@ -12,7 +12,7 @@ Importing this package does not import MiniWorld (``env.py`` does, with headless
 from __future__ import annotations
 
 from shared.specs import WorldSpec
-from sim_client.worlds.base import Column, World, register_ids
+from sim_client.worlds.base import Column, World, lazy, register_ids
 from sim_client.worlds.visualnav import layout as L
 
 ENV_IDS = {v: f"mstt/VisualNav-{v}-v0" for v in ("Source", "Target")}
@@ -145,4 +145,6 @@ WORLD = World(
     load_demo=_load_demo,
     save_demo=_save_demo,
     info_keys=("pos",),
+    geometry=lazy("sim_client.worlds.visualnav.geometry:geometry"),
+    demo_from_path=lazy("sim_client.worlds.visualnav.demo:demo_from_path"),
 )

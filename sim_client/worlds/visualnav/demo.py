@@ -114,3 +114,44 @@ def filmstrip(frames: np.ndarray, out_png, per_row: int = 10, scale: int = 2) ->
     out.parent.mkdir(parents=True, exist_ok=True)
     img.save(out)
     return out
+
+
+def demo_from_path(target: str, points, seed: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+    """An image demo from a path drawn on the floor plan (``World.demo_from_path``): the agent is put
+    at the path's first point looking along it and driven along the path (turn-then-forward, as the
+    built-in demo); returns the frames seen, (T, 64*64*3) uint8, and the positions (T, 2) they were
+    seen from. A path that runs into a wall makes frames of that wall: the positions show where."""
+    from sim_client.worlds.visualnav.env import VisualNavEnv
+
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+        raise ValueError(f"a VisualNav path is (T >= 2, 2) floor positions (x, z), got shape {pts.shape}")
+    if not bool(L.is_free(pts[0, 0], pts[0, 1], target, L.AGENT_RADIUS)):
+        raise ValueError(f"the path starts at {pts[0].round(2).tolist()}, inside a wall or a box")
+    step = np.diff(pts, axis=0)
+    moving = np.nonzero(np.linalg.norm(step, axis=1) > 1e-6)[0]
+    if not len(moving):
+        raise ValueError("the path has no length: all its points coincide")
+    dx, dz = step[moving[0]]
+    # dense points along the path (the follower looks ahead along them)
+    seg = np.linalg.norm(step, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    q = np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / (L.FORWARD_STEP / 2))) + 1))
+    dense = np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+    env = VisualNavEnv(target, start=tuple(pts[0]), start_dir=L.heading_to(dx, dz))
+    try:
+        obs, info = env.reset(seed=seed)
+        follower = L.Follower(dense)
+        frames, pos = [obs["observation"]], [info["pos"]]
+        for _ in range(L.EPISODE_LEN - 1):
+            x, z, d = env.pose()
+            if follower.k >= len(dense) - 2 and follower.remaining((x, z)) < L.FORWARD_STEP:
+                break
+            obs, _, term, trunc, info = env.step(follower.act((x, z), d))
+            frames.append(obs["observation"])
+            pos.append(info["pos"])
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    return np.stack(frames).astype(np.uint8), np.asarray(pos)
