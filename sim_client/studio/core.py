@@ -12,6 +12,7 @@ import base64
 import io
 import logging
 import math
+import queue
 import tempfile
 import threading
 import time
@@ -226,6 +227,54 @@ def candidates_of(plan: dict, geometry: dict) -> Optional[dict]:
             "tokens": [int(t) for t in np.asarray(c.get("tokens", np.zeros(n)), dtype=np.int64)[:n]]}
 
 
+class LaneWorker:
+    """One lane's thread: its runs and its simulators (made, used and closed on this thread only:
+    an OpenGL-rendered world keeps its context on the thread that made it)."""
+
+    def __init__(self, name: str):
+        self._q: "queue.Queue" = queue.Queue()
+        self._worlds: Dict[tuple, Any] = {}
+        self._t = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._t.start()
+
+    def submit(self, fn: Callable[[], None]) -> threading.Event:
+        done = threading.Event()
+        self._q.put((fn, done))
+        return done
+
+    def _loop(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                self.drop_worlds()
+                return
+            fn, done = item
+            try:
+                fn()
+            except Exception as e:          # a failed warm-up: the run that needs the world says why
+                log.warning("studio lane job failed: %r", e)
+            finally:
+                done.set()
+
+    def world(self, env: str, target: str):
+        """The target's simulator, made once (so a Run does not pay for it); call on this lane only."""
+        from sim_client.runner import make_world
+
+        if (env, target) not in self._worlds:
+            self._worlds[(env, target)] = make_world(env, target)
+        return self._worlds[(env, target)]
+
+    def drop_worlds(self, keep: Optional[tuple] = None) -> None:
+        for k in [k for k in self._worlds if k != keep]:
+            try:
+                self._worlds.pop(k).close()
+            except Exception:
+                pass
+
+    def close(self) -> None:
+        self._q.put(None)
+
+
 # ----------------------------------------------------------------------------------- a page's session
 
 class Session:
@@ -240,8 +289,14 @@ class Session:
         self.demo_points: Optional[np.ndarray] = None   # what the page draws (None: not a position demo)
         self.demo_source = ""
         self.control: Optional[Control] = None
-        self.threads: List[threading.Thread] = []
+        self.runs: List[threading.Event] = []
         self._lock = threading.Lock()
+        self._lanes: List[LaneWorker] = []
+
+    def lane(self, i: int) -> "LaneWorker":
+        while len(self._lanes) <= i:
+            self._lanes.append(LaneWorker(f"studio-lane-{len(self._lanes)}"))
+        return self._lanes[i]
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, msg: Any) -> None:
@@ -290,6 +345,9 @@ class Session:
                    "frame_shape": list(spec.obs_shape) if len(spec.obs_shape or ()) == 3 else None,
                    "episode_len": spec.episode_len})
         self._send_demo()
+        for w in self._lanes:
+            w.submit(lambda w=w: w.drop_worlds(keep=(env, target)))
+        self.lane(0).submit(lambda: self.lane(0).world(env, target))     # made before the first Run
 
     # ------------------------------------------------------------------ demos
     def _set_demo(self, demo, points, source: str) -> None:
@@ -441,9 +499,9 @@ class Session:
     def stop_runs(self) -> None:
         if self.control is not None:
             self.control.set("stop")
-        for t in self.threads:
-            t.join(timeout=10.0)
-        self.threads = []
+        for done in self.runs:
+            done.wait(timeout=10.0)
+        self.runs = []
 
     def run(self, msg) -> None:
         world = self._world()
@@ -461,12 +519,9 @@ class Session:
                 raise StudioError(f"a goal is {len(self.geometry['dims'])} numbers") from None
         self.stop_runs()
         self.control = Control(speed)
-        for lane, e in enumerate(entries):
-            t = threading.Thread(target=self._lane, args=(lane, e, seed, goal, self.control, world),
-                                 name=f"studio-lane-{lane}", daemon=True)
-            self.threads.append(t)
-        for t in self.threads:
-            t.start()
+        ctl = self.control
+        self.runs = [self.lane(i).submit(lambda i=i, e=e: self._lane(i, e, seed, goal, ctl, world))
+                     for i, e in enumerate(entries)]
 
     def _lane(self, lane: int, entry: PlannerEntry, seed: int, goal, ctl: Control, world) -> None:
         from sim_client.runner import run_episode
@@ -516,7 +571,7 @@ class Session:
 
             rec = run_episode(env, target, plan_fn, seed=seed, execution=info.get("execution", "open_loop"),
                               replan_every=info.get("replan_every"), tracking=info.get("tracking"),
-                              on_decision=on_decision)
+                              on_decision=on_decision, world=self.lane(lane).world(env, target))
             publish = getattr(planner, "publish", None)
             if callable(publish):
                 try:
@@ -569,11 +624,9 @@ class Session:
         trail = positions(self.geometry, np.asarray(states))
         self.stop_runs()
         self.control = Control(check_speed(20.0))
+        ctl = self.control
         rewards = np.asarray(arrays.get("rewards", np.zeros(len(states) - 1)), dtype=np.float64)
-        t = threading.Thread(target=self._replay_lane, args=(m, np.asarray(states), trail, rewards, self.control),
-                             daemon=True)
-        self.threads = [t]
-        t.start()
+        self.runs = [self.lane(0).submit(lambda: self._replay_lane(m, np.asarray(states), trail, rewards, ctl))]
 
     def _replay_lane(self, m: dict, states, trail, rewards, ctl: Control) -> None:
         world = self._world()
@@ -605,6 +658,8 @@ class Session:
 
     def close(self) -> None:
         self.stop_runs()
+        for w in self._lanes:
+            w.close()
 
 
 # ----------------------------------------------------------------------------------- the studio

@@ -180,6 +180,12 @@ function onDecision(msg) {
   }
   L.option = msg.option; L.candidates = msg.candidates;
   if (msg.frame) L.frame = msg.frame;
+  const now = performance.now();
+  if (L.decisions === 1) {
+    L.tFirst = now;
+    if (msg.lane === 0 && S.tRun) $("status").dataset.firstDecisionMs = (now - S.tRun).toFixed(0);
+  }
+  L.tLast = now;
   if (msg.lane === 0) $("status").dataset.decisions = String(L.decisions);
   else $("status").dataset.decisionsB = String(L.decisions);
   readout(msg.lane);
@@ -201,8 +207,9 @@ function onEnd(msg) {
       return (e.goal ? "goal reached" : "goal not reached") + " at step " + e.steps + ", return " + e.return +
         ", " + e.decisions + " decisions";
     });
-    const st = $("status");
-    st.dataset.decisionsEnd = String(msg.decisions);
+    const st = $("status"), L0 = S.lanes[0];
+    st.dataset.decisionsEnd = String(L0.ended ? L0.ended.decisions : msg.decisions);
+    if (L0.decisions > 1) st.dataset.decisionsPerS = ((L0.decisions - 1) * 1000 / (L0.tLast - L0.tFirst)).toFixed(1);
     setStatus(parts.join(" | "), lanes.some((i) => S.lanes[i].ended && S.lanes[i].ended.goal) ? "goal" : "done");
   }
 }
@@ -398,7 +405,7 @@ function paintView(canvas, view, L, lane) {
   for (const s of g.shapes) {
     if (s.kind !== "box") continue;
     const r = st.roles[s.role] || { fill: "#999999" };
-    const u0 = X(s.low), u1 = X(s.high), v0 = Y(s.high), v1 = Y(s.low);
+    const u0 = Math.round(X(s.low)), u1 = Math.round(X(s.high)), v0 = Math.round(Y(s.high)), v1 = Math.round(Y(s.low));
     if (r.fill) { ctx.fillStyle = rgba(r.fill, r.alpha === undefined ? 1 : r.alpha); ctx.fillRect(u0, v0, u1 - u0, v1 - v0); }
     if (r.stroke) {
       ctx.setLineDash(r.dash ? [5, 4] : []); ctx.strokeStyle = r.stroke; ctx.lineWidth = 1;
@@ -468,6 +475,9 @@ function runNow() {
   $("lane-1").classList.toggle("hidden", !S.compare);
   for (const el of document.querySelectorAll(".b")) el.classList.toggle("hidden", !S.compare);
   resetLanes();
+  S.tRun = performance.now();
+  const st = $("status");
+  delete st.dataset.firstDecisionMs; delete st.dataset.decisionsPerS; delete st.dataset.decisionsEnd;
   const seed = parseInt($("seed").value || "0", 10);
   const msg = { type: "run", planner: planner, compare: compare, seed: isNaN(seed) ? 0 : seed,
     speed: parseFloat($("speed").value) };
