@@ -517,24 +517,30 @@ class Session:
                 goal = np.asarray(goal, dtype=np.float64).reshape(len(self.geometry["dims"]))
             except (TypeError, ValueError):
                 raise StudioError(f"a goal is {len(self.geometry['dims'])} numbers") from None
+        infos = []
+        for e in entries:
+            try:
+                info = e.info()
+            except Exception as err:
+                e.drop()
+                raise StudioError(f"{e.label}: {err}") from None
+            if self.demo is None and bool(info.get("needs_mask", True)):
+                raise StudioError("draw, load or pick a demo first")
+            if goal is not None and not info.get("takes_goal"):
+                raise StudioError(f"{e.label} plans for the world's fixed goal (its info has no 'takes_goal')")
+            infos.append(info)
         self.stop_runs()
         self.control = Control(speed)
         ctl = self.control
-        self.runs = [self.lane(i).submit(lambda i=i, e=e: self._lane(i, e, seed, goal, ctl, world))
-                     for i, e in enumerate(entries)]
+        self.runs = [self.lane(i).submit(lambda i=i, e=e, info=info: self._lane(i, e, info, seed, goal, ctl, world))
+                     for i, (e, info) in enumerate(zip(entries, infos))]
 
-    def _lane(self, lane: int, entry: PlannerEntry, seed: int, goal, ctl: Control, world) -> None:
+    def _lane(self, lane: int, entry: PlannerEntry, info: dict, seed: int, goal, ctl: Control, world) -> None:
         from sim_client.runner import run_episode
 
         env, target, g, demo = self.env, self.target, self.geometry, self.demo
         t_run = time.perf_counter()
         try:
-            info = entry.info()
-            needs_mask = bool(info.get("needs_mask", True))
-            if demo is None and needs_mask:
-                raise StudioError("draw, load or pick a demo first")
-            if goal is not None and not info.get("takes_goal"):
-                raise StudioError(f"{entry.label} plans for the world's fixed goal (its info has no 'takes_goal')")
             handle, n_feasible = entry.mask(demo) if demo is not None else (None, 0)
             planner = entry.get()
             plan_fn = planner.plan_fn(handle)

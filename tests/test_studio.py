@@ -1,0 +1,308 @@
+"""The studio without a browser: world geometry as data, the runner's decision hook, drawing from
+the geometry, and the studio's session logic (demos, bad inputs, runs streamed decision by decision)
+with a stand-in planner. The page in a real browser: tests/test_studio_browser.py."""
+from __future__ import annotations
+
+import base64
+import json
+import time
+
+import numpy as np
+import pytest
+
+from sim_client.worlds import get_world, world_names
+
+ROLES = {"wall", "blocked", "forbidden", "table", "workspace", "room", "door", "box"}
+
+
+# ----------------------------------------------------------------------------------- geometry
+
+@pytest.mark.parametrize("env", world_names())
+def test_geometry_is_plain_data_in_the_schema(env):
+    world = get_world(env)
+    assert world.geometry is not None
+    for variant in ("Source",) + world.targets:
+        g = world.geometry(variant)
+        assert json.loads(json.dumps(g)) == g                   # JSON-able as it is
+        dims = len(g["dims"])
+        assert g["position"]["from"] in ("state", "info") and g["demo"] in ("positions", "path")
+        assert len(g["start"]) == dims and len(g["goal"]) == dims and g["goal_radius"] > 0
+        assert len(g["draw_low"]) == dims and np.all(np.less(g["draw_low"], g["draw_high"]))
+        for v in g["views"]:
+            x0, y0, x1, y1 = v["bounds"]
+            assert x0 < x1 and y0 < y1 and len(v["axes"]) == 2 and max(v["axes"]) < dims
+        for s in g["shapes"]:
+            assert s["kind"] == "box" and s["role"] in ROLES
+            assert len(s["low"]) == dims and np.all(np.less(s["low"], s["high"]))
+        if g["demo"] == "path":
+            assert world.demo_from_path is not None
+
+
+def test_maze_geometry_is_the_maze_map():
+    from sim_client.worlds.maze2d.env import free_cells, maze_map
+
+    g = get_world("maze2d").geometry("T2")
+    walls = {tuple(np.add(s["low"], 0.5).astype(int)) for s in g["shapes"] if s["role"] == "wall"}
+    blocked = {tuple(np.add(s["low"], 0.5).astype(int)) for s in g["shapes"] if s["role"] == "blocked"}
+    m = maze_map("T2")
+    rows = len(m)
+    for r, row in enumerate(m):
+        for c, v in enumerate(row):
+            cell = (c, rows - 1 - r)
+            assert (cell in walls or cell in blocked) == bool(v)
+    assert blocked and not blocked & set(free_cells("T2"))
+    assert g["goal"] == list(get_world("maze2d").spec.goal)
+
+
+def test_fetch_geometry_has_the_box_and_the_model_table():
+    from sim_client.worlds.fetch.env import BOX_HIGH, BOX_LOW
+
+    src, tgt = get_world("fetch").geometry("Source"), get_world("fetch").geometry("Target")
+    box = [s for s in tgt["shapes"] if s["role"] == "forbidden"]
+    assert len(box) == 1 and np.allclose(box[0]["low"], BOX_LOW) and np.allclose(box[0]["high"], BOX_HIGH)
+    assert not [s for s in src["shapes"] if s["role"] == "forbidden"]
+    table = [s for s in tgt["shapes"] if s["role"] == "table"]
+    assert len(table) == 1 and table[0]["high"][2] <= BOX_LOW[2]      # read from FetchReach's model, under the box
+    assert [v["axes"] for v in tgt["views"]] == [[0, 1], [0, 2]]
+
+
+def test_visualnav_geometry_blocks_the_door_in_the_target():
+    from sim_client.worlds.visualnav import layout as L
+
+    g = get_world("visualnav").geometry("Target")
+    blocked = [s for s in g["shapes"] if s["role"] == "blocked"]
+    assert len(blocked) == len(L.BLOCKERS["Target"]) == 1
+    assert not [s for s in get_world("visualnav").geometry("Source")["shapes"] if s["role"] == "blocked"]
+    assert len([s for s in g["shapes"] if s["role"] == "room"]) == len(L.ROOMS)
+
+
+# ----------------------------------------------------------------------------------- the runner's hook
+
+class LinePlanner:
+    """Plans a straight option toward a point (enough to move the ball; no torch)."""
+
+    def __init__(self, env="maze2d"):
+        self.spec = get_world(env).spec
+
+    def plan(self, state, seed):
+        H = self.spec.horizon
+        act = np.tile(np.array([0.0, 1.0], np.float32), (H, 1))
+        obs = np.repeat(np.asarray(state, np.float32)[None], H, 0)
+        obs[:, 1] += np.arange(1, H + 1) * 0.02
+        return {"observations": obs, "actions": act, "token": 3, "q": 0.5, "n_feasible": 7, "fallback": None,
+                "diagnostics": {"n_sampled": 10}}
+
+
+def test_on_decision_streams_every_step_once():
+    from sim_client.runner import run_episode
+
+    events = []
+    rec = run_episode("maze2d", "T1", LinePlanner().plan, seed=0, replan_every=16, on_decision=events.append)
+    assert len(events) == len(rec["tokens"]) == int(np.ceil(get_world("maze2d").spec.episode_len / 16))
+    assert [e["k"] for e in events] == list(range(len(events)))
+    trail = np.concatenate([np.asarray(events[0]["states"])] + [np.asarray(e["states"])[1:] for e in events[1:]])
+    assert np.array_equal(trail.astype(np.float32), rec["states"])
+    assert events[-1]["done"] and not any(e["done"] for e in events[:-1])
+    assert events[-1]["return"] == rec["return"]
+
+
+def test_on_decision_may_stop_the_episode():
+    from sim_client.runner import make_world, run_episode
+
+    class Stop(Exception):
+        pass
+
+    def stop(ev):
+        if ev["k"] == 1:
+            raise Stop()
+
+    world = make_world("maze2d", "T1")
+    with pytest.raises(Stop):
+        run_episode("maze2d", "T1", LinePlanner().plan, seed=0, replan_every=16, on_decision=stop, world=world)
+    obs, _ = world.reset(seed=1)            # the world given is still usable (not closed by the runner)
+    assert obs["observation"].shape == (4,)
+    world.close()
+
+
+# ----------------------------------------------------------------------------------- drawing
+
+def test_scene_draws_every_view_with_overlays():
+    from sim_client.scene import STYLE, ViewRenderer, positions, side_by_side
+
+    g = get_world("fetch").geometry("Target")
+    views = [ViewRenderer(g, i, width=200) for i in range(len(g["views"]))]
+    states = np.zeros((5, 10))
+    states[:, :3] = np.linspace(g["start"], g["goal"], 5)
+    trail = positions(g, states)
+    assert trail.shape == (5, 3)
+    imgs = [v.frame(demo=trail, trail=trail, option=trail[:3], candidates=[(trail, True), (trail[::-1], False)])
+            for v in views]
+    pic = np.asarray(side_by_side(imgs).convert("RGB"))
+    red = tuple(int(STYLE["roles"]["forbidden"]["fill"][i:i + 2], 16) for i in (1, 3, 5))
+    assert pic.shape[1] == sum(i.size[0] for i in imgs) + 4
+    # the forbidden box's colour shows up (blended over the background), the trail's too
+    assert (np.abs(pic.astype(int) - red).sum(-1) < 120).any()
+    blue = tuple(int(STYLE["trail"][i:i + 2], 16) for i in (1, 3, 5))
+    assert (np.abs(pic.astype(int) - blue).sum(-1) < 30).any()
+
+
+def test_positions_from_info_when_the_state_is_a_frame():
+    from sim_client.scene import positions
+
+    g = get_world("visualnav").geometry("Target")
+    pos = np.array([[1.0, 2.0], [1.5, 2.5]])
+    assert np.array_equal(positions(g, np.zeros((2, 12288), np.uint8), {"pos": pos}), pos)
+    assert positions(g, np.zeros((2, 12288), np.uint8)) is None
+
+
+# ----------------------------------------------------------------------------------- the session
+
+class FakeClient:
+    """The studio's planner surface (``info``, ``mask``, ``plan_fn``) over the tests' FakePlanner."""
+
+    def __init__(self, env="maze2d", takes_goal=False):
+        from tests.fakes import FakePlanner
+
+        self.p = FakePlanner(env)
+        self.takes_goal = takes_goal
+        self.closed = False
+
+    def info(self):
+        return {"method": "fake", "needs_mask": True, "codebook_size": self.p.codebook_size, "replan_every": 16,
+                "execution": "open_loop", "takes_goal": self.takes_goal}
+
+    def mask(self, demo):
+        m = self.p.infer_mask(demo)
+        return m, int(m.sum())
+
+    def plan_fn(self, handle):
+        def fn(state, seed):
+            out = self.p.plan(state, handle, seed=seed)
+            obs = np.repeat(out["observations"][None], 5, 0)
+            out["candidates"] = {"observations": obs, "feasible": np.array([True, False, True, False, True]),
+                                 "q": np.arange(5.0), "tokens": np.arange(5)}
+            return out
+        return fn
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.fixture
+def session():
+    from sim_client.studio.core import PlannerEntry, Planners, Session, Studio
+
+    studio = Studio(Planners([PlannerEntry("fake", "maze2d", "fake planner", FakeClient)]))
+    out = []
+    s = Session(studio, out.append)
+    s.handle({"type": "select", "world": "maze2d", "target": "T1"})
+    yield s, out
+    s.close()
+
+
+def _last(out, kind):
+    return [m for m in out if m["type"] == kind][-1]
+
+
+def test_session_streams_a_run_decision_by_decision(session):
+    s, out = session
+    assert _last(out, "world")["geometry"]["views"][0]["name"] == "top"
+    s.handle({"type": "pick_demo", "name": "suite:T1-corners"})
+    assert _last(out, "demo")["n_points"] == 3
+    s.handle({"type": "mask", "planner": "fake"})
+    assert _last(out, "mask")["n_feasible"] > 0
+    s.handle({"type": "run", "planner": "fake", "seed": 3, "speed": 0})
+    for done in s.runs:
+        assert done.wait(60)
+    end = _last(out, "end")
+    decisions = [m for m in out if m["type"] == "decision"]
+    assert len(decisions) == end["decisions"] == int(np.ceil(get_world("maze2d").spec.episode_len / 16))
+    assert [d["k"] for d in decisions] == list(range(len(decisions)))
+    assert sum(len(d["trail"]) - 1 for d in decisions) == get_world("maze2d").spec.episode_len
+    c = decisions[0]["candidates"]
+    assert len(c["paths"]) == 5 and c["feasible"] == [True, False, True, False, True] and c["q"][4] == 4.0
+    assert json.loads(json.dumps(out)) == out               # every message is plain JSON
+
+
+def test_session_refuses_bad_input_with_one_line(session):
+    from sim_client.studio.core import StudioError
+
+    s, out = session
+    bad = [({"type": "set_demo", "points": [[1.0, 1.0]]}, "at least 2 points"),
+           ({"type": "set_demo", "points": [[1.0, 1.0], [6.3, 5.3]]}, "outside the map"),
+           ({"type": "set_demo", "points": [[1.0, 1.0], [1.0, 1.0]]}, "length"),
+           ({"type": "set_demo", "points": "abc"}, "list"),
+           ({"type": "set_demo", "points": [[1, 2, 3], [4, 5, 6]]}, "2 coordinates"),
+           ({"type": "upload", "name": "d.csv", "data": base64.b64encode(b"1,2\nx,y\n").decode()}, "d.csv: line 2"),
+           ({"type": "upload", "name": "d.exe", "data": ""}, "a demo file is"),
+           ({"type": "upload", "name": "d.csv", "data": "###"}, "not base64"),
+           ({"type": "upload", "name": "d.csv", "data": "A" * (12 << 20)}, "larger than"),
+           ({"type": "upload", "name": "r.mpk", "data": base64.b64encode(b"\x01\x02").decode()}, "not a message"),
+           ({"type": "run", "planner": "fake"}, "demo first"),
+           ({"type": "run", "planner": "nope"}, "unknown planner"),
+           ({"type": "run", "planner": "fake", "seed": -1}, "seed"),
+           ({"type": "run", "planner": "fake", "speed": "fast"}, "speed"),
+           ({"type": "select", "world": "nowhere"}, "unknown world"),
+           ({"type": "pick_demo", "name": "suite:nope"}, "unknown demo"),
+           ({"type": "bogus"}, "unknown message type"),
+           ([1, 2], "JSON object"),
+           ({"type": "replays"}, "no --replay-dir")]
+    for msg, words in bad:
+        with pytest.raises(StudioError, match=words):
+            s.handle(msg)
+    # and it keeps working
+    s.handle({"type": "upload", "name": "ok.csv", "data": base64.b64encode(b"1,1\n1,2.5\n1,4\n").decode()})
+    assert _last(out, "demo")["n_points"] == 3 and _last(out, "demo")["source"] == "file ok.csv"
+
+
+def test_a_goal_goes_only_to_a_planner_that_takes_one(session):
+    s, out = session
+    s.handle({"type": "pick_demo", "name": "suite:T1-corners"})
+    from sim_client.studio.core import StudioError
+
+    with pytest.raises(StudioError, match="fixed goal"):
+        s.handle({"type": "run", "planner": "fake", "seed": 0, "speed": 0, "goal": [2.0, 4.0]})
+    s.handle({"type": "info", "planner": "fake"})
+    assert _last(out, "planner")["takes_goal"] is False
+
+
+def test_pause_step_and_stop(session):
+    s, out = session
+    s.handle({"type": "pick_demo", "name": "suite:T1-corners"})
+    s.handle({"type": "run", "planner": "fake", "seed": 0, "speed": 0})
+    s.handle({"type": "control", "action": "pause"})
+    count = lambda: len([m for m in out if m["type"] == "decision"])      # noqa: E731
+    deadline = time.monotonic() + 30
+    while count() < 1 and time.monotonic() < deadline:      # a decision on its way is still shown
+        time.sleep(0.02)
+    time.sleep(0.3)
+    n = count()
+    time.sleep(0.3)
+    assert n >= 1 and count() == n                          # paused: nothing more
+    s.handle({"type": "control", "action": "step"})
+    while count() < n + 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.3)
+    assert count() == n + 1                                 # one step: one decision
+    s.handle({"type": "control", "action": "stop"})
+    assert _last(out, "stopped")["lane"] == 0
+    assert not [m for m in out if m["type"] == "end"]
+
+
+def test_replay_of_a_recorded_trajectory(session, tmp_path):
+    from shared import codec
+    from shared.protocol import traj_message
+
+    s, out = session
+    states = np.zeros((40, 4), np.float32)
+    states[:, 0] = 1.0
+    states[:, 1] = np.linspace(1.0, 3.0, 40)
+    msg = traj_message(env="maze2d", run="r1", episode="T1-0000", demo_id="d-1",
+                       arrays={"states": states, "actions": np.zeros((39, 2), np.float32),
+                               "rewards": np.zeros(39, np.float32)}, meta={"target": "T1"})
+    s.handle({"type": "upload", "name": "T1-0000.mpk", "data": base64.b64encode(codec.encode(msg)).decode()})
+    for done in s.runs:
+        assert done.wait(30)
+    decisions = [m for m in out if m["type"] == "decision"]
+    trail = [decisions[0]["trail"][0]] + [p for d in decisions for p in d["trail"][1:]]
+    assert np.allclose(trail, states[:, :2], atol=1e-4) and _last(out, "end")["replay"]
