@@ -192,7 +192,8 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
-             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None) -> Dict[str, dict]:
+             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
+             video_dir: Optional[Path] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
@@ -234,6 +235,11 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         records[target] = eps
         if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
+        if video_dir is not None:
+            from sim_client.video import write_episode_gif
+
+            for i, rec in enumerate(tqdm(eps, desc=f"{env} {target} video", disable=not progress, mininterval=1.0)):
+                write_episode_gif(env, target, rec, Path(video_dir) / f"{env}_{target}_{i:04d}.gif", demo=demo)
     if pool is not None:
         pool.close()
     return results
@@ -267,6 +273,9 @@ def add_parser(sub) -> None:
     e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
+    e.add_argument("--video", metavar="DIR", default=None,
+                   help="write one animated GIF per episode here (trail, executed option, candidates; "
+                        "drawn from the world's geometry)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_eval_cmd)
 
@@ -343,7 +352,8 @@ def _compare_cmd(args) -> int:
                     execution=args.execution or info.get("execution", "open_loop"),
                     png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
-                    workers=args.workers, worker_spec=spec))
+                    workers=args.workers, worker_spec=spec,
+                    video_dir=Path(args.video) / m if args.video else None))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -396,7 +406,7 @@ def _eval_cmd(args) -> int:
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
                            replan_every=replan_every, workers=args.workers, worker_spec=spec,
-                           tracking=info.get("tracking"))
+                           tracking=info.get("tracking"), video_dir=Path(args.video) if args.video else None)
         wall = time.perf_counter() - t0
     finally:
         planner.close()

@@ -50,6 +50,7 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         states, actions, rewards = [obs["observation"].copy()], [], []
         infos = {key: [np.asarray(info[key]).copy()] for key in entry.info_keys}
         options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
+        cands = []                                      # per decision, where the planner sent its candidates
         cost, failed, first = 0.0, False, None
         t, k = 0, 0
         done = False
@@ -65,6 +66,7 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
             fallbacks.append(plan.get("fallback"))
             n_feas.append(int(plan.get("n_feasible", 0)))
             n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
+            cands.append(plan.get("candidates"))
             acts = np.asarray(plan["actions"], dtype=np.float64)
             steps_per_option = min(len(acts), replan_every or len(acts))
             seg = len(states) - 1
@@ -102,6 +104,8 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas, "plan_t": plan_t,
         "n_sampled": n_samp, "info": {k: np.asarray(v) for k, v in infos.items()},
     }
+    if any(c is not None for c in cands):
+        rec["candidates"] = cands
     if publish is not None:
         publish(rec)
     return rec

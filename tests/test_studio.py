@@ -306,3 +306,33 @@ def test_replay_of_a_recorded_trajectory(session, tmp_path):
     decisions = [m for m in out if m["type"] == "decision"]
     trail = [decisions[0]["trail"][0]] + [p for d in decisions for p in d["trail"][1:]]
     assert np.allclose(trail, states[:, :2], atol=1e-4) and _last(out, "end")["replay"]
+
+
+# ----------------------------------------------------------------------------------- video
+
+def test_episode_video_draws_trail_option_and_candidates(tmp_path):
+    from PIL import Image
+
+    from sim_client.runner import run_episode
+    from sim_client.scene import STYLE
+    from sim_client.video import write_episode_gif
+
+    line = LinePlanner()
+
+    def plan(state, seed):
+        out = line.plan(state, seed)
+        out["candidates"] = {"observations": np.stack([out["observations"], out["observations"][::-1]]),
+                             "feasible": np.array([True, False])}
+        return out
+
+    rec = run_episode("maze2d", "T1", plan, seed=0, replan_every=16)
+    assert len(rec["candidates"]) == len(rec["tokens"])
+    out = write_episode_gif("maze2d", "T1", rec, tmp_path / "ep.gif", demo=np.array([[1.0, 1.0], [1.0, 4.0]]),
+                            max_frames=30)
+    gif = Image.open(out)
+    assert gif.n_frames == 30
+    gif.seek(15)
+    pic = np.asarray(gif.convert("RGB")).astype(int)
+    for colour in (STYLE["trail"], STYLE["option"]):
+        rgb = [int(colour[i:i + 2], 16) for i in (1, 3, 5)]
+        assert (np.abs(pic - rgb).sum(-1) < 40).any(), colour
