@@ -136,7 +136,9 @@ def test_unknown_world_is_a_clear_error(capsys):
 GENERIC = ["sim_client/runner.py", "sim_client/data.py", "sim_client/demos.py", "sim_client/evaluate.py",
            "sim_client/cli.py", "sim_client/main_job.py", "sim_client/plots.py", "planner_server/train_cli.py",
            "planner_server/artifacts.py", "planner_server/normalize.py", "planner_server/methods/__init__.py",
-           "planner_server/methods/mstt/config.py", "planner_server/methods/mstt/planner.py"]
+           "planner_server/methods/mstt/config.py", "planner_server/methods/mstt/planner.py",
+           "sim_client/scene.py", "sim_client/video.py", "sim_client/studio/__init__.py", "sim_client/studio/core.py",
+           "sim_client/studio/server.py", "sim_client/studio/static/studio.js", "sim_client/studio/static/index.html"]
 
 
 @pytest.mark.parametrize("path", GENERIC)
