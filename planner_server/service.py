@@ -223,6 +223,7 @@ class _Ready:
     seed: Optional[int]
     n_candidates: Optional[int]
     guide: Optional[np.ndarray] = None
+    candidates: bool = False          # the request asks for every candidate of its decision
 
 
 def _payload_bytes(query) -> Optional[bytes]:
@@ -589,7 +590,7 @@ class PlannerService:
                                         f"mask_id {req.mask_id!r} is not known to server {self.server_id} "
                                         f"(evicted, or the server restarted): send the demo again")
             batch.append(_Ready(item, req.state, entry.mask, mid, req.request_id, req.seed, req.n_candidates,
-                                entry.guide))
+                                entry.guide, req.candidates))
         except BaseException as e:
             self._fail(es, item, e)
 
@@ -638,6 +639,8 @@ class PlannerService:
         seeds = [r.seed for r in rows]
         guides = [r.guide for r in rows]
         kw = {"guides": guides} if any(g is not None for g in guides) else {}   # only planners that keep guides
+        if any(r.candidates for r in rows):      # only when asked: planners without candidates are called as before
+            kw["candidates"] = True
         with es.lock:
             outs = es.planner.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates, **kw)
         outs = list(outs)
@@ -649,10 +652,10 @@ class PlannerService:
         """Plan and reply; returns when the first replies started going out (requests that arrive
         after that may be answers to our replies, not concurrent load)."""
         first_reply = None
-        groups: dict[Optional[int], list[_Ready]] = defaultdict(list)
+        groups: dict[tuple, list[_Ready]] = defaultdict(list)
         for r in batch:
-            groups[r.n_candidates].append(r)
-        for nc, rows in groups.items():
+            groups[(r.n_candidates, r.candidates)].append(r)
+        for (nc, _), rows in groups.items():
             t0 = time.perf_counter()
             try:
                 outs: list = self._call_planner(es, rows, nc)

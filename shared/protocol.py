@@ -256,11 +256,13 @@ class PlanRequest:
     request_id: Optional[Any] = None      # str or int, echoed back
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
+    candidates: bool = False              # reply with every candidate of the decision (``candidates``)
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
 MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
+MAX_CANDIDATE_ELEMENTS = 1 << 20          # a reply's candidates: at most this many floats of planned observations
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -398,6 +400,9 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     seed = obj.get("seed")
     if seed is not None and (not _is_int(seed) or not 0 <= seed < 2 ** 63):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'seed' must be an integer in [0, 2**63)")
+    candidates = obj.get("candidates", False)
+    if not isinstance(candidates, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -405,6 +410,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         request_id=_parse_request_id(obj, limits),
         n_candidates=n_candidates,
         seed=seed,
+        candidates=candidates,
     )
 
 
@@ -490,7 +496,8 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
                              f"expected ({H}, {width}) / ({H}, {spec.action_dim})")
     q = float(out["q"])
     fallback = out.get("fallback")
-    return {
+    reply_candidates = _candidates_reply(out.get("candidates"), obs.shape)
+    reply = {
         "observations": obs,
         "actions": act,
         "token": int(out["token"]),
@@ -504,6 +511,30 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
         "replica": replica,
         "load": load or {},
     }
+    if reply_candidates is not None:
+        reply["candidates"] = reply_candidates
+    return reply
+
+
+def _candidates_reply(c: Any, option_shape: tuple) -> Optional[dict]:
+    """A plan's ``candidates`` (asked with ``"candidates": true``) as wire arrays: ``observations``
+    (n, H, width) float32, ``tokens`` (n,) int32, ``feasible`` (n,) bool, ``q`` (n,) float32 (NaN where
+    the planner did not score a candidate). At most ``MAX_CANDIDATE_ELEMENTS`` floats of observations
+    (the first candidates kept); None when the planner sent none."""
+    if not isinstance(c, Mapping) or "observations" not in c:
+        return None
+    obs = np.asarray(c["observations"], dtype=np.float32)
+    if obs.ndim != 3 or obs.shape[1:] != tuple(option_shape):
+        raise ValueError(f"planner returned candidates of shape {obs.shape}, expected (n,) + {tuple(option_shape)}")
+    n = min(len(obs), max(1, MAX_CANDIDATE_ELEMENTS // max(1, int(np.prod(obs.shape[1:])))))
+    out = {"observations": np.ascontiguousarray(obs[:n])}
+    for key, dtype in (("tokens", np.int32), ("feasible", bool), ("q", np.float32)):
+        if key in c:
+            v = np.asarray(c[key], dtype=dtype).reshape(-1)
+            if len(v) != len(obs):
+                raise ValueError(f"planner returned {len(v)} candidate {key} for {len(obs)} candidates")
+            out[key] = np.ascontiguousarray(v[:n])
+    return out
 
 
 PLAN_REPLY_FIELDS = ("observations", "actions", "token", "q", "n_feasible", "fallback", "mask_id", "timing")

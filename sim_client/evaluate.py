@@ -54,11 +54,14 @@ class InProcess:
         guide = fn(demo) if callable(fn) else None
         return (m if guide is None else DemoMask(m, guide)), int(m.sum())
 
-    def plan_fn(self, handle):
+    def plan_fn(self, handle, candidates: bool = False):
+        """``plan(state, seed)`` under the mask ``handle``; ``candidates``: plans carry the decision's
+        candidates (asked only when True, so a planner without them is called as before)."""
+        kw = {"candidates": True} if candidates else {}
         if isinstance(handle, DemoMask):
             return lambda state, seed: self.planner.plan(state, handle.mask, seed=seed, n_candidates=self.n_candidates,
-                                                         guide=handle.guide)
-        return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates)
+                                                         guide=handle.guide, **kw)
+        return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates, **kw)
 
     def close(self):
         pass
@@ -82,9 +85,9 @@ class OverZenoh:
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
-    def plan_fn(self, handle):
+    def plan_fn(self, handle, candidates: bool = False):
         return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
-                                                    n_candidates=self.n_candidates)
+                                                    n_candidates=self.n_candidates, candidates=candidates)
 
     def publish(self, rec: dict, episode: str) -> None:
         self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
@@ -214,7 +217,9 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None
         handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
-        plan_fn = planner.plan_fn(handle)
+        # a video draws every decision's candidates where the planner offers them (single process)
+        plan_fn = (planner.plan_fn(handle, candidates=True) if video_dir is not None and planner.info().get("candidates")
+                   else planner.plan_fn(handle))
         eps = []
         if pool is not None and demo is not None:
             with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:

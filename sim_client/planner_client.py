@@ -487,8 +487,9 @@ class PlannerClient:
         return reply["mask_id"], list(reply["feasible_tokens"])
 
     def plan(self, state, mask_id: Optional[str] = None, demo=None, seed: Optional[int] = None,
-             n_candidates: Optional[int] = None, request_id: Any = None) -> dict:
-        """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline)."""
+             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False) -> dict:
+        """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline);
+        ``candidates=True``: the reply also carries the decision's candidates (``docs/protocol.md``)."""
         if (mask_id is None) == (demo is None):
             raise ValueError("pass exactly one of mask_id= or demo=")
         state = np.ascontiguousarray(state, dtype=np.float32).reshape(-1)
@@ -500,6 +501,8 @@ class PlannerClient:
             body["seed"] = int(seed)
         if n_candidates is not None:
             body["n_candidates"] = int(n_candidates)
+        if candidates:
+            body["candidates"] = True
         inline = _float_demo(demo) if demo is not None else None
 
         def make_payload(rep: _Replica) -> bytes:

@@ -169,13 +169,15 @@ class FakeClient:
 
     def info(self):
         return {"method": "fake", "needs_mask": True, "codebook_size": self.p.codebook_size, "replan_every": 16,
-                "execution": "open_loop", "takes_goal": self.takes_goal}
+                "execution": "open_loop", "takes_goal": self.takes_goal, "candidates": True}
 
     def mask(self, demo):
         m = self.p.infer_mask(demo)
         return m, int(m.sum())
 
-    def plan_fn(self, handle):
+    def plan_fn(self, handle, candidates=False):
+        assert candidates                     # the studio asks for them: the info says the planner has them
+
         def fn(state, seed):
             out = self.p.plan(state, handle, seed=seed)
             obs = np.repeat(out["observations"][None], 5, 0)
@@ -336,3 +338,67 @@ def test_episode_video_draws_trail_option_and_candidates(tmp_path):
     for colour in (STYLE["trail"], STYLE["option"]):
         rgb = [int(colour[i:i + 2], 16) for i in (1, 3, 5)]
         assert (np.abs(pic - rgb).sum(-1) < 40).any(), colour
+
+
+# ----------------------------------------------------------------------------------- candidates on the wire
+
+@pytest.fixture(scope="module")
+def maze_planner():
+    from planner_server.methods import embedded_artifacts, load_planner
+
+    return load_planner(next(p for p in embedded_artifacts() if p.name == "maze2d"))
+
+
+def test_mstt_plans_carry_their_candidates_when_asked(maze_planner):
+    from sim_client.demos import builtin_demo
+
+    mask = maze_planner.infer_mask(builtin_demo("maze2d", "T1"))
+    state = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    plain = maze_planner.plan(state, mask, seed=5)
+    full = maze_planner.plan(state, mask, seed=5, candidates=True)
+    assert "candidates" not in plain and maze_planner.info()["candidates"] is True
+    np.testing.assert_array_equal(plain["observations"], full["observations"])     # the same decision
+    c = full["candidates"]
+    n = maze_planner.info()["n_candidates"]
+    assert c["observations"].shape == (n, 32, 4) and c["tokens"].shape == c["feasible"].shape == c["q"].shape == (n,)
+    assert np.array_equal(c["feasible"], mask[c["tokens"]]) or maze_planner.max_code_error > 0
+    k = int(np.argmax([np.array_equal(o, full["observations"]) for o in c["observations"]]))
+    assert np.array_equal(c["observations"][k], full["observations"]) and c["feasible"][k]
+    assert c["tokens"][k] == full["token"] and np.isclose(c["q"][k], full["q"])
+    assert full["fallback"] is None and int(c["feasible"].sum()) == full["n_feasible"]
+
+
+def test_plan_requests_may_ask_for_candidates(maze_planner):
+    from shared import codec
+    from shared.protocol import Dims, ProtocolError, parse_plan_request, plan_reply
+
+    dims = Dims.from_spec(maze_planner.spec)
+    base = {"state": np.zeros(4, np.float32), "mask_id": "m"}
+    assert parse_plan_request(codec.encode(base), dims).candidates is False
+    assert parse_plan_request(codec.encode(dict(base, candidates=True)), dims).candidates is True
+    with pytest.raises(ProtocolError, match="candidates"):
+        parse_plan_request(codec.encode(dict(base, candidates=1)), dims)
+    out = {"observations": np.zeros((32, 4)), "actions": np.zeros((32, 2)), "token": 1, "q": 0.0, "n_feasible": 1,
+           "fallback": None, "candidates": {"observations": np.zeros((3, 32, 4)), "tokens": [1, 2, 3],
+                                            "feasible": [True, False, True], "q": [0.1, np.nan, 0.3]}}
+    r = plan_reply(out, mask_id="m", request_id=1, timing={}, spec=maze_planner.spec)
+    assert r["candidates"]["observations"].dtype == np.float32 and r["candidates"]["feasible"].tolist() == [True, False, True]
+    with pytest.raises(ValueError, match="candidates"):
+        plan_reply(dict(out, candidates={"observations": np.zeros((3, 8, 4))}), mask_id="m", request_id=1, timing={},
+                   spec=maze_planner.spec)
+
+
+def test_candidates_over_the_service(maze_planner, serve):
+    from sim_client.demos import builtin_demo
+    from sim_client.planner_client import PlannerClient
+
+    ep, prefix = serve([maze_planner])
+    with PlannerClient("maze2d", [ep], prefix=prefix, wait_s=20) as pc:
+        mask_id, _ = pc.infer_mask(builtin_demo("maze2d", "T1"))
+        state = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+        plain = pc.plan(state, mask_id=mask_id, seed=2)
+        full = pc.plan(state, mask_id=mask_id, seed=2, candidates=True)
+    assert "candidates" not in plain
+    np.testing.assert_array_equal(plain["observations"], full["observations"])
+    c = full["candidates"]
+    assert c["observations"].shape[1:] == (32, 4) and len(c["tokens"]) == len(c["feasible"]) == len(c["observations"])

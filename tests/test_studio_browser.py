@@ -153,22 +153,28 @@ def test_draw_a_demo_run_and_watch_it_reach_the_goal(page, stack, tmp_path):
     assert n_points >= 2 * 12
     page.click("#mask")
     expect(page.locator("#mask-info")).to_contain_text("tokens feasible")
-    page.select_option("#speed", "0")
+    page.select_option("#speed", "10")
     page.click("#run")
     status = page.locator("#status")
+    # mid-episode: pause, look (the screenshot), resume at full speed
+    expect(status).to_have_attribute("data-decisions", re.compile(r"^([6-9]|\d\d+)$"), timeout=60000)
+    page.click("#pause")
+    time.sleep(0.3)
+    assert page.locator("#pause").inner_text() == "resume"
+    shot = tmp_path / "studio.png"
+    page.screenshot(path=str(shot), clip={"x": 0, "y": 0, "width": 940, "height": 640})
+    assert shot.stat().st_size > 10_000
+    if os.environ.get("MSTT_STUDIO_SCREENSHOT"):
+        shutil.copy(shot, os.environ["MSTT_STUDIO_SCREENSHOT"])
+    page.select_option("#speed", "0")
+    page.click("#pause")
     expect(status).to_contain_text("goal reached", timeout=60000)
     # every decision of the episode was streamed to the page, and the episode had as many as it should
     info = stack["info"]
     expected = math.ceil(info["spec"]["episode_len"] / info["replan_every"])
     assert status.get_attribute("data-decisions") == status.get_attribute("data-decisions-end") == str(expected)
     assert page.inner_text("#ro-dec-0") == f"{expected} of {expected}"
-    first_ms = float(status.get_attribute("data-first-decision-ms"))
-    assert first_ms > 0
-    shot = tmp_path / "studio.png"
-    page.screenshot(path=str(shot))
-    assert shot.stat().st_size > 10_000
-    if os.environ.get("MSTT_STUDIO_SCREENSHOT"):
-        shutil.copy(shot, os.environ["MSTT_STUDIO_SCREENSHOT"])
+    assert float(status.get_attribute("data-first-decision-ms")) > 0
     assert errors(page) == []
 
 

@@ -543,7 +543,9 @@ class Session:
         try:
             handle, n_feasible = entry.mask(demo) if demo is not None else (None, 0)
             planner = entry.get()
-            plan_fn = planner.plan_fn(handle)
+            # the other candidates, where the planner offers them and the map can draw them
+            want = bool(info.get("candidates")) and (g.get("position") or {}).get("from") == "state"
+            plan_fn = planner.plan_fn(handle, candidates=True) if want else planner.plan_fn(handle)
             self.send({"type": "start", "lane": lane, "planner": entry.key, "label": entry.label,
                        "method": info.get("method"), "world": env, "target": target, "seed": seed,
                        "n_feasible": int(n_feasible), "codebook_size": int(info.get("codebook_size", 0)),

@@ -82,7 +82,8 @@ class Planner:
                 "dataset_id": self.manifest.get("dataset_id"), "code_version": self.manifest.get("code_version"),
                 "device": str(self.device),
                 "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
-                "sample_steps": self.sample_steps, "sampler": self.config.plan.sampler}
+                "sample_steps": self.sample_steps, "sampler": self.config.plan.sampler,
+                "candidates": True}       # plan(..., candidates=True) returns the decision's candidates
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -190,9 +191,11 @@ class Planner:
 
     @torch.no_grad()
     def plan_batch(self, states, masks, seeds=None, n_candidates: Optional[int] = None,
-                   guides: Optional[Sequence] = None) -> List[dict]:
+                   guides: Optional[Sequence] = None, candidates: bool = False) -> List[dict]:
         """Algorithm 2 for B states at once. ``guides`` (per row: ``demo_guide``'s polyline or None)
-        adds the demo-progress term to the ranking of the feasible candidates."""
+        adds the demo-progress term to the ranking of the feasible candidates. ``candidates``: each
+        plan also carries the candidates of the round it was chosen from (``observations`` (n, H, S),
+        ``tokens``, ``feasible`` by the mask, ``q``: NaN where Q was not computed)."""
         t0 = time.perf_counter()
         dev = self.device
         states = torch.as_tensor(np.asarray(states, dtype=np.float32)).reshape(-1, self.spec.state_dim).to(dev)
@@ -212,7 +215,7 @@ class Planner:
         rounds = [0] * bsz
         n_feasible = [0] * bsz
         n_sampled = [0] * bsz
-        last = {}
+        last, last_feas = {}, {}
         for rnd in range(self.config.plan.max_rounds):
             if not pending:
                 break
@@ -250,6 +253,8 @@ class Planner:
                     score = score.clone()
                     score[need[j]] += self._progress(states[i], obs[sl][need[j]], guides[i])
                 last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl], score)
+                if candidates:
+                    last_feas[i] = feas[j]
                 if nf:
                     qj = score.masked_fill(~feas[j], float("-inf"))
                     k = int(qj.argmax())
@@ -280,6 +285,13 @@ class Planner:
                         "diagnostics": {"rounds": rounds[i], "n_sampled": n_sampled[i],
                                         "rejection_rate": 1 - n_feasible[i] / max(1, n_sampled[i]),
                                         "batch_size": bsz, "plan_ms": dt}})
+            if candidates:
+                c_obs, _, c_tok, c_q = last[i][:4]
+                qn = c_q.detach().float().cpu().numpy()
+                out[-1]["candidates"] = {"observations": c_obs.cpu().numpy().astype(np.float32),
+                                         "tokens": c_tok.cpu().numpy().astype(np.int32),
+                                         "feasible": last_feas[i].cpu().numpy().astype(bool),
+                                         "q": np.where(np.isfinite(qn), qn, np.nan).astype(np.float32)}
         return out
 
     def warmup(self, calls: int = 3) -> None:
@@ -299,9 +311,9 @@ class Planner:
             self.plan(state, mask, seed=i, guide=guide)
 
     def plan(self, state, mask, seed: Optional[int] = None, n_candidates: Optional[int] = None,
-             guide=None) -> dict:
+             guide=None, candidates: bool = False) -> dict:
         return self.plan_batch(np.asarray(state)[None], np.asarray(mask)[None], [seed], n_candidates,
-                               guides=None if guide is None else [guide])[0]
+                               guides=None if guide is None else [guide], candidates=candidates)[0]
 
 
 def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu") -> Planner:
