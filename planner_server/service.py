@@ -566,8 +566,12 @@ class PlannerService:
                 else:
                     req = parse_mask_request(_payload_bytes(item.query), es.dims, self.limits)
                     mid, entry, cached = es.mask_for_demo(req.demo)
-                    self._finish(es, item, mask_reply(mask_id=mid, mask=entry.mask,
-                                                      n_windows=entry.n_windows, cached=cached))
+                    paths = None
+                    if req.paths and es.info.get("token_paths"):     # the planner's info says it has them
+                        with es.lock:
+                            paths = es.planner.token_paths(entry.mask)
+                    self._finish(es, item, mask_reply(mask_id=mid, mask=entry.mask, n_windows=entry.n_windows,
+                                                      cached=cached, paths=paths))
             except BaseException as e:
                 self._fail(es, item, e)
         self._drain(es.control_q, es)

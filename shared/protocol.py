@@ -246,6 +246,7 @@ class Dims:
 @dataclass(frozen=True)
 class MaskRequest:
     demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
+    paths: bool = False                   # reply with the admitted tokens' paths too (``paths``)
 
 
 @dataclass(frozen=True)
@@ -260,7 +261,7 @@ class PlanRequest:
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
-MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
+MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
 PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
 MAX_CANDIDATE_ELEMENTS = 1 << 20          # a reply's candidates: at most this many floats of planned observations
 
@@ -377,7 +378,10 @@ def parse_mask_request(payload: Optional[bytes], dims: Dims,
     obj = decode_map(payload, limits)
     _check_fields(obj, MASK_FIELDS_REQUIRED, MASK_FIELDS_OPTIONAL, "mask")
     _parse_request_id(obj, limits)
-    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits))
+    paths = obj.get("paths", False)
+    if not isinstance(paths, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'paths' must be true or false")
+    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits), paths=paths)
 
 
 def parse_plan_request(payload: Optional[bytes], dims: Dims,
@@ -470,15 +474,24 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
     return info
 
 
-def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:
+def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool,
+               paths: Optional[np.ndarray] = None) -> dict:
+    """``paths`` (asked with ``"paths": true``, where the planner has them): (F, H, d) float32, the path
+    in skill coordinates of each feasible token, in the order of ``feasible_tokens``."""
     feasible = np.flatnonzero(np.asarray(mask, dtype=bool))
-    return {
+    out = {
         "mask_id": mask_id,
         "feasible_tokens": [int(i) for i in feasible],
         "n_feasible": int(feasible.size),
         "n_windows": int(n_windows),
         "cached": bool(cached),
     }
+    if paths is not None:
+        p = np.ascontiguousarray(paths, dtype=np.float32)
+        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_CANDIDATE_ELEMENTS:
+            raise ValueError(f"planner returned token paths of shape {p.shape} for {feasible.size} feasible tokens")
+        out["paths"] = p
+    return out
 
 
 def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,

@@ -63,6 +63,12 @@ class InProcess:
                                                          guide=handle.guide, **kw)
         return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates, **kw)
 
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner's info offers them."""
+        if not self.info().get("token_paths"):
+            return None
+        return self.planner.token_paths(self.planner.infer_mask(demo))
+
     def close(self):
         pass
 
@@ -88,6 +94,10 @@ class OverZenoh:
     def plan_fn(self, handle, candidates: bool = False):
         return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
                                                     n_candidates=self.n_candidates, candidates=candidates)
+
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner offers them."""
+        return self.remote.planner.mask_reply(demo, paths=True).get("paths")
 
     def publish(self, rec: dict, episode: str) -> None:
         self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})

@@ -479,12 +479,18 @@ class PlannerClient:
 
     def infer_mask(self, demo) -> tuple[str, list[int]]:
         """Send a demo (T, skill_dim); returns (mask_id, feasible token ids)."""
+        reply = self.mask_reply(demo)
+        return reply["mask_id"], list(reply["feasible_tokens"])
+
+    def mask_reply(self, demo, paths: bool = False) -> dict:
+        """The whole mask reply for a demo; ``paths=True`` asks for the admitted tokens' paths too
+        (present as ``paths`` where the planner has them)."""
         demo = _float_demo(demo)
-        payload = codec.encode({"demo": demo})
+        payload = codec.encode({"demo": demo, "paths": True} if paths else {"demo": demo})
         rep, data, _ = self._request("mask", lambda rep: payload)
         reply = codec.decode(data, limits=REPLY_LIMITS)
         self._remember(reply["mask_id"], demo, rep)
-        return reply["mask_id"], list(reply["feasible_tokens"])
+        return reply
 
     def plan(self, state, mask_id: Optional[str] = None, demo=None, seed: Optional[int] = None,
              n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False) -> dict:

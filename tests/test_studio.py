@@ -398,7 +398,21 @@ def test_candidates_over_the_service(maze_planner, serve):
         state = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
         plain = pc.plan(state, mask_id=mask_id, seed=2)
         full = pc.plan(state, mask_id=mask_id, seed=2, candidates=True)
+        reply = pc.mask_reply(builtin_demo("maze2d", "T1"), paths=True)
+        plain_mask = pc.mask_reply(builtin_demo("maze2d", "T1"))
     assert "candidates" not in plain
     np.testing.assert_array_equal(plain["observations"], full["observations"])
     c = full["candidates"]
     assert c["observations"].shape[1:] == (32, 4) and len(c["tokens"]) == len(c["feasible"]) == len(c["observations"])
+    assert reply["paths"].shape == (reply["n_feasible"], 32, 2) and "paths" not in plain_mask
+
+
+def test_token_paths_are_the_admitted_codes_in_world_coordinates(maze_planner):
+    from sim_client.demos import builtin_demo
+
+    mask = maze_planner.infer_mask(builtin_demo("maze2d", "T1"))
+    paths = maze_planner.token_paths(mask)
+    assert paths.shape == (int(mask.sum()), 32, 2)
+    lo, hi = np.asarray(maze_planner.spec.bounds_low), np.asarray(maze_planner.spec.bounds_high)
+    inside = ((paths >= lo - 0.5) & (paths <= hi + 0.5)).all(-1).mean()
+    assert inside > 0.95                  # decoded codes lie in the maze (absolute positions)

@@ -153,6 +153,8 @@ def test_draw_a_demo_run_and_watch_it_reach_the_goal(page, stack, tmp_path):
     assert n_points >= 2 * 12
     page.click("#mask")
     expect(page.locator("#mask-info")).to_contain_text("tokens feasible")
+    n_feasible = int(re.search(r"mask: (\d+) of", page.inner_text("#mask-info")).group(1))
+    assert page.get_attribute("#mask-info", "data-paths") == str(n_feasible) and n_feasible > 0
     page.select_option("#speed", "10")
     page.click("#run")
     status = page.locator("#status")

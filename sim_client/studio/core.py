@@ -480,9 +480,23 @@ class Session:
         except Exception as e:
             entry.drop()
             raise StudioError(f"the planner refused the demo: {e}") from None
+        paths = None
+        g = self.geometry
+        if info.get("token_paths") and (g.get("position") or {}).get("from") == "state":
+            try:
+                p = entry.get().token_paths(self.demo)
+            except Exception as e:
+                log.warning("token paths failed: %r", e)
+                p = None
+            if p is not None:
+                sl = info.get("skill_slice") or [0, 0]
+                idx = [i - sl[0] for i in g["position"]["index"]]       # the position within the skill
+                p = np.asarray(p)
+                if p.ndim == 3 and idx and min(idx) >= 0 and max(idx) < p.shape[2]:
+                    paths = [_r(x[:, idx]) for x in p[:MAX_CANDIDATES_SENT]]
         out = {"type": "mask", "planner": entry.key, "n_feasible": int(n_feasible),
                "codebook_size": int(info.get("codebook_size", 0)), "needs_mask": bool(info.get("needs_mask", True)),
-               "paths": None}
+               "paths": paths}
         self.send(out)
 
     # ------------------------------------------------------------------ episodes

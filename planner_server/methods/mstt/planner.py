@@ -83,7 +83,8 @@ class Planner:
                 "device": str(self.device),
                 "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
                 "sample_steps": self.sample_steps, "sampler": self.config.plan.sampler,
-                "candidates": True}       # plan(..., candidates=True) returns the decision's candidates
+                "candidates": True,       # plan(..., candidates=True) returns the decision's candidates
+                "token_paths": True}      # token_paths(mask): what each admitted token's option looks like
 
     # ------------------------------------------------------------------ mask inference (section 4.3)
     def demo_windows(self, demo: np.ndarray) -> np.ndarray:
@@ -132,6 +133,13 @@ class Planner:
         if self.config.plan.stay_tokens:
             mask[self.stay_tokens(np.asarray(demo, dtype=np.float64)[-1])] = True
         return mask
+
+    def token_paths(self, mask: np.ndarray) -> np.ndarray:
+        """(F, H, skill_dim) float32: the decoded trajectory of each token the mask admits (in token
+        order), in the world's skill coordinates: what the demo admits, to draw."""
+        idx = torch.as_tensor(np.flatnonzero(np.asarray(mask, dtype=bool)), device=self.device)
+        with torch.no_grad():
+            return self.tok_norm.inverse(self._code_traj[idx]).cpu().numpy().astype(np.float32)
 
     def demo_guide(self, demo: np.ndarray) -> Optional[np.ndarray]:
         """What the decision keeps of the demo besides its mask: the demo polyline (P, skill_dim),

@@ -151,8 +151,9 @@ function onDemo(msg) {
 function onMask(msg) {
   S.admitted = msg.paths;
   $("mask-info").textContent = msg.needs_mask ?
-    ("mask: " + msg.n_feasible + " of " + msg.codebook_size + " tokens feasible") :
-    "this planner uses no mask";
+    ("mask: " + msg.n_feasible + " of " + msg.codebook_size + " tokens feasible" +
+     (msg.paths ? " (their paths drawn faintly)" : "")) : "this planner uses no mask";
+  $("mask-info").dataset.paths = String(msg.paths ? msg.paths.length : 0);
   setStatus("mask: " + msg.n_feasible + " feasible tokens", "idle");
   redraw();
 }
