@@ -224,6 +224,7 @@ class _Ready:
     n_candidates: Optional[int]
     guide: Optional[np.ndarray] = None
     candidates: bool = False          # the request asks for every candidate of its decision
+    goal: Optional[np.ndarray] = None  # the request's goal (planners whose info says takes_goal)
 
 
 def _payload_bytes(query) -> Optional[bytes]:
@@ -593,8 +594,11 @@ class PlannerService:
                     raise ProtocolError(ErrorCode.UNKNOWN_MASK,
                                         f"mask_id {req.mask_id!r} is not known to server {self.server_id} "
                                         f"(evicted, or the server restarted): send the demo again")
+            if req.goal is not None and not es.info.get("takes_goal"):
+                raise ProtocolError(ErrorCode.BAD_VALUE, f"the {es.env} planner plans for the world's fixed goal: "
+                                                         f"its info has no 'takes_goal', so a request takes no 'goal'")
             batch.append(_Ready(item, req.state, entry.mask, mid, req.request_id, req.seed, req.n_candidates,
-                                entry.guide, req.candidates))
+                                entry.guide, req.candidates, req.goal))
         except BaseException as e:
             self._fail(es, item, e)
 
@@ -645,6 +649,8 @@ class PlannerService:
         kw = {"guides": guides} if any(g is not None for g in guides) else {}   # only planners that keep guides
         if any(r.candidates for r in rows):      # only when asked: planners without candidates are called as before
             kw["candidates"] = True
+        if any(r.goal is not None for r in rows):     # one per row (None: the world's goal)
+            kw["goals"] = [r.goal for r in rows]
         with es.lock:
             outs = es.planner.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates, **kw)
         outs = list(outs)

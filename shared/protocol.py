@@ -258,11 +258,13 @@ class PlanRequest:
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
     candidates: bool = False              # reply with every candidate of the decision (``candidates``)
+    goal: Optional[np.ndarray] = None     # (skill_dim,) float32: plan for this goal (planners that take one)
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
 MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
+                                  "goal"})
 MAX_CANDIDATE_ELEMENTS = 1 << 20          # a reply's candidates: at most this many floats of planned observations
 
 
@@ -407,6 +409,9 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     candidates = obj.get("candidates", False)
     if not isinstance(candidates, bool):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
+    goal = obj.get("goal")
+    if goal is not None:
+        goal = as_float_array(goal, "goal", (dims.skill_dim,), keep_float64=False)
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -415,6 +420,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         n_candidates=n_candidates,
         seed=seed,
         candidates=candidates,
+        goal=goal,
     )
 
 

@@ -54,10 +54,13 @@ class InProcess:
         guide = fn(demo) if callable(fn) else None
         return (m if guide is None else DemoMask(m, guide)), int(m.sum())
 
-    def plan_fn(self, handle, candidates: bool = False):
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
         """``plan(state, seed)`` under the mask ``handle``; ``candidates``: plans carry the decision's
-        candidates (asked only when True, so a planner without them is called as before)."""
+        candidates; ``goal``: plan for it (a planner whose info says ``takes_goal``). Each is passed only
+        when given, so a planner without them is called as before."""
         kw = {"candidates": True} if candidates else {}
+        if goal is not None:
+            kw["goal"] = np.asarray(goal, dtype=np.float32)
         if isinstance(handle, DemoMask):
             return lambda state, seed: self.planner.plan(state, handle.mask, seed=seed, n_candidates=self.n_candidates,
                                                          guide=handle.guide, **kw)
@@ -91,9 +94,9 @@ class OverZenoh:
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
-    def plan_fn(self, handle, candidates: bool = False):
-        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
-                                                    n_candidates=self.n_candidates, candidates=candidates)
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
+        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed, n_candidates=self.n_candidates,
+                                                    candidates=candidates, goal=goal)
 
     def token_paths(self, demo: np.ndarray):
         """(F, H, skill_dim) paths of the tokens the demo admits, where the planner offers them."""

@@ -493,9 +493,11 @@ class PlannerClient:
         return reply
 
     def plan(self, state, mask_id: Optional[str] = None, demo=None, seed: Optional[int] = None,
-             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False) -> dict:
+             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False,
+             goal=None) -> dict:
         """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline);
-        ``candidates=True``: the reply also carries the decision's candidates (``docs/protocol.md``)."""
+        ``candidates=True``: the reply also carries the decision's candidates; ``goal``: (skill_dim,)
+        for a planner whose info says ``takes_goal`` (``docs/protocol.md``)."""
         if (mask_id is None) == (demo is None):
             raise ValueError("pass exactly one of mask_id= or demo=")
         state = np.ascontiguousarray(state, dtype=np.float32).reshape(-1)
@@ -509,6 +511,8 @@ class PlannerClient:
             body["n_candidates"] = int(n_candidates)
         if candidates:
             body["candidates"] = True
+        if goal is not None:
+            body["goal"] = np.ascontiguousarray(goal, dtype=np.float32).reshape(-1)
         inline = _float_demo(demo) if demo is not None else None
 
         def make_payload(rep: _Replica) -> bytes:

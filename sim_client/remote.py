@@ -112,9 +112,10 @@ class RemotePlanner:
         return self.planner.infer_mask(demo)
 
     def plan(self, state, mask_id: Optional[str] = None, demo=None, seed: Optional[int] = None,
-             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False) -> dict:
+             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False,
+             goal=None) -> dict:
         return self.planner.plan(state, mask_id=mask_id, demo=demo, seed=seed, n_candidates=n_candidates,
-                                 request_id=request_id, candidates=candidates)
+                                 request_id=request_id, candidates=candidates, goal=goal)
 
     @property
     def counters(self) -> dict:

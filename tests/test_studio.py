@@ -166,6 +166,7 @@ class FakeClient:
         self.p = FakePlanner(env)
         self.takes_goal = takes_goal
         self.closed = False
+        self.goals = []
 
     def info(self):
         return {"method": "fake", "needs_mask": True, "codebook_size": self.p.codebook_size, "replan_every": 16,
@@ -175,8 +176,9 @@ class FakeClient:
         m = self.p.infer_mask(demo)
         return m, int(m.sum())
 
-    def plan_fn(self, handle, candidates=False):
+    def plan_fn(self, handle, candidates=False, goal=None):
         assert candidates                     # the studio asks for them: the info says the planner has them
+        self.goals.append(goal)
 
         def fn(state, seed):
             out = self.p.plan(state, handle, seed=seed)
@@ -266,6 +268,26 @@ def test_a_goal_goes_only_to_a_planner_that_takes_one(session):
         s.handle({"type": "run", "planner": "fake", "seed": 0, "speed": 0, "goal": [2.0, 4.0]})
     s.handle({"type": "info", "planner": "fake"})
     assert _last(out, "planner")["takes_goal"] is False
+
+
+def test_a_clicked_goal_reaches_a_planner_that_takes_one():
+    from sim_client.studio.core import PlannerEntry, Planners, Session, Studio, StudioError
+
+    client = FakeClient(takes_goal=True)
+    studio = Studio(Planners([PlannerEntry("fake", "maze2d", "fake planner", lambda: client)]))
+    out = []
+    s = Session(studio, out.append)
+    try:
+        s.handle({"type": "select", "world": "maze2d", "target": "T1"})
+        s.handle({"type": "pick_demo", "name": "suite:T1-corners"})
+        with pytest.raises(StudioError, match="outside the map"):
+            s.handle({"type": "run", "planner": "fake", "seed": 0, "speed": 0, "goal": [9.0, 4.0]})
+        s.handle({"type": "run", "planner": "fake", "seed": 0, "speed": 0, "goal": [2.0, 4.0]})
+        for done in s.runs:
+            assert done.wait(60)
+        assert np.allclose(client.goals[-1], [2.0, 4.0]) and _last(out, "end")["decisions"] > 0
+    finally:
+        s.close()
 
 
 def test_pause_step_and_stop(session):
@@ -405,6 +427,48 @@ def test_candidates_over_the_service(maze_planner, serve):
     c = full["candidates"]
     assert c["observations"].shape[1:] == (32, 4) and len(c["tokens"]) == len(c["feasible"]) == len(c["observations"])
     assert reply["paths"].shape == (reply["n_feasible"], 32, 2) and "paths" not in plain_mask
+
+
+class GoalPlanner:
+    """The tests' FakePlanner, saying it takes a goal and recording the goals it was given."""
+
+    def __init__(self):
+        from tests.fakes import FakePlanner
+
+        self.p = FakePlanner("maze2d", version="goal-1")
+        self.spec, self.codebook_size, self.manifest_hash = self.p.spec, self.p.codebook_size, self.p.manifest_hash
+        self.goals = []
+
+    def info(self):
+        return dict(self.p.info(), takes_goal=True)
+
+    def infer_mask(self, demo):
+        return self.p.infer_mask(demo)
+
+    def plan_batch(self, states, masks, seeds=None, n_candidates=None, goals=None):
+        self.goals.append(goals)
+        return self.p.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates)
+
+
+def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planner, serve):
+    from shared.protocol import ProtocolError
+    from sim_client.planner_client import PlannerClient
+    from tests.fakes import demo_for
+
+    gp = GoalPlanner()
+    ep, prefix = serve([gp])
+    with PlannerClient("maze2d", [ep], prefix=prefix, wait_s=20) as pc:
+        mask_id, _ = pc.infer_mask(demo_for(gp.spec))
+        pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0])
+        pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0)
+        with pytest.raises(ProtocolError, match="goal"):
+            pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0, 1.0])
+    assert np.allclose(gp.goals[0][0], [2.0, 4.0]) and gp.goals[1] is None
+    ep2, prefix2 = serve([maze_planner], key_prefix=prefix + "m")          # MSTT takes no goal: refused
+    with PlannerClient("maze2d", [ep2], prefix=prefix2, wait_s=20) as pc:
+        mask_id, _ = pc.infer_mask(demo_for(gp.spec))
+        with pytest.raises(ProtocolError, match="fixed goal"):
+            pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0])
 
 
 def test_token_paths_are_the_admitted_codes_in_world_coordinates(maze_planner):

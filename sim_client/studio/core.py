@@ -531,6 +531,9 @@ class Session:
                 goal = np.asarray(goal, dtype=np.float64).reshape(len(self.geometry["dims"]))
             except (TypeError, ValueError):
                 raise StudioError(f"a goal is {len(self.geometry['dims'])} numbers") from None
+            lo, hi = np.asarray(self.geometry["draw_low"]), np.asarray(self.geometry["draw_high"])
+            if not np.isfinite(goal).all() or (goal < lo).any() or (goal > hi).any():
+                raise StudioError(f"the goal {np.round(goal, 3).tolist()} lies outside the map")
         infos = []
         for e in entries:
             try:
@@ -559,7 +562,10 @@ class Session:
             planner = entry.get()
             # the other candidates, where the planner offers them and the map can draw them
             want = bool(info.get("candidates")) and (g.get("position") or {}).get("from") == "state"
-            plan_fn = planner.plan_fn(handle, candidates=True) if want else planner.plan_fn(handle)
+            kw = {"candidates": True} if want else {}
+            if goal is not None:             # only a planner that takes one (checked in run)
+                kw["goal"] = goal
+            plan_fn = planner.plan_fn(handle, **kw)
             self.send({"type": "start", "lane": lane, "planner": entry.key, "label": entry.label,
                        "method": info.get("method"), "world": env, "target": target, "seed": seed,
                        "n_feasible": int(n_feasible), "codebook_size": int(info.get("codebook_size", 0)),
