@@ -257,7 +257,7 @@ class PlanRequest:
     request_id: Optional[Any] = None      # str or int, echoed back
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
-    candidates: bool = False              # reply with every candidate of the decision (``candidates``)
+    candidates: bool = False              # also return the candidates the decision ranked
     goal: Optional[np.ndarray] = None     # (skill_dim,) float32: plan for this goal (planners that take one)
 
 
@@ -265,7 +265,7 @@ MASK_FIELDS_REQUIRED = frozenset({"demo"})
 MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
 PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
                                   "goal"})
-MAX_CANDIDATE_ELEMENTS = 1 << 20          # a reply's candidates: at most this many floats of planned observations
+MAX_PATH_ELEMENTS = 1 << 20               # a mask reply's token paths: at most this many floats
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -406,8 +406,8 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     seed = obj.get("seed")
     if seed is not None and (not _is_int(seed) or not 0 <= seed < 2 ** 63):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'seed' must be an integer in [0, 2**63)")
-    candidates = obj.get("candidates", False)
-    if not isinstance(candidates, bool):
+    cands = obj.get("candidates", False)
+    if not isinstance(cands, bool):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
     goal = obj.get("goal")
     if goal is not None:
@@ -419,7 +419,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         request_id=_parse_request_id(obj, limits),
         n_candidates=n_candidates,
         seed=seed,
-        candidates=candidates,
+        candidates=cands,
         goal=goal,
     )
 
@@ -494,7 +494,7 @@ def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool,
     }
     if paths is not None:
         p = np.ascontiguousarray(paths, dtype=np.float32)
-        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_CANDIDATE_ELEMENTS:
+        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_PATH_ELEMENTS:
             raise ValueError(f"planner returned token paths of shape {p.shape} for {feasible.size} feasible tokens")
         out["paths"] = p
     return out
@@ -515,7 +515,6 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
                              f"expected ({H}, {width}) / ({H}, {spec.action_dim})")
     q = float(out["q"])
     fallback = out.get("fallback")
-    reply_candidates = _candidates_reply(out.get("candidates"), obs.shape)
     reply = {
         "observations": obs,
         "actions": act,
@@ -530,30 +529,26 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
         "replica": replica,
         "load": load or {},
     }
-    if reply_candidates is not None:
-        reply["candidates"] = reply_candidates
+    if out.get("candidates") is not None:
+        reply["candidates"] = candidates_reply(out["candidates"], obs.shape)
     return reply
 
 
-def _candidates_reply(c: Any, option_shape: tuple) -> Optional[dict]:
-    """A plan's ``candidates`` (asked with ``"candidates": true``) as wire arrays: ``observations``
-    (n, H, width) float32, ``tokens`` (n,) int32, ``feasible`` (n,) bool, ``q`` (n,) float32 (NaN where
-    the planner did not score a candidate). At most ``MAX_CANDIDATE_ELEMENTS`` floats of observations
-    (the first candidates kept); None when the planner sent none."""
-    if not isinstance(c, Mapping) or "observations" not in c:
-        return None
+def candidates_reply(c: Mapping[str, Any], option_shape: tuple) -> dict:
+    """The ranked candidates of one decision on the wire: ``observations`` (n, H, obs_dim) float32,
+    ``tokens`` (n,) int64, ``feasible`` (n,) bool, ``q`` (n,) float32 (NaN = not scored), ``chosen``
+    (index of the executed one, -1 if it was not among them)."""
     obs = np.asarray(c["observations"], dtype=np.float32)
     if obs.ndim != 3 or obs.shape[1:] != tuple(option_shape):
-        raise ValueError(f"planner returned candidates of shape {obs.shape}, expected (n,) + {tuple(option_shape)}")
-    n = min(len(obs), max(1, MAX_CANDIDATE_ELEMENTS // max(1, int(np.prod(obs.shape[1:])))))
-    out = {"observations": np.ascontiguousarray(obs[:n])}
-    for key, dtype in (("tokens", np.int32), ("feasible", bool), ("q", np.float32)):
-        if key in c:
-            v = np.asarray(c[key], dtype=dtype).reshape(-1)
-            if len(v) != len(obs):
-                raise ValueError(f"planner returned {len(v)} candidate {key} for {len(obs)} candidates")
-            out[key] = np.ascontiguousarray(v[:n])
-    return out
+        raise ValueError(f"candidates' observations must be (n, {option_shape[0]}, {option_shape[1]}), "
+                         f"got {obs.shape}")
+    n = obs.shape[0]
+    tok = np.asarray(c["tokens"], dtype=np.int64).reshape(-1)
+    feas = np.asarray(c["feasible"], dtype=bool).reshape(-1)
+    q = np.asarray(c["q"], dtype=np.float32).reshape(-1)
+    if not (len(tok) == len(feas) == len(q) == n):
+        raise ValueError(f"candidates: {n} paths, {len(tok)} tokens, {len(feas)} flags, {len(q)} values")
+    return {"observations": obs, "tokens": tok, "feasible": feas, "q": q, "chosen": int(c.get("chosen", -1))}
 
 
 PLAN_REPLY_FIELDS = ("observations", "actions", "token", "q", "n_feasible", "fallback", "mask_id", "timing")

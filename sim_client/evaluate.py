@@ -10,20 +10,15 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Dict, List, NamedTuple, Optional
+from typing import Dict, List, Optional
 
 import numpy as np
 
 from sim_client.worlds import get_world
 
-class DemoMask(NamedTuple):
-    """A mask with the planner's per-demo guide (in-process handle)."""
-    mask: np.ndarray
-    guide: np.ndarray
-
-
 class InProcess:
-    """The planner loaded in this process (torch imported here, on demand)."""
+    """The planner loaded in this process (torch imported here, on demand). A demo's handle is the
+    planner's ``DemoContext`` (what the service's cache holds for it)."""
 
     def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
                  plan_overrides: Optional[dict] = None):
@@ -39,38 +34,33 @@ class InProcess:
                 raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
             artifacts = str(found[0])
         self.planner = load_planner(artifacts, plan_overrides=plan_overrides)
-        if self.planner.spec.name != env:
-            raise ValueError(f"{artifacts} holds {self.planner.spec.name} artifacts, not {env}")
+        self.pinfo = self.planner.info()
+        if self.pinfo.spec.name != env:
+            raise ValueError(f"{artifacts} holds {self.pinfo.spec.name} artifacts, not {env}")
         self.n_candidates = n_candidates
 
     def info(self) -> dict:
-        return self.planner.info()
+        return self.pinfo.to_dict()
 
     def mask(self, demo: np.ndarray):
-        """(handle, feasible tokens): the handle is the mask, with the planner's per-demo guide when it
-        keeps one (``demo_guide``: what the service's mask cache holds beside the mask)."""
-        m = self.planner.infer_mask(demo)
-        fn = getattr(self.planner, "demo_guide", None)
-        guide = fn(demo) if callable(fn) else None
-        return (m if guide is None else DemoMask(m, guide)), int(m.sum())
+        """(handle, feasible tokens): the handle is the planner's context of the demo."""
+        ctx = self.planner.encode_demo(demo)
+        return ctx, ctx.n_feasible
 
     def plan_fn(self, handle, candidates: bool = False, goal=None):
-        """``plan(state, seed)`` under the mask ``handle``; ``candidates``: plans carry the decision's
-        candidates; ``goal``: plan for it (a planner whose info says ``takes_goal``). Each is passed only
-        when given, so a planner without them is called as before."""
-        kw = {"candidates": True} if candidates else {}
-        if goal is not None:
-            kw["goal"] = np.asarray(goal, dtype=np.float32)
-        if isinstance(handle, DemoMask):
-            return lambda state, seed: self.planner.plan(state, handle.mask, seed=seed, n_candidates=self.n_candidates,
-                                                         guide=handle.guide, **kw)
-        return lambda state, seed: self.planner.plan(state, handle, seed=seed, n_candidates=self.n_candidates, **kw)
+        """A planner run without a demo (the source world's sanity row of a mask-free method) gets an
+        open mask and no demo data. ``candidates``: plans carry the candidates the decision ranked;
+        ``goal``: plan for it (a planner whose info says ``takes_goal``)."""
+        from planner_server.methods.base import DemoContext
+
+        ctx = handle if handle is not None else DemoContext(mask=np.ones(self.pinfo.codebook_size, dtype=bool))
+        g = None if goal is None else np.asarray(goal, dtype=np.float32)
+        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates, goal=g,
+                                                     candidates=candidates)
 
     def token_paths(self, demo: np.ndarray):
-        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner's info offers them."""
-        if not self.info().get("token_paths"):
-            return None
-        return self.planner.token_paths(self.planner.infer_mask(demo))
+        """(F, H, skill_dim) paths of the tokens the demo admits (None where the planner has none)."""
+        return self.planner.token_paths(self.planner.encode_demo(demo))
 
     def close(self):
         pass
@@ -99,7 +89,7 @@ class OverZenoh:
                                                     candidates=candidates, goal=goal)
 
     def token_paths(self, demo: np.ndarray):
-        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner offers them."""
+        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner has them."""
         return self.remote.planner.mask_reply(demo, paths=True).get("paths")
 
     def publish(self, rec: dict, episode: str) -> None:
@@ -221,18 +211,18 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         from sim_client.parallel import EpisodePool
 
         pool = EpisodePool(worker_spec, workers)
-    needs_mask = bool(planner.info().get("needs_mask", True))
+    info = planner.info()
+    needs_demo = bool(info.get("needs_demo", info.get("needs_mask", True)))
     for target in targets:
         if demo_file:
             demo = load_demo(demo_file, env)
-        elif target in get_world(env).targets or needs_mask:
+        elif target in get_world(env).targets or needs_demo:
             demo = builtin_demo(env, target, seed=seed)
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None
         handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
-        # a video draws every decision's candidates where the planner offers them (single process)
-        plan_fn = (planner.plan_fn(handle, candidates=True) if video_dir is not None and planner.info().get("candidates")
-                   else planner.plan_fn(handle))
+        # a video draws every decision's ranked candidates, where the planner has them (single process)
+        plan_fn = planner.plan_fn(handle, candidates=True) if video_dir is not None else planner.plan_fn(handle)
         eps = []
         if pool is not None and demo is not None:
             with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:

@@ -496,8 +496,8 @@ class PlannerClient:
              n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False,
              goal=None) -> dict:
         """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline);
-        ``candidates=True``: the reply also carries the decision's candidates; ``goal``: (skill_dim,)
-        for a planner whose info says ``takes_goal`` (``docs/protocol.md``)."""
+        ``candidates=True``: the reply also holds the candidates the decision ranked; ``goal``
+        (skill_dim,): plan for it (a planner whose info says ``takes_goal``)."""
         if (mask_id is None) == (demo is None):
             raise ValueError("pass exactly one of mask_id= or demo=")
         state = np.ascontiguousarray(state, dtype=np.float32).reshape(-1)

@@ -170,14 +170,17 @@ class FakeClient:
 
     def info(self):
         return {"method": "fake", "needs_mask": True, "codebook_size": self.p.codebook_size, "replan_every": 16,
-                "execution": "open_loop", "takes_goal": self.takes_goal, "candidates": True}
+                "execution": "open_loop", "takes_goal": self.takes_goal}
 
     def mask(self, demo):
-        m = self.p.infer_mask(demo)
-        return m, int(m.sum())
+        ctx = self.p.encode_demo(demo)
+        return ctx, ctx.n_feasible
+
+    def token_paths(self, demo):
+        return None
 
     def plan_fn(self, handle, candidates=False, goal=None):
-        assert candidates                     # the studio asks for them: the info says the planner has them
+        assert candidates                     # the studio asks for them where the map can draw them
         self.goals.append(goal)
 
         def fn(state, seed):
@@ -371,46 +374,7 @@ def maze_planner():
     return load_planner(next(p for p in embedded_artifacts() if p.name == "maze2d"))
 
 
-def test_mstt_plans_carry_their_candidates_when_asked(maze_planner):
-    from sim_client.demos import builtin_demo
-
-    mask = maze_planner.infer_mask(builtin_demo("maze2d", "T1"))
-    state = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    plain = maze_planner.plan(state, mask, seed=5)
-    full = maze_planner.plan(state, mask, seed=5, candidates=True)
-    assert "candidates" not in plain and maze_planner.info()["candidates"] is True
-    np.testing.assert_array_equal(plain["observations"], full["observations"])     # the same decision
-    c = full["candidates"]
-    n = maze_planner.info()["n_candidates"]
-    assert c["observations"].shape == (n, 32, 4) and c["tokens"].shape == c["feasible"].shape == c["q"].shape == (n,)
-    assert np.array_equal(c["feasible"], mask[c["tokens"]]) or maze_planner.max_code_error > 0
-    k = int(np.argmax([np.array_equal(o, full["observations"]) for o in c["observations"]]))
-    assert np.array_equal(c["observations"][k], full["observations"]) and c["feasible"][k]
-    assert c["tokens"][k] == full["token"] and np.isclose(c["q"][k], full["q"])
-    assert full["fallback"] is None and int(c["feasible"].sum()) == full["n_feasible"]
-
-
-def test_plan_requests_may_ask_for_candidates(maze_planner):
-    from shared import codec
-    from shared.protocol import Dims, ProtocolError, parse_plan_request, plan_reply
-
-    dims = Dims.from_spec(maze_planner.spec)
-    base = {"state": np.zeros(4, np.float32), "mask_id": "m"}
-    assert parse_plan_request(codec.encode(base), dims).candidates is False
-    assert parse_plan_request(codec.encode(dict(base, candidates=True)), dims).candidates is True
-    with pytest.raises(ProtocolError, match="candidates"):
-        parse_plan_request(codec.encode(dict(base, candidates=1)), dims)
-    out = {"observations": np.zeros((32, 4)), "actions": np.zeros((32, 2)), "token": 1, "q": 0.0, "n_feasible": 1,
-           "fallback": None, "candidates": {"observations": np.zeros((3, 32, 4)), "tokens": [1, 2, 3],
-                                            "feasible": [True, False, True], "q": [0.1, np.nan, 0.3]}}
-    r = plan_reply(out, mask_id="m", request_id=1, timing={}, spec=maze_planner.spec)
-    assert r["candidates"]["observations"].dtype == np.float32 and r["candidates"]["feasible"].tolist() == [True, False, True]
-    with pytest.raises(ValueError, match="candidates"):
-        plan_reply(dict(out, candidates={"observations": np.zeros((3, 8, 4))}), mask_id="m", request_id=1, timing={},
-                   spec=maze_planner.spec)
-
-
-def test_candidates_over_the_service(maze_planner, serve):
+def test_candidates_and_token_paths_over_the_service(maze_planner, serve):
     from sim_client.demos import builtin_demo
     from sim_client.planner_client import PlannerClient
 
@@ -429,25 +393,23 @@ def test_candidates_over_the_service(maze_planner, serve):
     assert reply["paths"].shape == (reply["n_feasible"], 32, 2) and "paths" not in plain_mask
 
 
-class GoalPlanner:
+def goal_planner():
     """The tests' FakePlanner, saying it takes a goal and recording the goals it was given."""
+    import dataclasses
 
-    def __init__(self):
-        from tests.fakes import FakePlanner
+    from tests.fakes import FakePlanner
 
-        self.p = FakePlanner("maze2d", version="goal-1")
-        self.spec, self.codebook_size, self.manifest_hash = self.p.spec, self.p.codebook_size, self.p.manifest_hash
-        self.goals = []
+    class GoalPlanner(FakePlanner):
+        goals: list = []
 
-    def info(self):
-        return dict(self.p.info(), takes_goal=True)
+        def info(self):
+            return dataclasses.replace(super().info(), takes_goal=True)
 
-    def infer_mask(self, demo):
-        return self.p.infer_mask(demo)
+        def plan_batch(self, states, contexts, seeds=None, n_candidates=None, goals=None, candidates=False):
+            self.goals.append(goals)
+            return super().plan_batch(states, contexts, seeds=seeds, n_candidates=n_candidates)
 
-    def plan_batch(self, states, masks, seeds=None, n_candidates=None, goals=None):
-        self.goals.append(goals)
-        return self.p.plan_batch(states, masks, seeds=seeds, n_candidates=n_candidates)
+    return GoalPlanner("maze2d", version="goal-1")
 
 
 def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planner, serve):
@@ -455,7 +417,8 @@ def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planne
     from sim_client.planner_client import PlannerClient
     from tests.fakes import demo_for
 
-    gp = GoalPlanner()
+    gp = goal_planner()
+    gp.goals = []
     ep, prefix = serve([gp])
     with PlannerClient("maze2d", [ep], prefix=prefix, wait_s=20) as pc:
         mask_id, _ = pc.infer_mask(demo_for(gp.spec))
@@ -473,10 +436,12 @@ def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planne
 
 def test_token_paths_are_the_admitted_codes_in_world_coordinates(maze_planner):
     from sim_client.demos import builtin_demo
+    from tests.fakes import FakePlanner
 
-    mask = maze_planner.infer_mask(builtin_demo("maze2d", "T1"))
-    paths = maze_planner.token_paths(mask)
-    assert paths.shape == (int(mask.sum()), 32, 2)
+    ctx = maze_planner.encode_demo(builtin_demo("maze2d", "T1"))
+    paths = maze_planner.token_paths(ctx)
+    assert paths.shape == (ctx.n_feasible, 32, 2)
+    assert FakePlanner("maze2d").token_paths(ctx) is None          # the contract's default: nothing to draw
     lo, hi = np.asarray(maze_planner.spec.bounds_low), np.asarray(maze_planner.spec.bounds_high)
     inside = ((paths >= lo - 0.5) & (paths <= hi + 0.5)).all(-1).mean()
     assert inside > 0.95                  # decoded codes lie in the maze (absolute positions)

@@ -140,6 +140,13 @@ def service_planners(connect: str, prefixes: List[str], wait: float, run_id: str
     return Planners(entries)
 
 
+def _warm(client):
+    """A planner loaded here, warmed up (the contract's ``warmup``) so that the first Run's first
+    decision does not pay for compiling it."""
+    client.planner.warmup()
+    return client
+
+
 def in_process_planners(artifacts_root: Optional[str]) -> Planners:
     """Planners loaded here: every method whose artifacts are under ROOT/<env>/<method> or embedded."""
     from planner_server.methods import method_names
@@ -152,7 +159,7 @@ def in_process_planners(artifacts_root: Optional[str]) -> Planners:
             if path is None:
                 continue
             entries.append(PlannerEntry(m, env, f"{m} (in-process)",
-                                        lambda env=env, path=path: InProcess(str(path), env)))
+                                        lambda env=env, path=path: _warm(InProcess(str(path), env))))
     return Planners(entries)
 
 
@@ -482,7 +489,7 @@ class Session:
             raise StudioError(f"the planner refused the demo: {e}") from None
         paths = None
         g = self.geometry
-        if info.get("token_paths") and (g.get("position") or {}).get("from") == "state":
+        if (g.get("position") or {}).get("from") == "state":
             try:
                 p = entry.get().token_paths(self.demo)
             except Exception as e:
@@ -541,7 +548,7 @@ class Session:
             except Exception as err:
                 e.drop()
                 raise StudioError(f"{e.label}: {err}") from None
-            if self.demo is None and bool(info.get("needs_mask", True)):
+            if self.demo is None and bool(info.get("needs_demo", info.get("needs_mask", True))):
                 raise StudioError("draw, load or pick a demo first")
             if goal is not None and not info.get("takes_goal"):
                 raise StudioError(f"{e.label} plans for the world's fixed goal (its info has no 'takes_goal')")
@@ -560,8 +567,8 @@ class Session:
         try:
             handle, n_feasible = entry.mask(demo) if demo is not None else (None, 0)
             planner = entry.get()
-            # the other candidates, where the planner offers them and the map can draw them
-            want = bool(info.get("candidates")) and (g.get("position") or {}).get("from") == "state"
+            # the ranked candidates, where the map can draw them (a planner with none leaves them out)
+            want = (g.get("position") or {}).get("from") == "state"
             kw = {"candidates": True} if want else {}
             if goal is not None:             # only a planner that takes one (checked in run)
                 kw["goal"] = goal
