@@ -445,3 +445,101 @@ def test_token_paths_are_the_admitted_codes_in_world_coordinates(maze_planner):
     lo, hi = np.asarray(maze_planner.spec.bounds_low), np.asarray(maze_planner.spec.bounds_high)
     inside = ((paths >= lo - 0.5) & (paths <= hi + 0.5)).all(-1).mean()
     assert inside > 0.95                  # decoded codes lie in the maze (absolute positions)
+
+
+def test_compare_runs_two_planners_on_the_same_demo_and_seed():
+    from sim_client.studio.core import PlannerEntry, Planners, Session, Studio
+
+    studio = Studio(Planners([PlannerEntry("a", "maze2d", "planner a", FakeClient),
+                              PlannerEntry("b", "maze2d", "planner b", FakeClient)]))
+    out = []
+    s = Session(studio, out.append)
+    try:
+        s.handle({"type": "select", "world": "maze2d", "target": "T2"})
+        s.handle({"type": "pick_demo", "name": "suite:T2-corners"})
+        s.handle({"type": "run", "planner": "a", "compare": "b", "seed": 4, "speed": 0})
+        for done in s.runs:
+            assert done.wait(60)
+        ends = {m["lane"]: m for m in out if m["type"] == "end"}
+        starts = {m["lane"]: m for m in out if m["type"] == "start"}
+        assert set(ends) == {0, 1} and starts[0]["planner"] == "a" and starts[1]["planner"] == "b"
+        assert starts[0]["seed"] == starts[1]["seed"] == 4
+        lanes = [[m for m in out if m["type"] == "decision" and m["lane"] == i] for i in (0, 1)]
+        assert [len(x) for x in lanes] == [ends[0]["decisions"], ends[1]["decisions"]]
+        # the same stand-in planner, demo and seed: the same episode in both lanes
+        assert [d["trail"] for d in lanes[0]] == [d["trail"] for d in lanes[1]]
+    finally:
+        s.close()
+
+
+def test_a_path_drawn_on_an_image_world_becomes_its_frames():
+    from sim_client.studio.core import PlannerEntry, Planners, Session, Studio
+    from sim_client.worlds.visualnav import layout as L
+
+    studio = Studio(Planners([PlannerEntry("fake", "visualnav", "fake", lambda: None)]))
+    out = []
+    s = Session(studio, out.append)
+    try:
+        s.handle({"type": "select", "world": "visualnav", "target": "Target"})
+        assert _last(out, "world")["frame_shape"] == [64, 64, 3]
+        path = [list(L.START), [2.0, 2.0], [2.0, 4.5]]            # from the start into the A-B doorway
+        s.handle({"type": "set_demo", "points": path})
+        demo = _last(out, "demo")
+        assert demo["source"] == "drawn" and demo["n_points"] > 5 and len(demo["frames"]) == 8
+        assert demo["frames"][0].startswith("data:image/png;base64,")
+        seen = np.asarray(demo["points"])
+        assert np.linalg.norm(seen[0] - path[0]) < 0.05 and np.linalg.norm(seen[-1] - path[-1]) < 0.5
+        assert s.demo.shape == (demo["n_points"], 64 * 64 * 3) and s.demo.dtype == np.uint8
+    finally:
+        s.close()
+
+
+# ----------------------------------------------------------------------------------- safety
+
+def test_the_studio_checks_its_token_and_the_origin(tmp_path):
+    import subprocess
+    import sys
+    import urllib.error
+    import urllib.request
+    from pathlib import Path
+
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    from shared.zenoh_config import free_port
+
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "sim_client.cli", "studio", "--host", "0.0.0.0"], cwd=root,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "needs" not in r.stdout and "--token" in r.stderr      # off loopback: no token, no studio
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "sim_client.cli", "studio", "--port", str(port), "--token", "s3cret",
+                          "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait", "0.5", "--quiet"], cwd=root,
+                         stdout=open(tmp_path / "studio.log", "wb"), stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                urllib.request.urlopen(url + "health", timeout=2)
+                break
+            except OSError:
+                assert p.poll() is None and time.monotonic() < deadline, (tmp_path / "studio.log").read_text()
+                time.sleep(0.2)
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(url, timeout=5)
+        assert e.value.code == 403
+        page = urllib.request.urlopen(url + "?token=s3cret", timeout=5)
+        assert b"MSTT studio" in page.read() and "mstt_studio_token" in page.headers.get("set-cookie", "")
+        ws = f"ws://127.0.0.1:{port}/ws"
+        with pytest.raises(InvalidStatus):
+            connect(ws, open_timeout=10)
+        with pytest.raises(InvalidStatus):
+            connect(ws + "?token=wrong", open_timeout=10)
+        with pytest.raises(InvalidStatus):                     # another site's page, even with the token
+            connect(ws + "?token=s3cret", origin="http://evil.example", open_timeout=10)
+        with connect(ws + "?token=s3cret", origin=f"http://127.0.0.1:{port}", open_timeout=10) as c:
+            assert json.loads(c.recv(timeout=10))["type"] == "hello"
+    finally:
+        p.terminate()
+        p.wait(15)

@@ -80,7 +80,7 @@ def stack(tmp_path_factory):
     planner = start_planner(ep, tmp / "planner.log")
     port = free_port()
     studio = subprocess.Popen([sys.executable, "-m", "sim_client.cli", "studio", "--connect", ep, "--port", str(port),
-                               "--wait", "6", "--quiet"], cwd=ROOT, env=_env(), stdout=open(tmp / "studio.log", "ab"),
+                               "--wait", "4", "--quiet"], cwd=ROOT, env=_env(), stdout=open(tmp / "studio.log", "ab"),
                               stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}/"
     state = {"endpoint": ep, "url": url, "planner": planner, "tmp": tmp}
@@ -249,3 +249,22 @@ def test_a_planner_that_dies_mid_episode_shows_an_error_and_the_next_run_fails_o
     page.select_option("#speed", "0")
     page.click("#run")
     expect(status).to_contain_text("goal reached", timeout=60000)
+
+
+def test_a_world_with_two_views_is_drawn_in_both(page):
+    """FetchReach: a top view and a side view from its geometry; a stroke in each sets its own axes.
+    (This service serves Maze2D only: the page says so, and drawing still works.)"""
+    page.select_option("#world", "fetch")
+    expect(page.locator("#map-side")).to_have_attribute("data-axes", "0,2", timeout=30000)
+    assert page.get_attribute("#map", "data-axes") == "0,1"
+    expect(page.locator("#status")).to_contain_text("error", timeout=30000)     # no fetch planner here
+    top = [(1.5, 0.45), (1.2, 0.6), (1.1, 1.1)]
+    draw(page, top, canvas="#map")
+    info = page.locator("#demo-info")
+    expect(info).to_contain_text("drawn")
+    after_top = info.inner_text()
+    side = [(1.5, 0.45), (1.2, 0.5), (1.1, 0.6)]
+    draw(page, side, canvas="#map-side", per_leg=6)          # fewer points: the side stroke's demo replaces it
+    expect(info).not_to_have_text(after_top)
+    expect(info).to_contain_text("drawn")
+    assert errors(page) == []
