@@ -130,8 +130,14 @@ class ViewRenderer:
             (u, v), = self.px(trail[-1:])
             draw.ellipse([u - 4, v - 4, u + 4, v + 4], fill=_rgba(STYLE["trail"]), outline=(255, 255, 255, 255))
         if title:
-            draw.rectangle([0, 0, self.size[0], 14], fill=(255, 255, 255, 200))
-            draw.text((4, 1), title, fill=(0, 0, 0, 255))
+            from PIL import ImageFont
+
+            try:
+                font = ImageFont.load_default(size=11)      # Pillow >= 10.1: a scalable font
+            except TypeError:
+                font = ImageFont.load_default()
+            draw.rectangle([0, 0, self.size[0], 15], fill=(255, 255, 255, 200))
+            draw.text((4, 1), title, fill=(0, 0, 0, 255), font=font)
         return img
 
 
