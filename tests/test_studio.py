@@ -543,3 +543,53 @@ def test_the_studio_checks_its_token_and_the_origin(tmp_path):
     finally:
         p.terminate()
         p.wait(15)
+
+
+def test_replays_come_from_the_recorders_folder_by_index(tmp_path):
+    from shared import codec
+    from shared.protocol import traj_message
+    from sim_client.studio.core import PlannerEntry, Planners, Session, Studio, StudioError
+
+    rec = tmp_path / "rec"
+    states = np.stack([np.full(20, 1.0), np.linspace(1.0, 2.0, 20), np.zeros(20), np.zeros(20)], 1).astype(np.float32)
+    msg = traj_message(env="maze2d", run="r1", episode="T1-0000", demo_id="d-1",
+                       arrays={"states": states, "actions": np.zeros((19, 2), np.float32),
+                               "rewards": np.zeros(19, np.float32)})
+    f = rec / "maze2d" / "r1" / "traj" / "T1-0000.mpk"
+    f.parent.mkdir(parents=True)
+    f.write_bytes(codec.encode(msg))
+    rows = [{"env": "maze2d", "run": "r1", "kind": "traj", "name": "T1-0000", "episode": "T1-0000",
+             "file": "maze2d/r1/traj/T1-0000.mpk", "n_steps": 20},
+            {"env": "maze2d", "run": "r1", "kind": "traj", "name": "evil", "episode": "evil",
+             "file": "../../etc/passwd", "n_steps": 1}]
+    (rec / "index.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    studio = Studio(Planners([PlannerEntry("fake", "maze2d", "fake", FakeClient)]), replay_dir=str(rec))
+    out = []
+    s = Session(studio, out.append)
+    try:
+        s.handle({"type": "select", "world": "maze2d", "target": "T1"})
+        s.handle({"type": "replays"})
+        runs = _last(out, "replays")["runs"]
+        assert [r["episode"] for r in runs] == ["T1-0000", "evil"]
+        with pytest.raises(StudioError, match="not in the replay folder"):
+            s.handle({"type": "replay", "id": 1})                  # a path out of the folder is refused
+        with pytest.raises(StudioError, match="unknown replay"):
+            s.handle({"type": "replay", "id": "../x"})
+        s.handle({"type": "replay", "id": 0})
+        for done in s.runs:
+            assert done.wait(30)
+        assert _last(out, "end")["steps"] == 19 and _last(out, "start")["replay"]
+    finally:
+        s.close()
+
+
+def test_only_the_server_module_imports_the_web_stack():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; import sim_client.cli as c; c.build_parser(); import sim_client.studio.core, sim_client.scene, "
+            "sim_client.video; print(sorted(m for m in ('starlette', 'uvicorn', 'websockets') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "[]", r.stderr[-2000:]
