@@ -472,6 +472,7 @@ def test_compare_runs_two_planners_on_the_same_demo_and_seed():
         s.close()
 
 
+@pytest.mark.slow          # a process's first VisualNav world: MiniWorld's texture loading (docs/studio.md)
 def test_a_path_drawn_on_an_image_world_becomes_its_frames():
     from sim_client.studio.core import PlannerEntry, Planners, Session, Studio
     from sim_client.worlds.visualnav import layout as L

@@ -418,7 +418,7 @@ class Session:
 
     def upload(self, msg) -> None:
         """A file's content (never a path): a demo in a format ``--demo`` reads, or a recorded ``.mpk``."""
-        world = self._world()
+        self._world()
         name, data = msg.get("name"), msg.get("data")
         if not isinstance(name, str) or not isinstance(data, str):
             raise StudioError("an upload has a file 'name' and its content as base64 'data'")
@@ -556,13 +556,17 @@ class Session:
         self.stop_runs()
         self.control = Control(speed)
         ctl = self.control
-        self.runs = [self.lane(i).submit(lambda i=i, e=e, info=info: self._lane(i, e, info, seed, goal, ctl, world))
+        what = (self.env, self.target, self.geometry, self.demo)      # as they are now, whatever comes next
+        self.runs = [self.lane(i).submit(lambda i=i, e=e, info=info: self._lane(i, e, info, seed, goal, ctl, world, what))
                      for i, (e, info) in enumerate(zip(entries, infos))]
 
-    def _lane(self, lane: int, entry: PlannerEntry, info: dict, seed: int, goal, ctl: Control, world) -> None:
+    def _lane(self, lane: int, entry: PlannerEntry, info: dict, seed: int, goal, ctl: Control, world,
+              what: tuple) -> None:
         from sim_client.runner import run_episode
 
-        env, target, g, demo = self.env, self.target, self.geometry, self.demo
+        env, target, g, demo = what
+        if ctl.stopped:
+            return self.send({"type": "stopped", "lane": lane})
         t_run = time.perf_counter()
         try:
             handle, n_feasible = entry.mask(demo) if demo is not None else (None, 0)
