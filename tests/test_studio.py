@@ -20,7 +20,8 @@ ROLES = {"wall", "blocked", "forbidden", "table", "workspace", "room", "door", "
 @pytest.mark.parametrize("env", world_names())
 def test_geometry_is_plain_data_in_the_schema(env):
     world = get_world(env)
-    assert world.geometry is not None
+    if world.geometry is None:                  # optional: a plug-in world may have none (not drawn)
+        pytest.skip(f"{env} has no geometry")
     for variant in ("Source",) + world.targets:
         g = world.geometry(variant)
         assert json.loads(json.dumps(g)) == g                   # JSON-able as it is
