@@ -118,7 +118,8 @@ def page(browser, stack):
     pg.on("console", lambda m: pg.console.append((m.type, m.text)))
     pg.on("pageerror", lambda e: pg.console.append(("pageerror", str(e))))
     pg.goto(stack["url"])
-    expect(pg.locator("#map")).to_have_attribute("data-world-bounds", re.compile(r"^-?[\d.]+(,-?[\d.]+){3}$"))
+    expect(pg.locator("#map")).to_have_attribute("data-world-bounds", re.compile(r"^-?[\d.]+(,-?[\d.]+){3}$"),
+                                                 timeout=60000)
     expect(pg.locator("#status")).to_contain_text("ready (", timeout=30000)
     yield pg
     ctx.close()

@@ -716,7 +716,18 @@ class Studio:
         self._demos: Dict[tuple, tuple] = {}
         self._suites: Dict[str, list] = {}
         self._lock = threading.Lock()
+        self._suite_lock = threading.Lock()
         self._runs = 0
+        # the demo suites are generated in code (simulated demos): ready before the first page asks
+        threading.Thread(target=self._warm_suites, name="studio-suites", daemon=True).start()
+
+    def _warm_suites(self) -> None:
+        for name in world_names():
+            try:
+                if get_world(name).demo_suite is not None:
+                    self._suite(name)
+            except Exception as e:          # said when a page asks for it
+                log.warning("demo suite of %s: %r", name, e)
 
     def next_run(self) -> int:
         with self._lock:
@@ -736,7 +747,7 @@ class Studio:
                 "replays": self.replay_dir is not None}
 
     def _suite(self, env: str) -> list:
-        with self._lock:
+        with self._suite_lock:
             if env not in self._suites:
                 w = get_world(env)
                 self._suites[env] = list(w.demo_suite(0)) if w.demo_suite is not None else []
