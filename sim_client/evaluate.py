@@ -48,13 +48,20 @@ class InProcess:
         ctx = self.planner.encode_demo(demo)
         return ctx, ctx.n_feasible
 
-    def plan_fn(self, handle):
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
         """A planner run without a demo (the source world's sanity row of a mask-free method) gets an
-        open mask and no demo data."""
+        open mask and no demo data. ``candidates``: plans carry the candidates the decision ranked;
+        ``goal``: plan for it (a planner whose info says ``takes_goal``)."""
         from planner_server.methods.base import DemoContext
 
         ctx = handle if handle is not None else DemoContext(mask=np.ones(self.pinfo.codebook_size, dtype=bool))
-        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates)
+        g = None if goal is None else np.asarray(goal, dtype=np.float32)
+        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates, goal=g,
+                                                     candidates=candidates)
+
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits (None where the planner has none)."""
+        return self.planner.token_paths(self.planner.encode_demo(demo))
 
     def close(self):
         pass
@@ -82,9 +89,13 @@ class OverZenoh:
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
-    def plan_fn(self, handle):
-        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
-                                                    n_candidates=self.n_candidates)
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
+        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed, n_candidates=self.n_candidates,
+                                                    candidates=candidates, goal=goal)
+
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner has them."""
+        return self.remote.planner.mask_reply(demo, paths=True).get("paths")
 
     def publish(self, rec: dict, episode: str) -> None:
         self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
@@ -192,7 +203,8 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
-             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None) -> Dict[str, dict]:
+             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
+             video_dir: Optional[Path] = None) -> Dict[str, dict]:
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
@@ -214,7 +226,8 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None
         handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
-        plan_fn = planner.plan_fn(handle)
+        # a video draws every decision's ranked candidates, where the planner has them (single process)
+        plan_fn = planner.plan_fn(handle, candidates=True) if video_dir is not None else planner.plan_fn(handle)
         eps = []
         if pool is not None and demo is not None:
             with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:
@@ -235,6 +248,11 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         records[target] = eps
         if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
+        if video_dir is not None:
+            from sim_client.video import write_episode_gif
+
+            for i, rec in enumerate(tqdm(eps, desc=f"{env} {target} video", disable=not progress, mininterval=1.0)):
+                write_episode_gif(env, target, rec, Path(video_dir) / f"{env}_{target}_{i:04d}.gif", demo=demo)
     if pool is not None:
         pool.close()
     return results
@@ -271,6 +289,9 @@ def add_parser(sub) -> None:
     e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
     e.add_argument("--json", help="write the results JSON here")
     e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target ('' for none)")
+    e.add_argument("--video", metavar="DIR", default=None,
+                   help="write one animated GIF per episode here (trail, executed option, candidates; "
+                        "drawn from the world's geometry; default: none)")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.add_argument("--print-config", action="store_true",
                    help="print the resolved configuration as JSON and exit (loads no planner, opens no session)")
@@ -343,7 +364,8 @@ def _compare_cmd(args) -> int:
                     execution=args.execution or info.get("execution", "open_loop"),
                     png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
-                    workers=args.workers, worker_spec=spec))
+                    workers=args.workers, worker_spec=spec,
+                    video_dir=Path(args.video) / m if args.video else None))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -467,7 +489,7 @@ def _eval_cmd(args) -> int:
                            execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
                            replan_every=replan_every, workers=args.workers, worker_spec=spec,
-                           tracking=info.get("tracking"))
+                           tracking=info.get("tracking"), video_dir=Path(args.video) if args.video else None)
         wall = time.perf_counter() - t0
     finally:
         planner.close()

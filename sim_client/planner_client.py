@@ -482,17 +482,25 @@ class PlannerClient:
 
     def infer_mask(self, demo) -> tuple[str, list[int]]:
         """Send a demo (T, skill_dim); returns (mask_id, feasible token ids)."""
+        reply = self.mask_reply(demo)
+        return reply["mask_id"], list(reply["feasible_tokens"])
+
+    def mask_reply(self, demo, paths: bool = False) -> dict:
+        """The whole mask reply for a demo; ``paths=True`` asks for the admitted tokens' paths too
+        (present as ``paths`` where the planner has them)."""
         demo = _float_demo(demo)
-        payload = codec.encode({"demo": demo})
+        payload = codec.encode({"demo": demo, "paths": True} if paths else {"demo": demo})
         rep, data, _ = self._request("mask", lambda rep: payload)
         reply = codec.decode(data, limits=REPLY_LIMITS)
         self._remember(reply["mask_id"], demo, rep)
-        return reply["mask_id"], list(reply["feasible_tokens"])
+        return reply
 
     def plan(self, state, mask_id: Optional[str] = None, demo=None, seed: Optional[int] = None,
-             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False) -> dict:
+             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False,
+             goal=None) -> dict:
         """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline);
-        ``candidates=True``: the reply also holds the candidates the decision ranked."""
+        ``candidates=True``: the reply also holds the candidates the decision ranked; ``goal``
+        (skill_dim,): plan for it (a planner whose info says ``takes_goal``)."""
         if (mask_id is None) == (demo is None):
             raise ValueError("pass exactly one of mask_id= or demo=")
         state = np.asarray(state)
@@ -509,6 +517,8 @@ class PlannerClient:
             body["n_candidates"] = int(n_candidates)
         if candidates:
             body["candidates"] = True
+        if goal is not None:
+            body["goal"] = np.ascontiguousarray(goal, dtype=np.float32).reshape(-1)
         inline = _float_demo(demo) if demo is not None else None
 
         def make_payload(rep: _Replica) -> bytes:

@@ -82,7 +82,7 @@ def _req_names(reqs) -> dict:
 
 BASE = _req_names(PYPROJECT["project"]["dependencies"])
 ROLE = {name: {**BASE, **_req_names(reqs)} for name, reqs in EXTRAS.items()}
-ROLE["all"] = {**ROLE["sim"], **ROLE["server"]}
+ROLE["all"] = {**ROLE["sim"], **ROLE["server"], **ROLE.get("studio", {})}
 
 
 def _constraints() -> dict:
@@ -141,12 +141,13 @@ def _imports(folder: Path, local_extra=()) -> dict:
 
 # which extra each folder's imports must be declared in; the documented exceptions beside
 ROLES = {"shared": ("client", {"minari": "sim,server"}),      # the dataset loader (imported lazily), both roles
-         "sim_client": ("sim", {"torch": "server"}),           # sim-client eval --in-process loads a planner
+         "sim_client": ("sim", {"torch": "server",             # sim-client eval --in-process loads a planner
+                                "starlette": "studio", "uvicorn": "studio", "websockets": "studio"}),  # the studio page
          "planner_server": ("server", {}),
          "compose": ("sim", {}),
          "examples": ("client", {}),
-         "benchmarks": ("all", {}),
-         "tests": ("all", {"pytest": "test", "packaging": "test"})}
+         "benchmarks": ("all", {"playwright": "test"}),             # bench_studio drives the browser
+         "tests": ("all", {"pytest": "test", "packaging": "test", "playwright": "test"})}
 
 
 @pytest.mark.parametrize("folder", sorted(ROLES))

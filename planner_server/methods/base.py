@@ -12,6 +12,7 @@ benchmarks call these methods and nothing else::
     plan_batch(states, contexts, seeds, n_candidates, goals=None, candidates=False) -> [plan dict]
     plan(state, context, ...) -> plan dict       (written here, once)
     warmup()                                     (written here: a no-op unless a planner overrides it)
+    token_paths(context)      -> (F, H, d) | None  the admitted tokens' paths, to draw (here: None)
 
 The service caches contexts by the demo's content hash (``shared.protocol.mask_id_for``) and hands
 each request's context back to ``plan_batch``; two demos never share a context. A goal (for a
@@ -144,6 +145,11 @@ class BasePlanner(abc.ABC):
     def infer_mask(self, demo) -> np.ndarray:
         """The demo's mask alone (``encode_demo(demo).mask``)."""
         return self.encode_demo(demo).mask
+
+    def token_paths(self, context: DemoContext) -> Optional[np.ndarray]:
+        """What the demo admits, to draw: (F, H, skill_dim) float32, the path in skill coordinates of
+        each token ``context.mask`` admits, in token order. Default: None (nothing to draw)."""
+        return None
 
 
 def check_contexts(contexts: Sequence[DemoContext], n: int, codebook_size: int) -> List[DemoContext]:
