@@ -4,6 +4,8 @@ main_job) asks the registry for the entry and never names a world.
 
 The data interface between a world and every method (shapes):
 
+- an env observation: a dict whose ``"observation"`` is the state (goal-conditioned worlds) or the
+  state itself, e.g. an image world's (64, 64, 3) uint8 frame (:func:`state_of` reads either);
 - a collected stream: ``observations`` (N+1, state_dim), ``actions`` (N, action_dim) in [-1, 1],
   ``rewards`` (N,), contiguous (row k+1 follows row k), plus any extra arrays the world keeps;
 - a demo: (T, skill_dim) positions (observation-only), T >= 2;
@@ -94,6 +96,35 @@ class World:
         if target not in self.spec.targets:
             raise ValueError(f"unknown target {target!r} for {self.name}; choose from {', '.join(self.spec.targets)}")
         return target
+
+
+def state_of(obs):
+    """The state in an env's observation: ``obs["observation"]`` of a goal-conditioned dict
+    observation (Maze2D, FetchReach), else the observation itself (an image world's frame)."""
+    return obs["observation"] if isinstance(obs, Mapping) else obs
+
+
+def import_gymnasium_robotics():
+    """``import gymnasium_robotics``, without the notice its releases 1.2.1-1.4.2 print to stderr
+    on every import (through ``farama_notifications``) about the Adroit hand envs' rewards. The
+    worlds here use PointMaze and FetchReach only, so that notice is answered here, once, by
+    dropping the entry for the installed release before the first import."""
+    import importlib
+    import sys
+
+    if "gymnasium_robotics" not in sys.modules:
+        try:
+            from importlib.metadata import version
+
+            import farama_notifications
+
+            notes = farama_notifications.notifications.get("gymnasium_robotics", {})
+            msg = notes.get(version("gymnasium-robotics"), "")
+            if "Adroit" in msg:
+                notes.pop(version("gymnasium-robotics"))
+        except Exception:          # no notifications package, or another release: nothing to answer
+            pass
+    return importlib.import_module("gymnasium_robotics")
 
 
 def lazy(entry: str) -> Callable:
