@@ -21,7 +21,7 @@ def _collect(args) -> int:
     from sim_client.data import collect_to_minari
 
     meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet,
-                             workers=args.workers)
+                             workers=args.workers, ray=args.ray, ray_cpus=args.ray_cpus)
     print(f"wrote {meta['n_steps']} steps ({meta['n_episodes']} stored chunks) to {args.out} "
           f"in {meta['total_seconds']:.1f} s (simulation {meta['collect_seconds']:.1f} s)")
     return 0
@@ -73,7 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--variant", help="with --expert: the target world, e.g. T1")
     c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes (default 20)")
     c.add_argument("--workers", type=int, default=1,
-                   help="collect in N processes (worker k: seed + 1000003*k), merged into one dataset")
+                   help="collect in N parts (part k: seed + 1000003*k), N local processes, merged into one dataset")
+    from sim_client.cluster import add_ray_arguments
+
+    add_ray_arguments(c, "collection parts (--workers N of them: the same dataset as locally)")
     c.set_defaults(func=_collect)
 
     s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")
@@ -88,21 +91,24 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
     d.set_defaults(func=_demo)
 
-    from sim_client import evaluate, recorder
+    from sim_client import evaluate, recorder, results
 
     evaluate.add_parser(sub)
     recorder.add_parser(sub)
+    results.add_parser(sub)
     return p
 
 
 def main(argv=None) -> int:
+    from sim_client.cluster import TaskError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError, KeyError) as e:
+    except (ValueError, FileNotFoundError, KeyError, TaskError) as e:
         print(f"sim-client {args.cmd}: error: {e}", file=sys.stderr)
         return 2
 

@@ -100,18 +100,28 @@ def _write_pieces(out: Path, dataset_id: str, env_id: str, pieces, obs_builder, 
     return out
 
 
-def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool = True, workers: int = 1) -> dict:
+def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool = True, workers: int = 1,
+                      ray: Optional[str] = None, ray_cpus: float = 1.0) -> dict:
     """The ``sim-client collect`` job: the world's collector, stored as a Minari dataset whose
     ``mstt_dataset.json`` also carries the world's spec and training presets (so training needs
-    nothing but the dataset). Returns the metadata written (with the collection time)."""
+    nothing but the dataset). ``workers`` > 1: that many parts (``sim_client.parallel.collect_parallel``),
+    in local processes or as Ray tasks (``ray``: "local", "auto" or HOST:PORT). Returns the metadata
+    written (with the collection time)."""
     world = get_world(env)
     world.register()
     t0 = time.perf_counter()
     segments = None
-    if workers > 1:                 # one stream per worker process (sim_client/parallel.py)
-        from sim_client.parallel import collect_parallel
+    if workers > 1:                 # one stream per part (sim_client/parallel.py)
+        from sim_client.parallel import collect_parallel, make_executor
 
-        stream, meta, segments = collect_parallel(env, steps, seed, workers)
+        ex = make_executor(workers, ray=ray, cpus=ray_cpus) if ray is not None else None
+        try:
+            stream, meta, segments = collect_parallel(env, steps, seed, workers, executor=ex)
+        finally:
+            if ex is not None:
+                ex.close()
+    elif ray is not None:
+        raise ValueError("--ray runs the --workers N collection parts as Ray tasks: give --workers 2 or more")
     else:
         stream, meta = world.collect(steps=steps, seed=seed, progress=progress)
     meta = dict(meta, world=world.name, collect_seconds=round(time.perf_counter() - t0, 3),

@@ -7,7 +7,6 @@ beside them come from the world's entry (``World.columns``, ``World.paper``).
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Dict, List, NamedTuple, Optional
@@ -26,7 +25,7 @@ class InProcess:
     """The planner loaded in this process (torch imported here, on demand)."""
 
     def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
-                 plan_overrides: Optional[dict] = None):
+                 plan_overrides: Optional[dict] = None, device: str = "cpu"):
         import torch
 
         from planner_server.methods import embedded_artifacts, load_planner
@@ -38,7 +37,7 @@ class InProcess:
             if not found:
                 raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
             artifacts = str(found[0])
-        self.planner = load_planner(artifacts, plan_overrides=plan_overrides)
+        self.planner = load_planner(artifacts, plan_overrides=plan_overrides, device=device)
         if self.planner.spec.name != env:
             raise ValueError(f"{artifacts} holds {self.planner.spec.name} artifacts, not {env}")
         self.n_candidates = n_candidates
@@ -192,19 +191,20 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
-             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None) -> Dict[str, dict]:
+             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None, ray: Optional[str] = None,
+             ray_cpus: float = 1.0, ray_gpus: float = 0.0) -> Dict[str, dict]:
+    """Episodes ``seed .. seed + episodes - 1`` per target. They run here (``workers`` 1), in
+    ``workers`` local processes, or as Ray tasks (``ray``: ``"local"``, ``"auto"``, ``HOST:PORT``;
+    ``ray_cpus``/``ray_gpus`` per task), built from ``worker_spec`` (``sim_client.parallel``): the
+    same records, and the same table, wherever they run."""
     from tqdm import tqdm
 
     from sim_client.demos import builtin_demo, load_demo
     from sim_client.runner import run_episode
 
-    results, records = {}, {}
-    pool = None
-    if workers > 1:                     # episodes in worker processes (sim_client/parallel.py)
-        from sim_client.parallel import EpisodePool
-
-        pool = EpisodePool(worker_spec, workers)
+    results = {}
     needs_mask = bool(planner.info().get("needs_mask", True))
+    demos, handles = {}, {}
     for target in targets:
         if demo_file:
             demo = load_demo(demo_file, env)
@@ -212,30 +212,40 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
             demo = builtin_demo(env, target, seed=seed)
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None
-        handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
-        plan_fn = planner.plan_fn(handle)
-        eps = []
-        if pool is not None and demo is not None:
-            with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:
-                eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo, "execution": execution,
-                                 "replan_every": replan_every, "tracking": tracking} for i in range(episodes)],
-                               progress=bar.update)
+        demos[target] = demo
+        handles[target] = planner.mask(demo) if demo is not None else (None, 0)
+    records: Dict[str, List[dict]] = {}
+    remote = [t for t in targets if demos[t] is not None] if workers > 1 or ray is not None else []
+    if remote:       # every target's episodes at once, in worker processes or on Ray (sim_client/parallel.py)
+        from sim_client.parallel import EpisodePool
+
+        jobs = [{"env": env, "target": t, "seed": seed + i, "demo": demos[t], "execution": execution,
+                 "replan_every": replan_every, "tracking": tracking} for t in remote for i in range(episodes)]
+        with EpisodePool(worker_spec, workers, ray=ray, cpus=ray_cpus, gpus=ray_gpus) as pool, \
+                tqdm(total=len(jobs), desc=f"{env} {','.join(remote)}", disable=not progress, mininterval=1.0) as bar:
+            out = pool.run(jobs, progress=bar.update)
+        for k, t in enumerate(remote):
+            records[t] = out[k * episodes:(k + 1) * episodes]
+    for target in targets:
+        demo = demos[target]
+        handle, n_feasible_tokens = handles[target]
+        if target in records:
+            eps = records[target]
             for i, rec in enumerate(eps if publish else []):
                 planner.publish(rec, f"{target}-{i:04d}")
-        for i in tqdm(range(episodes if pool is None or demo is None else 0), desc=f"{env} {target}", disable=not progress,
-                      mininterval=1.0):
-            pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
-            eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
-                                   replan_every=replan_every, tracking=tracking))
+        else:
+            plan_fn = planner.plan_fn(handle)
+            eps = []
+            for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
+                pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
+                eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
+                                       replan_every=replan_every, tracking=tracking))
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
         res["demo_points"] = int(len(demo)) if demo is not None else 0
         results[target] = res
-        records[target] = eps
         if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
-    if pool is not None:
-        pool.close()
     return results
 
 
@@ -261,12 +271,20 @@ def add_parser(sub) -> None:
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
                    help="with --in-process: override a test-time setting, e.g. --set plan.max_rounds=2")
-    e.add_argument("--workers", type=int, default=1, help="episodes in N processes (same table as 1)")
+    e.add_argument("--workers", type=int, default=1,
+                   help="episodes in N local processes (same table as 1); with --ray and no ADDRESS: "
+                        "the local Ray instance's CPUs")
+    from sim_client.cluster import add_ray_arguments
+
+    add_ray_arguments(e, "episodes")
     e.add_argument("--methods", help="compare methods (comma-separated, or 'all'), in-process: the paper's Table 1/2 "
                                      "layout; artifacts from --artifacts-root/<env>/<method> (or the embedded ones)")
     e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
-    e.add_argument("--json", help="write the results JSON here")
-    e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
+    e.add_argument("--json", help="write the results JSON here (atomically; '{run}' in the path becomes the run id)")
+    e.add_argument("--merge-into", metavar="FILE",
+                   help="also merge this run into the table in FILE (locked, atomic; several clients may share it)")
+    e.add_argument("--png-dir", default="eval_png",
+                   help="folder for one PNG per target ('{run}' becomes the run id; '' for none)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_eval_cmd)
 
@@ -336,14 +354,15 @@ def _compare_cmd(args) -> int:
             from sim_client.parallel import worker_spec
 
             spec = worker_spec(in_process=True, env=args.env, n_candidates=args.n_candidates, artifacts=str(path),
-                               plan_overrides=over)
+                               plan_overrides=over, device="cuda" if args.ray_gpus > 0 else "cpu")
             try:
                 by_method.setdefault(m, {}).update(evaluate(
                     args.env, [t], args.episodes, planner, seed=args.seed, demo_file=args.demo,
                     execution=args.execution or info.get("execution", "open_loop"),
                     png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
-                    workers=args.workers, worker_spec=spec))
+                    workers=args.workers, worker_spec=spec, ray=args.ray, ray_cpus=args.ray_cpus,
+                    ray_gpus=args.ray_gpus))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -356,9 +375,10 @@ def _compare_cmd(args) -> int:
     print(f"({args.episodes} episodes per target and method, seed {args.seed}, in-process, "
           f"{time.perf_counter() - t0:.1f} s)")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({args.env: by_method, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}}, indent=2))
+        from sim_client.results import write_json_atomic
+
+        write_json_atomic(args.json.replace("{run}", args.run or "compare"), {args.env: by_method, "meta": {
+            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}})
     return 0 if not missing else 3
 
 
@@ -371,8 +391,10 @@ def _eval_cmd(args) -> int:
         if t not in world.env_ids or (t not in world.targets and not args.in_process):
             world.check_target(t)    # the source world is allowed in-process (a sanity row for mask-free planners)
     from sim_client.remote import default_run_id
+    from sim_client.results import fill_run
 
     run = args.run or default_run_id()
+    json_path, png_dir = fill_run(args.json, run), fill_run(args.png_dir, run)
     over = plan_overrides(args.overrides)
     if over and not args.in_process:
         raise ValueError("--set changes the planner loaded here: use it with --in-process "
@@ -391,12 +413,14 @@ def _eval_cmd(args) -> int:
         spec = worker_spec(in_process=args.in_process, env=args.env, n_candidates=args.n_candidates,
                            artifacts=args.artifacts, plan_overrides=over if args.in_process else None,
                            connect=args.connect, prefix=args.prefix, wait=args.wait,
-                           manifest_hash=None if args.in_process else planner.remote.manifest_hash)
+                           manifest_hash=None if args.in_process else planner.remote.manifest_hash,
+                           device="cuda" if args.ray_gpus > 0 else "cpu")
         results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
-                           execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
+                           execution=execution, png_dir=Path(png_dir) if png_dir else None,
                            progress=not args.quiet, publish=not args.in_process,
                            replan_every=replan_every, workers=args.workers, worker_spec=spec,
-                           tracking=info.get("tracking"))
+                           tracking=info.get("tracking"), ray=args.ray, ray_cpus=args.ray_cpus,
+                           ray_gpus=args.ray_gpus)
         wall = time.perf_counter() - t0
     finally:
         planner.close()
@@ -404,10 +428,27 @@ def _eval_cmd(args) -> int:
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
-          f"{'PNGs in ' + args.png_dir if args.png_dir else 'no PNGs'})")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({args.env: results, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "execution": execution, "replan_every": replan_every,
-            "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
+          f"{'PNGs in ' + png_dir if png_dir else 'no PNGs'})")
+    doc = {args.env: results, "meta": {
+        "run": run, "episodes": args.episodes, "seed": args.seed, "execution": execution,
+        "replan_every": replan_every, "n_candidates": args.n_candidates, "demo": _demo_label(args.demo, args.env),
+        "transport": "in-process" if args.in_process else "zenoh", "planner": info,
+        "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3)}}
+    from sim_client.results import merge_into, write_json_atomic
+
+    if json_path:
+        write_json_atomic(json_path, doc)
+    if args.merge_into:
+        merged = merge_into(fill_run(args.merge_into, run), doc)
+        print(f"(merged into {fill_run(args.merge_into, run)}: {len(merged['meta']['runs'])} run(s))")
     return 0
+
+
+def _demo_label(demo_file: Optional[str], env: str) -> str:
+    """What a run's demo was, for merging runs: the built-in one, or a file's content hash."""
+    if not demo_file:
+        return "builtin"
+    from shared.protocol import demo_digest
+    from sim_client.demos import load_demo
+
+    return "file:" + demo_digest(load_demo(demo_file, env))[:16]

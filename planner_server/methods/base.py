@@ -25,6 +25,19 @@ from typing import Any, Callable, Optional
 
 
 @dataclass(frozen=True)
+class TrainRecipe:
+    """What a sweep (``mstt-sweep``) gives ``mstt-train --method NAME`` besides the source data
+    (``--data``) and the training seed: a method trained per target gets one folder per target
+    (``--target T``) and may take the target's action-labelled expert data (``--target-data``),
+    its built-in observation-only demo (``--demo FILE``), and the folder of another method of its
+    package trained with the same seed (``--init``; that target's folder if it is per target too)."""
+    per_target: bool = False
+    target_data: bool = False
+    demo: bool = False
+    init: Optional[str] = None
+
+
+@dataclass(frozen=True)
 class Method:
     name: str
     train: Callable[..., Any]        # train(args: argparse.Namespace-like, spec, data) -> dict of timings/paths
@@ -33,3 +46,4 @@ class Method:
     description: str = ""
     add_arguments: Optional[Callable[[Any], None]] = None   # extra mstt-train flags
     train_devices: tuple = ("cpu",)  # device types ``mstt-train --device`` may name for this method
+    recipe: Optional[TrainRecipe] = None   # what a sweep trains it from (None: not swept)

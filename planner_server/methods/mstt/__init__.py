@@ -1,7 +1,7 @@
 """MSTT (the paper's method): skill tokenizer, option diffuser, mask-conditioned critic, Algorithm 2."""
 from __future__ import annotations
 
-from planner_server.methods.base import Method
+from planner_server.methods.base import Method, TrainRecipe
 
 
 def _train(args, spec, data, world_preset=None):
@@ -23,6 +23,6 @@ def _add_arguments(p):
 
 
 METHOD = Method(name="mstt", train=_train, load=_load, needs_mask=True, add_arguments=_add_arguments,
-                train_devices=("cpu", "cuda"),
+                train_devices=("cpu", "cuda"), recipe=TrainRecipe(),
                 description="Masked Skill Token Training: tokens seen in the demo form the mask; the best "
                             "feasible option by the mask-conditioned critic is executed.")
