@@ -34,7 +34,7 @@ services:
 
   sim-client:
     image: "mstt:latest"
-    command: ["sim-client", "eval", "--env", "maze2d", "--episodes", "10", "--connect", "tcp/router:7447", "--wait", "60", "--json", "/data/eval/results.json", "--png-dir", "/data/eval/png", "--quiet"]
+    command: ["sim-client", "eval", "--env", "maze2d", "--episodes", "10", "--connect", "tcp/router:7447", "--wait", "60", "--json", "/data/eval/{run}.json", "--merge-into", "/data/eval/merged.json", "--png-dir", "/data/eval/png/{run}", "--quiet"]
     volumes:
       - "eval:/data/eval"
     depends_on:

@@ -199,6 +199,7 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
     same records, and the same table, wherever they run."""
     from tqdm import tqdm
 
+    from shared.protocol import demo_digest
     from sim_client.demos import builtin_demo, load_demo
     from sim_client.runner import run_episode
 
@@ -243,6 +244,7 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
         res["demo_points"] = int(len(demo)) if demo is not None else 0
+        res["demo_digest"] = demo_digest(np.asarray(demo))[:16] if demo is not None else None
         results[target] = res
         if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")

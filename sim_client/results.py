@@ -14,7 +14,9 @@ interval, candidates) and the same demo:
 
 - runs over the same seeds are the same episodes (the planner is deterministic per seed): they
   count once, and must agree on every figure but timings (else an error names them);
-- runs over disjoint seeds are pooled: ``episodes`` and ``decisions`` add up, mean/std pairs are
+- runs over disjoint seeds are pooled (a built-in demo depends on the run's first seed, so such
+  runs may each have had their own demo: ``demo_digest``, ``demo_points`` and ``feasible_tokens``
+  then list each part's): ``episodes`` and ``decisions`` add up, mean/std pairs are
   pooled exactly (the std is the population std of all episodes, as ``summarize`` computes it),
   per-episode rates are episode-weighted, ``fallback_rate`` decision-weighted, ``*_min`` / ``*_max``
   are the min / max; a figure that cannot be pooled exactly from summaries (a median, a rate over
@@ -36,7 +38,7 @@ DECISION_RATES = {"fallback_rate": "decisions"}
 #: fields pooled approximately (their exact weights are not in a summary): how
 APPROXIMATE = {"fallback_rate_before_goal": "decision-weighted", "rejection_rate": "decision-weighted",
                "plan_ms_p50": "episode-weighted mean of the runs' medians"}
-SAME_ACROSS_RUNS = ("feasible_tokens", "demo_points")
+SAME_ACROSS_RUNS = ("feasible_tokens", "demo_points", "demo_digest")
 
 
 class MergeError(ValueError):
@@ -118,10 +120,8 @@ def _pool(parts: List[Mapping]) -> dict:
             continue
         if k == "decisions":
             out[k] = int(sum(vals))
-        elif k in SAME_ACROSS_RUNS:
-            if len(set(vals)) != 1:
-                raise MergeError(f"runs disagree on {k} ({vals}): not the same planner and demo")
-            out[k] = vals[0]
+        elif k in SAME_ACROSS_RUNS:           # the demo's: one value, or each part's where they differ
+            out[k] = vals[0] if len(set(map(str, vals))) == 1 else vals
         elif k.endswith("_std") and k[:-4] + "_mean" in parts[0]:
             continue                                    # with its mean
         elif k.endswith("_mean") and k[:-5] + "_std" in parts[0]:

@@ -263,3 +263,23 @@ def test_launcher_runs_two_linked_routers(tmp_path):
         ("h2-0", "demo"), ("h2-0", "traj"), ("h2-1", "demo"), ("h2-1", "traj")]
     for i in range(2):                               # each replica connected to host 1's router
         assert f"connect=['tcp/127.0.0.1:{port}']" in (tmp_path / "logs" / f"planner-{i}.log").read_text()
+
+
+def test_launcher_keeps_each_sim_clients_table_and_a_merged_one(tmp_path):
+    """The compose file's own sim-client command (real ``sim-client eval``), two clients on their own
+    seeds: a results file per run id and one merged table holding both runs."""
+    port = free_port()
+    cmd = [sys.executable, str(COMPOSE / "launch_local.py"), "--port", str(port), "--run-dir", str(tmp_path),
+           "--sim-clients", "2", "--ready-timeout", "30", "--timeout", "120",
+           "--append", "planner=--planner-factory tests.fakes:fake_maze2d",
+           "--append", "sim-client=--episodes 2 --targets T1 --seed {i}0"]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stdout + p.stderr
+    files = sorted((tmp_path / "eval").glob("*.json"))
+    runs = [json.loads(f.read_text()) for f in files if f.name != "merged.json"]
+    assert len(runs) == 2 and {r["meta"]["seed"] for r in runs} == {0, 10}
+    assert {f.stem for f in files} == {r["meta"]["run"] for r in runs} | {"merged"}       # named by run id
+    merged = json.loads((tmp_path / "eval" / "merged.json").read_text())
+    assert merged["meta"]["runs"] == sorted(r["meta"]["run"] for r in runs)
+    assert merged["maze2d"]["T1"]["episodes"] == 4
+    assert {d.name for d in (tmp_path / "eval" / "png").iterdir()} == {r["meta"]["run"] for r in runs}
