@@ -5,7 +5,7 @@
     outs = ex.map("sim_client.parallel:episode_task", payloads, progress=bar.update)
 
     with EpisodePool(worker_spec, workers=2) as pool:    # episodes: records in job order
-        records = pool.run([{"env": "maze2d", "target": "T1", "seed": 0, "demo": demo, ...}, ...])
+        records = pool.run([{"env": env, "target": target, "seed": 0, "demo": demo, ...}, ...])
 
 Both executors apply the same module-level functions (``episode_task``, ``collect_task``) to
 msgpack payloads (``shared.codec``; nothing is pickled but the function's name) and return the

@@ -54,3 +54,18 @@ print(names)
 """
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_ray_is_imported_only_where_work_goes_to_ray():
+    """``mstt[cluster]`` is in ``[all]``, and nothing imports Ray until ``--ray`` / a sweep asks for it."""
+    text = (ROOT / "pyproject.toml").read_text()
+    assert 'cluster = [' in text and 'all = ["mstt[sim,server,cluster]"]' in text
+    code = """
+import sys
+import sim_client.cli, sim_client.parallel, sim_client.evaluate, sim_client.results, sim_client.sweep, sim_client.cluster
+sim_client.cli.build_parser()
+assert "ray" not in sys.modules, "ray imported"
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]

@@ -134,7 +134,8 @@ def test_unknown_world_is_a_clear_error(capsys):
 
 
 GENERIC = ["sim_client/runner.py", "sim_client/data.py", "sim_client/demos.py", "sim_client/evaluate.py",
-           "sim_client/cli.py", "sim_client/main_job.py", "sim_client/plots.py", "planner_server/train_cli.py",
+           "sim_client/cli.py", "sim_client/main_job.py", "sim_client/plots.py", "sim_client/parallel.py",
+           "sim_client/cluster.py", "sim_client/results.py", "sim_client/sweep.py", "planner_server/train_cli.py",
            "planner_server/artifacts.py", "planner_server/normalize.py", "planner_server/methods/__init__.py",
            "planner_server/methods/mstt/config.py", "planner_server/methods/mstt/planner.py"]
 
