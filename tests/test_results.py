@@ -22,11 +22,11 @@ class _FakeInProcess:
         self.p = FakePlanner("maze2d")
 
     def info(self):
-        return {"needs_mask": True, "method": "fake", "manifest_hash": self.p.manifest_hash}
+        return self.p.info().to_dict()
 
     def mask(self, demo):
-        m = self.p.infer_mask(demo)
-        return m, int(m.sum())
+        ctx = self.p.encode_demo(demo)
+        return ctx, ctx.n_feasible
 
     def plan_fn(self, handle):
         return lambda state, seed: self.p.plan(state, handle, seed=seed)
