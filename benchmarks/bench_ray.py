@@ -50,7 +50,7 @@ def free_port() -> int:
 
 def ray_env(token: str) -> dict:
     return dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=token,
-                PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+                RAY_worker_niceness="0", PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
 
 
 def ray_cli() -> str:
@@ -138,6 +138,7 @@ def main(argv=None) -> int:
     p.add_argument("--keep-cluster", action="store_true", help="leave the cluster running and print how to stop it")
     p.add_argument("--json", default=None, help="write the figures here")
     args = p.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))      # stop the cluster on SIGTERM too
 
     token = secrets.token_hex(32)
     work = Path(tempfile.mkdtemp(prefix="bench_ray_"))

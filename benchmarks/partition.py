@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -131,6 +132,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="folder for logs, results and records (default: a temporary one)")
     p.add_argument("--json", default=None, help="write the report here")
     args = p.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))      # stop every process on SIGTERM too
 
     out = Path(args.out or tempfile.mkdtemp(prefix="partition_"))
     out.mkdir(parents=True, exist_ok=True)

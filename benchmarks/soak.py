@@ -128,6 +128,7 @@ def sample(rss: list, procs: dict, incarnation: dict, t: float) -> None:
 
 
 def drive(args) -> int:
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))      # stop every process on SIGTERM too
     out = Path(args.out or tempfile.mkdtemp(prefix="soak_"))
     out.mkdir(parents=True, exist_ok=True)
     prefix = f"soak{int(time.time()) % 100000}"

@@ -37,9 +37,12 @@ class TaskError(RuntimeError):
 
 
 def quiet_ray_env() -> None:
-    """Environment for a quiet Ray: no usage-stats prompt or upload, no dashboard metrics export."""
+    """Environment for Ray started from here: no usage-stats prompt or upload, and workers at this
+    process's own priority (Ray lowers its workers' by 15 by default, ``RAY_worker_niceness``,
+    which on a busy host starves exactly the work it was given)."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    os.environ.setdefault("RAY_worker_niceness", "0")
 
 
 def import_ray():
