@@ -74,6 +74,9 @@ def client(args) -> int:
         try:
             rp = RemotePlanner(args.env, session=session, prefix=args.prefix, run_id=f"soak-{k}", wait_s=args.wait,
                                timeout_s=10.0)
+            info = rp.info()                       # executed as sim-client eval executes them
+            how = {"execution": info.get("execution", "open_loop"), "replan_every": info.get("replan_every"),
+                   "tracking": info.get("tracking")}
             table = {}
             for t in targets:
                 rp.publish_demo(demos[t], demo_id=t)
@@ -88,7 +91,7 @@ def client(args) -> int:
 
                 eps = []
                 for i in range(args.episodes):
-                    rec = run_episode(args.env, t, plan_fn, seed=args.seed + i, world=worlds[t])
+                    rec = run_episode(args.env, t, plan_fn, seed=args.seed + i, world=worlds[t], **how)
                     rp.publish_traj(f"{t}-{i:04d}", {x: rec[x] for x in ("states", "actions", "rewards")}, demo_id=t)
                     eps.append(rec)
                     line["episodes"] += 1
@@ -130,6 +133,8 @@ def sample(rss: list, procs: dict, incarnation: dict, t: float) -> None:
 def drive(args) -> int:
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))      # stop every process on SIGTERM too
     out = Path(args.out or tempfile.mkdtemp(prefix="soak_"))
+    if out.exists() and any(out.iterdir()):
+        raise SystemExit(f"{out} is not empty: the soak counts the records it finds there; give a new --out")
     out.mkdir(parents=True, exist_ok=True)
     prefix = f"soak{int(time.time()) % 100000}"
     ep = f"tcp/127.0.0.1:{faults.free_port()}"
