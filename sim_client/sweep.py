@@ -29,7 +29,7 @@ the artifacts' safetensors and JSON, never pickled objects) and its output folde
 same way, so the nodes share no filesystem. The driver writes each output into ``WORK`` by one
 rename once its job finished, with the job's log beside it (``WORK/logs``) and its time and CPU
 time in ``WORK/jobs.json``. What is already in ``WORK`` is kept and not run again, so an
-interrupted sweep (Ctrl-C, a lost driver) resumes where it stopped; a worker that dies mid-job is
+interrupted sweep (Ctrl-C, SIGTERM, a lost driver) resumes where it stopped; a worker that dies mid-job is
 retried by Ray (``--retries``); a job that fails is reported with its log, and what depends on it
 is skipped.
 
@@ -306,6 +306,9 @@ def run_sweep(args, jobs: List[Job], progress: bool = True) -> dict:
     if not todo:
         return summary
     owned = connect(args.ray, local_cpus=args.local_cpus)
+    import signal
+
+    signal.signal(signal.SIGTERM, _stop)    # after Ray's own handler (which would just exit)
     ray = import_ray()
     remote = ray.remote(run_job)
     times_path = work / "jobs.json"
@@ -550,10 +553,17 @@ def _tables_cmd(args) -> int:
     return 0 if not summary["failed"] and not summary["skipped"] else 1
 
 
+def _stop(signum, frame):
+    raise KeyboardInterrupt                 # SIGTERM (a scheduler, a lost session) stops like Ctrl-C
+
+
 def main(argv=None) -> int:
+    import signal
+
     from sim_client.cluster import TaskError
 
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _stop)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -110,7 +110,7 @@ def test_an_interrupted_sweep_resumes_without_redoing_what_finished(tmp_path):
         assert first.poll() is None, first.communicate()[0]
         assert time.monotonic() < deadline, "the sweep trained nothing in time"
         time.sleep(0.2)
-    first.send_signal(signal.SIGINT)                     # Ctrl-C with jobs still to run
+    first.send_signal(signal.SIGTERM)                    # stopped like Ctrl-C, with jobs still to run
     out1, _ = first.communicate(timeout=120)
     assert first.returncode == 130 and "resume" in out1, out1
     jobs = sweep.plan_jobs(sweep.build_parser().parse_args(cmd[3:]))
