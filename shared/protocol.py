@@ -246,6 +246,7 @@ class Dims:
 @dataclass(frozen=True)
 class MaskRequest:
     demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
+    paths: bool = False                   # reply with the admitted tokens' paths too (``paths``)
 
 
 @dataclass(frozen=True)
@@ -257,11 +258,14 @@ class PlanRequest:
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
     candidates: bool = False              # also return the candidates the decision ranked
+    goal: Optional[np.ndarray] = None     # (skill_dim,) float32: plan for this goal (planners that take one)
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
-MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
+MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
+                                  "goal"})
+MAX_PATH_ELEMENTS = 1 << 20               # a mask reply's token paths: at most this many floats
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -376,7 +380,10 @@ def parse_mask_request(payload: Optional[bytes], dims: Dims,
     obj = decode_map(payload, limits)
     _check_fields(obj, MASK_FIELDS_REQUIRED, MASK_FIELDS_OPTIONAL, "mask")
     _parse_request_id(obj, limits)
-    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits))
+    paths = obj.get("paths", False)
+    if not isinstance(paths, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'paths' must be true or false")
+    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits), paths=paths)
 
 
 def parse_plan_request(payload: Optional[bytes], dims: Dims,
@@ -402,6 +409,9 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     cands = obj.get("candidates", False)
     if not isinstance(cands, bool):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
+    goal = obj.get("goal")
+    if goal is not None:
+        goal = as_float_array(goal, "goal", (dims.skill_dim,), keep_float64=False)
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -410,6 +420,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         n_candidates=n_candidates,
         seed=seed,
         candidates=cands,
+        goal=goal,
     )
 
 
@@ -469,15 +480,24 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
     return info
 
 
-def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:
+def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool,
+               paths: Optional[np.ndarray] = None) -> dict:
+    """``paths`` (asked with ``"paths": true``, where the planner has them): (F, H, d) float32, the path
+    in skill coordinates of each feasible token, in the order of ``feasible_tokens``."""
     feasible = np.flatnonzero(np.asarray(mask, dtype=bool))
-    return {
+    out = {
         "mask_id": mask_id,
         "feasible_tokens": [int(i) for i in feasible],
         "n_feasible": int(feasible.size),
         "n_windows": int(n_windows),
         "cached": bool(cached),
     }
+    if paths is not None:
+        p = np.ascontiguousarray(paths, dtype=np.float32)
+        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_PATH_ELEMENTS:
+            raise ValueError(f"planner returned token paths of shape {p.shape} for {feasible.size} feasible tokens")
+        out["paths"] = p
+    return out
 
 
 def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,

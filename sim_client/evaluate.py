@@ -46,13 +46,20 @@ class InProcess:
         ctx = self.planner.encode_demo(demo)
         return ctx, ctx.n_feasible
 
-    def plan_fn(self, handle):
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
         """A planner run without a demo (the source world's sanity row of a mask-free method) gets an
-        open mask and no demo data."""
+        open mask and no demo data. ``candidates``: plans carry the candidates the decision ranked;
+        ``goal``: plan for it (a planner whose info says ``takes_goal``)."""
         from planner_server.methods.base import DemoContext
 
         ctx = handle if handle is not None else DemoContext(mask=np.ones(self.pinfo.codebook_size, dtype=bool))
-        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates)
+        g = None if goal is None else np.asarray(goal, dtype=np.float32)
+        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates, goal=g,
+                                                     candidates=candidates)
+
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits (None where the planner has none)."""
+        return self.planner.token_paths(self.planner.encode_demo(demo))
 
     def close(self):
         pass
@@ -76,9 +83,13 @@ class OverZenoh:
         mask_id, feasible = self.remote.infer_mask(demo)
         return mask_id, len(feasible)
 
-    def plan_fn(self, handle):
-        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed,
-                                                    n_candidates=self.n_candidates)
+    def plan_fn(self, handle, candidates: bool = False, goal=None):
+        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed, n_candidates=self.n_candidates,
+                                                    candidates=candidates, goal=goal)
+
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner has them."""
+        return self.remote.planner.mask_reply(demo, paths=True).get("paths")
 
     def publish(self, rec: dict, episode: str) -> None:
         self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
@@ -187,11 +198,11 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
              worker_spec: Optional[dict] = None, tracking: Optional[dict] = None, ray: Optional[str] = None,
-             ray_cpus: float = 1.0, ray_gpus: float = 0.0) -> Dict[str, dict]:
+             ray_cpus: float = 1.0, ray_gpus: float = 0.0, video_dir: Optional[Path] = None) -> Dict[str, dict]:
     """Episodes ``seed .. seed + episodes - 1`` per target. They run here (``workers`` 1), in
     ``workers`` local processes, or as Ray tasks (``ray``: ``"local"``, ``"auto"``, ``HOST:PORT``;
     ``ray_cpus``/``ray_gpus`` per task), built from ``worker_spec`` (``sim_client.parallel``): the
-    same records, and the same table, wherever they run."""
+    same records, and the same table, wherever they run. ``video_dir``: one GIF per episode."""
     from tqdm import tqdm
 
     from shared.protocol import demo_digest
@@ -230,8 +241,8 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
             eps = records[target]
             for i, rec in enumerate(eps if publish else []):
                 planner.publish(rec, f"{target}-{i:04d}")
-        else:
-            plan_fn = planner.plan_fn(handle)
+        else:        # a video draws every decision's ranked candidates, where the planner has them
+            plan_fn = planner.plan_fn(handle, candidates=True) if video_dir is not None else planner.plan_fn(handle)
             eps = []
             for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
                 pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
@@ -244,6 +255,11 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         results[target] = res
         if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
+        if video_dir is not None:
+            from sim_client.video import write_episode_gif
+
+            for i, rec in enumerate(tqdm(eps, desc=f"{env} {target} video", disable=not progress, mininterval=1.0)):
+                write_episode_gif(env, target, rec, Path(video_dir) / f"{env}_{target}_{i:04d}.gif", demo=demo)
     return results
 
 
@@ -283,6 +299,9 @@ def add_parser(sub) -> None:
                    help="also merge this run into the table in FILE (locked, atomic; several clients may share it)")
     e.add_argument("--png-dir", default="eval_png",
                    help="folder for one PNG per target ('{run}' becomes the run id; '' for none)")
+    e.add_argument("--video", metavar="DIR", default=None,
+                   help="write one animated GIF per episode here (trail, executed option, candidates; "
+                        "drawn from the world's geometry)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_eval_cmd)
 
@@ -360,7 +379,7 @@ def _compare_cmd(args) -> int:
                     png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
                     workers=args.workers, worker_spec=spec, ray=args.ray, ray_cpus=args.ray_cpus,
-                    ray_gpus=args.ray_gpus))
+                    ray_gpus=args.ray_gpus, video_dir=Path(args.video) / m if args.video else None))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -418,7 +437,7 @@ def _eval_cmd(args) -> int:
                            progress=not args.quiet, publish=not args.in_process,
                            replan_every=replan_every, workers=args.workers, worker_spec=spec,
                            tracking=info.get("tracking"), ray=args.ray, ray_cpus=args.ray_cpus,
-                           ray_gpus=args.ray_gpus)
+                           ray_gpus=args.ray_gpus, video_dir=Path(args.video) if args.video else None)
         wall = time.perf_counter() - t0
     finally:
         planner.close()

@@ -59,7 +59,7 @@ print(names)
 def test_ray_is_imported_only_where_work_goes_to_ray():
     """``mstt[cluster]`` is in ``[all]``, and nothing imports Ray until ``--ray`` / a sweep asks for it."""
     text = (ROOT / "pyproject.toml").read_text()
-    assert 'cluster = [' in text and 'all = ["mstt[sim,server,cluster]"]' in text
+    assert 'cluster = [' in text and "cluster" in text.split("all = [")[1].split("]")[0]
     code = """
 import sys
 import sim_client.cli, sim_client.parallel, sim_client.evaluate, sim_client.results, sim_client.sweep, sim_client.cluster

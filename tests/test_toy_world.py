@@ -138,8 +138,10 @@ GENERIC = ["sim_client/runner.py", "sim_client/data.py", "sim_client/demos.py", 
            "sim_client/cluster.py", "sim_client/results.py", "sim_client/sweep.py", "planner_server/train_cli.py",
            "planner_server/artifacts.py", "planner_server/methods/__init__.py", "planner_server/methods/base.py",
            *[f"planner_server/components/{m}.py" for m in ("config", "training", "nn", "normalize", "tokenizer",
-                                                            "frames", "unet", "reactive", "demos")],
-           "planner_server/methods/mstt/config.py", "planner_server/methods/mstt/planner.py"]
+                                                             "frames", "unet", "reactive", "demos")],
+           "planner_server/methods/mstt/config.py", "planner_server/methods/mstt/planner.py",
+           "sim_client/scene.py", "sim_client/video.py", "sim_client/studio/__init__.py", "sim_client/studio/core.py",
+           "sim_client/studio/server.py", "sim_client/studio/static/studio.js", "sim_client/studio/static/index.html"]
 
 
 @pytest.mark.parametrize("path", GENERIC)
