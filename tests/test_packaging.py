@@ -82,7 +82,7 @@ def _req_names(reqs) -> dict:
 
 BASE = _req_names(PYPROJECT["project"]["dependencies"])
 ROLE = {name: {**BASE, **_req_names(reqs)} for name, reqs in EXTRAS.items()}
-ROLE["all"] = {**ROLE["sim"], **ROLE["server"], **ROLE.get("studio", {})}
+ROLE["all"] = {**ROLE["sim"], **ROLE["server"], **ROLE.get("studio", {}), **ROLE.get("cluster", {})}
 
 
 def _constraints() -> dict:
@@ -201,3 +201,18 @@ def test_no_machine_path_in_any_shipped_json():
         m = json.loads(mf.read_text())
         assert m.get("dataset_id") and re.fullmatch(r"[0-9a-f]{64}", m.get("dataset_sha256", "")), mf
         assert "dataset_path" not in m and "/" not in m["command"].replace("mstt/", ""), mf
+
+
+def test_ray_is_imported_only_where_work_goes_to_ray():
+    """``mstt[cluster]`` is in ``[all]``, and nothing imports Ray until ``--ray`` / a sweep asks for it."""
+    text = (ROOT / "pyproject.toml").read_text()
+    assert 'cluster = [' in text and "cluster" in text.split("all = [")[1].split("]")[0]
+    code = """
+import sys
+import sim_client.cli, sim_client.parallel, sim_client.evaluate, sim_client.results, sim_client.sweep, sim_client.cluster
+sim_client.cli.build_parser()
+assert "ray" not in sys.modules, "ray imported"
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]

@@ -180,6 +180,19 @@ def seed_list(seeds, n: int) -> list:
 
 
 @dataclass(frozen=True)
+class TrainRecipe:
+    """What a sweep (``mstt-sweep``) gives ``mstt-train --method NAME`` besides the source data
+    (``--data``) and the training seed: a method trained per target gets one folder per target
+    (``--target T``) and may take the target's action-labelled expert data (``--target-data``),
+    its built-in observation-only demo (``--demo FILE``), and the folder of another method of its
+    package trained with the same seed (``--init``; that target's folder if it is per target too)."""
+    per_target: bool = False
+    target_data: bool = False
+    demo: bool = False
+    init: Optional[str] = None
+
+
+@dataclass(frozen=True)
 class Method:
     """One method: how to train it and how to load its artifact folder as a :class:`BasePlanner`.
 
@@ -196,6 +209,7 @@ class Method:
     add_arguments: Optional[Callable[[Any], None]] = None
     train_devices: tuple = ("cpu",)
     config: Optional[Callable[..., dict]] = None
+    recipe: Optional[TrainRecipe] = None     # what a sweep (mstt-sweep) trains it from; None: not swept
 
     def replace(self, **kw) -> "Method":
         return dataclasses.replace(self, **kw)

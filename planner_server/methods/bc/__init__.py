@@ -1,7 +1,7 @@
 """Behaviour cloning baselines: ``bc`` (source data only) and ``bc_ta`` (BC fine-tuned on
 action-labelled target demonstrations). ``config.py`` (BCConfig), ``model.py`` (the goal policy,
 hindsight goals), ``train.py`` (both trainings), ``planner.py`` (loading)."""
-from planner_server.methods.base import Method
+from planner_server.methods.base import Method, TrainRecipe
 
 
 def _train_bc(args, spec, data, world_preset=None):
@@ -39,8 +39,9 @@ def _flags(p) -> None:
 
 
 METHOD = Method(name="bc", train=_train_bc, load=_loader("bc"), needs_mask=False, add_arguments=_flags,
-                config=_config,
+                config=_config, recipe=TrainRecipe(),
                 description="goal-conditioned behaviour cloning on the source data (hindsight goals; the task "
                             "goal at test time)")
 BC_TA = Method(name="bc_ta", train=_train_bc_ta, load=_loader("bc_ta"), needs_mask=False, add_arguments=_flags,
-               config=_config, description="BC fine-tuned on action-labelled target demonstrations")
+               config=_config, description="BC fine-tuned on action-labelled target demonstrations",
+               recipe=TrainRecipe(per_target=True, target_data=True, init="bc"))

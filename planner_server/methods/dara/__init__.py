@@ -1,7 +1,7 @@
 """DARA (Liu et al. 2022): dynamics-aware reward augmentation of the source data from two domain
 classifiers, then offline RL (IQL) on source + action-labelled target data. ``config.py``,
 ``model.py`` (classifiers, reward correction), ``train.py``, ``planner.py``."""
-from planner_server.methods.base import Method
+from planner_server.methods.base import Method, TrainRecipe
 
 
 def _train(args, spec, data, world_preset=None):
@@ -30,5 +30,6 @@ def _flags(p) -> None:
 
 
 METHOD = Method(name="dara", train=_train, load=_load, needs_mask=False, add_arguments=_flags, config=_config,
+                recipe=TrainRecipe(per_target=True, target_data=True),
                 description="DARA reward augmentation (two classifiers, eta 0.1, clip 10) + IQL (expectile 0.7, "
                             "temperature 3)")
