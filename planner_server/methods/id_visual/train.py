@@ -28,6 +28,7 @@ def train(args, spec, data, world_preset=None) -> dict:
     config = {"method": METHOD_NAME, "spec": spec.to_dict(), **cfg.to_dict(),
               "stats": {"encoder": stats}, "timings": {"encoder_s": secs}}
     path = art.write_artifacts(Path(args.out), config, {"encoder": art.prefixed("model", enc.state_dict())},
-                               manifest_extra={"dataset_id": data.meta.get("dataset_id"), "seed": seed,
+                               manifest_extra={"dataset_id": data.meta.get("dataset_id"),
+                                               "dataset_sha256": data.meta.get("content_sha256"), "seed": seed,
                                                "method": METHOD_NAME})
     return {"out": str(path), "timings": {"encoder_s": secs}, "stats": stats}
