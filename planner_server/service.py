@@ -549,8 +549,12 @@ class PlannerService:
                 else:
                     req = parse_mask_request(_payload_bytes(item.query), es.dims, self.limits)
                     mid, ctx, cached = es.context_for_demo(req.demo)
-                    self._finish(es, item, mask_reply(mask_id=mid, mask=ctx.mask,
-                                                      n_windows=ctx.n_windows, cached=cached))
+                    paths = None
+                    if req.paths:               # what the demo admits, to draw (None: the planner has no paths)
+                        with es.lock:
+                            paths = es.planner.token_paths(ctx)
+                    self._finish(es, item, mask_reply(mask_id=mid, mask=ctx.mask, n_windows=ctx.n_windows,
+                                                      cached=cached, paths=paths))
             except BaseException as e:
                 self._fail(es, item, e)
         self._drain(es.control_q, es)

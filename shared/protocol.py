@@ -241,6 +241,7 @@ class Dims:
     state_dim: int
     skill_dim: int
     horizon: int
+    obs_shape: tuple = ()                 # an image world's frame shape: a state may come in it too
     goal_dim: Optional[int] = None
     goal_low: Optional[tuple] = None
     goal_high: Optional[tuple] = None
@@ -249,6 +250,7 @@ class Dims:
     def from_spec(cls, spec) -> "Dims":
         low, high = spec.goal_bounds
         return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
+                   obs_shape=tuple(int(n) for n in getattr(spec, "obs_shape", ()) or ()),
                    goal_dim=int(spec.goal_dim), goal_low=tuple(float(v) for v in low),
                    goal_high=tuple(float(v) for v in high))
 
@@ -256,11 +258,12 @@ class Dims:
 @dataclass(frozen=True)
 class MaskRequest:
     demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
+    paths: bool = False                   # reply with the admitted tokens' paths too (``paths``)
 
 
 @dataclass(frozen=True)
 class PlanRequest:
-    state: np.ndarray                     # (state_dim,) float32, finite
+    state: np.ndarray                     # (state_dim,) float32, finite (an image frame flattened row-major)
     demo: Optional[np.ndarray] = None     # exactly one of demo / mask_id
     mask_id: Optional[str] = None
     request_id: Optional[Any] = None      # str or int, echoed back
@@ -271,9 +274,10 @@ class PlanRequest:
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
-MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
+MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
 PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
                                   "goal"})
+MAX_PATH_ELEMENTS = 1 << 20               # a mask reply's token paths: at most this many floats
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -405,14 +409,20 @@ def parse_mask_request(payload: Optional[bytes], dims: Dims,
     obj = decode_map(payload, limits)
     _check_fields(obj, MASK_FIELDS_REQUIRED, MASK_FIELDS_OPTIONAL, "mask")
     _parse_request_id(obj, limits)
-    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits))
+    paths = obj.get("paths", False)
+    if not isinstance(paths, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'paths' must be true or false")
+    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits), paths=paths)
 
 
 def parse_plan_request(payload: Optional[bytes], dims: Dims,
                        limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> PlanRequest:
     obj = decode_map(payload, limits)
     _check_fields(obj, frozenset({"state"}), PLAN_FIELDS_OPTIONAL, "plan")
-    state = as_float_array(obj["state"], "state", (dims.state_dim,), keep_float64=False)
+    raw = obj["state"]
+    if dims.obs_shape and isinstance(raw, np.ndarray) and tuple(raw.shape) == dims.obs_shape:
+        raw = raw.reshape(-1)               # an image world's frame as the env gives it: flattened row-major
+    state = as_float_array(raw, "state", (dims.state_dim,), keep_float64=False)
     demo = obj.get("demo")
     mask_id = obj.get("mask_id")
     if demo is None and mask_id is None:
@@ -514,15 +524,24 @@ def goal_info(spec) -> dict:
             "default": [float(v) for v in spec.goal]}
 
 
-def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:
+def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool,
+               paths: Optional[np.ndarray] = None) -> dict:
+    """``paths`` (asked with ``"paths": true``, where the planner has them): (F, H, d) float32, the path
+    in skill coordinates of each feasible token, in the order of ``feasible_tokens``."""
     feasible = np.flatnonzero(np.asarray(mask, dtype=bool))
-    return {
+    out = {
         "mask_id": mask_id,
         "feasible_tokens": [int(i) for i in feasible],
         "n_feasible": int(feasible.size),
         "n_windows": int(n_windows),
         "cached": bool(cached),
     }
+    if paths is not None:
+        p = np.ascontiguousarray(paths, dtype=np.float32)
+        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_PATH_ELEMENTS:
+            raise ValueError(f"planner returned token paths of shape {p.shape} for {feasible.size} feasible tokens")
+        out["paths"] = p
+    return out
 
 
 def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,

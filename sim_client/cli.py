@@ -1,4 +1,4 @@
-"""``sim-client``: collect data, draw it, write demos, evaluate a planner, record trajectories."""
+"""``sim-client``: collect data, draw it, write demos, evaluate a planner, record trajectories, open the studio."""
 from __future__ import annotations
 
 import argparse
@@ -21,7 +21,7 @@ def _collect(args) -> int:
     from sim_client.data import collect_to_minari
 
     meta = collect_to_minari(args.env, Path(args.out), args.steps, args.seed, progress=not args.quiet,
-                             workers=args.workers)
+                             workers=args.workers, ray=args.ray, ray_cpus=args.ray_cpus)
     print(f"wrote {meta['n_steps']} steps ({meta['n_episodes']} stored chunks) to {args.out} "
           f"in {meta['total_seconds']:.1f} s (simulation {meta['collect_seconds']:.1f} s)")
     return 0
@@ -56,53 +56,64 @@ def _demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from shared.cliargs import HelpFormatter
     from sim_client.worlds import world_names
 
     worlds = world_names()
-    p = argparse.ArgumentParser(prog="sim-client", description=__doc__)
+    p = argparse.ArgumentParser(prog="sim-client", description=__doc__, formatter_class=HelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    c = sub.add_parser("collect", help="collect an offline dataset in a source world (Minari format)")
-    c.add_argument("--env", choices=worlds, required=True)
-    c.add_argument("--steps", type=int, default=200_000)
-    c.add_argument("--seed", type=int, default=0)
+    c = sub.add_parser("collect", help="collect an offline dataset in a source world (Minari format)",
+                       formatter_class=HelpFormatter)
+    c.add_argument("--env", choices=worlds, required=True, help="the world")
+    c.add_argument("--steps", type=int, default=200_000, help="steps to collect")
+    c.add_argument("--seed", type=int, default=0, help="the collector's seed")
     c.add_argument("--out", required=True, help="dataset folder to create (replaced if it exists)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--expert", action="store_true",
                    help="instead: action-labelled episodes of the world's scripted expert in --variant (BC_ta, DARA)")
     c.add_argument("--variant", help="with --expert: the target world, e.g. T1")
-    c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes (default 20)")
+    c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes")
     c.add_argument("--workers", type=int, default=1,
-                   help="collect in N processes (worker k: seed + 1000003*k), merged into one dataset")
+                   help="collect in N parts (part k: seed + 1000003*k), N local processes, merged into one dataset")
+    from sim_client.cluster import add_ray_arguments
+
+    add_ray_arguments(c, "collection parts (--workers N of them: the same dataset as locally)")
     c.set_defaults(func=_collect)
 
-    s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")
-    s.add_argument("--data", required=True)
+    s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route",
+                       formatter_class=HelpFormatter)
+    s.add_argument("--data", required=True, help="a dataset folder (sim-client collect --out)")
     s.add_argument("--out", help="PNG path (default DATA/dataset.png)")
     s.set_defaults(func=_show_data)
 
-    d = sub.add_parser("demo", help="write one observation-only demonstration in a target world")
-    d.add_argument("--env", choices=worlds, required=True)
+    d = sub.add_parser("demo", help="write one observation-only demonstration in a target world",
+                       formatter_class=HelpFormatter)
+    d.add_argument("--env", choices=worlds, required=True, help="the world")
     d.add_argument("--target", required=True, help="one of the world's targets (its spec's 'targets')")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="the demo's seed")
     d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
     d.set_defaults(func=_demo)
 
-    from sim_client import evaluate, recorder
+    from sim_client import evaluate, recorder, results, studio
 
     evaluate.add_parser(sub)
     recorder.add_parser(sub)
+    results.add_parser(sub)
+    studio.add_parser(sub)
     return p
 
 
 def main(argv=None) -> int:
+    from sim_client.cluster import TaskError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError, KeyError) as e:
+    except (ValueError, FileNotFoundError, KeyError, TaskError) as e:
         print(f"sim-client {args.cmd}: error: {e}", file=sys.stderr)
         return 2
 

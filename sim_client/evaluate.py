@@ -7,6 +7,7 @@ beside them come from the world's entry (``World.columns``, ``World.paper``).
 """
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
@@ -21,7 +22,7 @@ class InProcess:
     planner's ``DemoContext`` (what the service's cache holds for it)."""
 
     def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
-                 plan_overrides: Optional[dict] = None):
+                 plan_overrides: Optional[dict] = None, device: str = "cpu"):
         import torch
 
         from planner_server.methods import embedded_artifacts, load_planner
@@ -33,7 +34,7 @@ class InProcess:
             if not found:
                 raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
             artifacts = str(found[0])
-        self.planner = load_planner(artifacts, plan_overrides=plan_overrides)
+        self.planner = load_planner(artifacts, plan_overrides=plan_overrides, device=device)
         self.pinfo = self.planner.info()
         if self.pinfo.spec.name != env:
             raise ValueError(f"{artifacts} holds {self.pinfo.spec.name} artifacts, not {env}")
@@ -58,6 +59,10 @@ class InProcess:
         return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates, goal=g,
                                                      candidates=candidates)
 
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits (None where the planner has none)."""
+        return self.planner.token_paths(self.planner.encode_demo(demo))
+
     def close(self):
         pass
 
@@ -65,11 +70,15 @@ class InProcess:
 class OverZenoh:
     """A planner server reached over Zenoh (sim_client.remote.RemotePlanner)."""
 
-    def __init__(self, env: str, connect: str, timeout: float, n_candidates: Optional[int], run: str,
-                 prefix: str = "mstt"):
+    def __init__(self, env: str, zenoh: dict, n_candidates: Optional[int], run: str):
+        """``zenoh``: the flags of ``shared.zenoh_config.add_zenoh_arguments`` (``zenoh_settings``)."""
         from sim_client.remote import RemotePlanner
 
-        self.remote = RemotePlanner(env=env, connect=[connect], prefix=prefix, run_id=run, wait_s=timeout)
+        self.remote = RemotePlanner(env=env, connect=zenoh.get("connect"), config_file=zenoh.get("config"),
+                                    mode=zenoh.get("mode"), listen=zenoh.get("listen"),
+                                    scouting=True if zenoh.get("scouting") else None,
+                                    prefix=zenoh.get("prefix") or "mstt", run_id=run,
+                                    wait_s=float(zenoh.get("wait") or 10.0))
         self.n_candidates = n_candidates
 
     def info(self) -> dict:
@@ -83,6 +92,10 @@ class OverZenoh:
     def plan_fn(self, handle, candidates: bool = False, goal=None):
         return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed, n_candidates=self.n_candidates,
                                                     candidates=candidates, goal=goal)
+
+    def token_paths(self, demo: np.ndarray):
+        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner has them."""
+        return self.remote.planner.mask_reply(demo, paths=True).get("paths")
 
     def publish(self, rec: dict, episode: str) -> None:
         self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
@@ -193,25 +206,26 @@ def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], o
 def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0, demo_file: Optional[str] = None,
              execution: str = "open_loop", png_dir: Optional[Path] = None, progress: bool = True,
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
-             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
+             worker_spec: Optional[dict] = None, tracking: Optional[dict] = None, ray: Optional[str] = None,
+             ray_cpus: float = 1.0, ray_gpus: float = 0.0, video_dir: Optional[Path] = None,
              send_goal: bool = True) -> Dict[str, dict]:
-    """The paper's protocol: every target with its demo, ``episodes`` seeded episodes. A planner whose
-    info says ``takes_goal`` is sent the task's goal (what the world's ``desired_goal`` says) unless
+    """Episodes ``seed .. seed + episodes - 1`` per target. They run here (``workers`` 1), in
+    ``workers`` local processes, or as Ray tasks (``ray``: ``"local"``, ``"auto"``, ``HOST:PORT``;
+    ``ray_cpus``/``ray_gpus`` per task), built from ``worker_spec`` (``sim_client.parallel``): the
+    same records, and the same table, wherever they run. ``video_dir``: one GIF per episode. A planner
+    whose info says ``takes_goal`` is sent the task's goal (the world's ``desired_goal``) unless
     ``send_goal`` is off; it then plans for its demo's last point."""
     from tqdm import tqdm
 
+    from shared.protocol import demo_digest
     from sim_client.demos import builtin_demo, load_demo
     from sim_client.runner import run_episode
 
-    results, records = {}, {}
-    pool = None
-    if workers > 1:                     # episodes in worker processes (sim_client/parallel.py)
-        from sim_client.parallel import EpisodePool
-
-        pool = EpisodePool(worker_spec, workers)
+    results = {}
     info = planner.info()
     needs_demo = bool(info.get("needs_demo", info.get("needs_mask", True)))
     goal = list(get_world(env).spec.goal) if send_goal and info.get("takes_goal") else None
+    demos, handles = {}, {}
     for target in targets:
         if demo_file:
             demo = load_demo(demo_file, env)
@@ -219,30 +233,47 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
             demo = builtin_demo(env, target, seed=seed)
         else:      # the source world (a sanity row): a planner that uses no mask needs no demo
             demo = None
-        handle, n_feasible_tokens = planner.mask(demo) if demo is not None else (None, 0)
-        plan_fn = planner.plan_fn(handle, goal=goal) if goal is not None else planner.plan_fn(handle)
-        eps = []
-        if pool is not None and demo is not None:
-            with tqdm(total=episodes, desc=f"{env} {target}", disable=not progress, mininterval=1.0) as bar:
-                eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo, "execution": execution,
-                                 "replan_every": replan_every, "tracking": tracking, "plan_goal": goal}
-                                for i in range(episodes)], progress=bar.update)
+        demos[target] = demo
+        handles[target] = planner.mask(demo) if demo is not None else (None, 0)
+    records: Dict[str, List[dict]] = {}
+    remote = [t for t in targets if demos[t] is not None] if workers > 1 or ray is not None else []
+    if remote:       # every target's episodes at once, in worker processes or on Ray (sim_client/parallel.py)
+        from sim_client.parallel import EpisodePool
+
+        jobs = [{"env": env, "target": t, "seed": seed + i, "demo": demos[t], "execution": execution,
+                 "replan_every": replan_every, "tracking": tracking, "plan_goal": goal}
+                for t in remote for i in range(episodes)]
+        with EpisodePool(worker_spec, workers, ray=ray, cpus=ray_cpus, gpus=ray_gpus) as pool, \
+                tqdm(total=len(jobs), desc=f"{env} {','.join(remote)}", disable=not progress, mininterval=1.0) as bar:
+            out = pool.run(jobs, progress=bar.update)
+        for k, t in enumerate(remote):
+            records[t] = out[k * episodes:(k + 1) * episodes]
+    for target in targets:
+        demo = demos[target]
+        handle, n_feasible_tokens = handles[target]
+        if target in records:
+            eps = records[target]
             for i, rec in enumerate(eps if publish else []):
                 planner.publish(rec, f"{target}-{i:04d}")
-        for i in tqdm(range(episodes if pool is None or demo is None else 0), desc=f"{env} {target}", disable=not progress,
-                      mininterval=1.0):
-            pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
-            eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
-                                   replan_every=replan_every, tracking=tracking))
+        else:        # a video draws every decision's ranked candidates, where the planner has them
+            plan_fn = planner.plan_fn(handle, candidates=video_dir is not None, goal=goal)
+            eps = []
+            for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
+                pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
+                eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
+                                       replan_every=replan_every, tracking=tracking))
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
         res["demo_points"] = int(len(demo)) if demo is not None else 0
+        res["demo_digest"] = demo_digest(np.asarray(demo))[:16] if demo is not None else None
         results[target] = res
-        records[target] = eps
         if png_dir is not None and demo is not None:
             plot_target(env, target, demo, eps, Path(png_dir) / f"{env}_{target}.png")
-    if pool is not None:
-        pool.close()
+        if video_dir is not None:
+            from sim_client.video import write_episode_gif
+
+            for i, rec in enumerate(tqdm(eps, desc=f"{env} {target} video", disable=not progress, mininterval=1.0)):
+                write_episode_gif(env, target, rec, Path(video_dir) / f"{env}_{target}_{i:04d}.gif", demo=demo)
     return results
 
 
@@ -290,7 +321,8 @@ def evaluate_goals(env: str, targets: List[str], episodes: int, planner, goals: 
                    n_goals: int = 0, seed: int = 0, goal_seed: int = 0, demo_file: Optional[str] = None,
                    execution: str = "open_loop", progress: bool = True, replan_every: Optional[int] = None,
                    workers: int = 1, worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
-                   send_goal: bool = True) -> Dict[str, dict]:
+                   send_goal: bool = True, ray: Optional[str] = None, ray_cpus: float = 1.0,
+                   ray_gpus: float = 0.0) -> Dict[str, dict]:
     """Many goals: per target, ``goals`` (given) or ``n_goals`` seeded goals of the world's sampler
     (``World.sample_goals``). Each goal gets a demo the world's controller drives there through the
     target's open route (``World.goal_demo``; ``demo_file`` instead, for one given goal), ``episodes``
@@ -312,10 +344,10 @@ def evaluate_goals(env: str, targets: List[str], episodes: int, planner, goals: 
     info = planner.info()
     takes = bool(info.get("takes_goal")) and send_goal
     pool = None
-    if workers > 1:
+    if workers > 1 or ray is not None:
         from sim_client.parallel import EpisodePool
 
-        pool = EpisodePool(worker_spec, workers)
+        pool = EpisodePool(worker_spec, workers, ray=ray, cpus=ray_cpus, gpus=ray_gpus)
     world.register()
     out: Dict[str, dict] = {}
     try:
@@ -399,28 +431,36 @@ def _fmt_goal(g) -> str:
 
 
 def add_parser(sub) -> None:
+    from shared.cliargs import HelpFormatter
+    from shared.zenoh_config import add_zenoh_arguments
     from sim_client.worlds import world_names
 
-    e = sub.add_parser("eval", help="evaluate a planner on target worlds (paper protocol)")
-    e.add_argument("--env", choices=world_names(), required=True)
+    e = sub.add_parser("eval", help="evaluate a planner on target worlds (paper protocol)",
+                       description=__doc__, formatter_class=HelpFormatter)
+    e.add_argument("--env", choices=world_names(), required=True, help="the world")
     e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
-    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--episodes", type=int, default=100, help="episodes per target")
     e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=int, default=0, help="episode i of a target runs with seed SEED + i")
     e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
     e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
-    e.add_argument("--connect", default="tcp/127.0.0.1:7447", help="Zenoh endpoint of a router or server")
-    e.add_argument("--prefix", default="mstt")
-    e.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a live planner")
-    e.add_argument("--run", default=None, help="run id used in the published key expressions")
-    e.add_argument("--n-candidates", type=int, default=None)
+    e.add_argument("--run", default=None, help="run id used in the published key expressions (default: a fresh one)")
+    # (the older spelling of --set plan.n_candidates=N, kept for scripts; not in --help: one name per concept)
+    e.add_argument("--n-candidates", type=int, default=None, help=argparse.SUPPRESS)
     e.add_argument("--execution", choices=["track", "open_loop"], default=None,
                    help="how an option is executed (default: the artifact's plan.execution)")
     e.add_argument("--replan-every", type=int, default=None,
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
     e.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
-                   help="with --in-process: override a test-time setting, e.g. --set plan.max_rounds=2")
-    e.add_argument("--workers", type=int, default=1, help="episodes in N processes (same table as 1)")
+                   help="override a test-time setting, e.g. --set plan.max_rounds=2 (repeatable). In-process any "
+                        "plan field; over Zenoh the fields a request carries (plan.n_candidates), the others with "
+                        "'planner-server --set' (default: none)")
+    e.add_argument("--workers", type=int, default=1,
+                   help="episodes in N local processes (same table as 1); with --ray and no ADDRESS: "
+                        "the local Ray instance's CPUs")
+    from sim_client.cluster import add_ray_arguments
+
+    add_ray_arguments(e, "episodes")
     e.add_argument("--methods", help="compare methods (comma-separated, or 'all'), in-process: the paper's Table 1/2 "
                                      "layout; artifacts from --artifacts-root/<env>/<method> (or the embedded ones)")
     e.add_argument("--artifacts-root", default="artifacts", help="with --methods: where each method's folder is")
@@ -434,24 +474,26 @@ def add_parser(sub) -> None:
     e.add_argument("--no-goal", action="store_true",
                    help="send the planner no goal (one whose info says takes_goal then plans for its demo's last "
                         "point); the episodes keep theirs")
-    e.add_argument("--json", help="write the results JSON here")
-    e.add_argument("--png-dir", default="eval_png", help="folder for one PNG per target")
-    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--json", help="write the results JSON here (atomically; '{run}' in the path becomes the run id)")
+    e.add_argument("--merge-into", metavar="FILE",
+                   help="also merge this run into the table in FILE (locked, atomic; several clients may share it)")
+    e.add_argument("--png-dir", default="eval_png",
+                   help="folder for one PNG per target ('{run}' becomes the run id; '' for none)")
+    e.add_argument("--video", metavar="DIR", default=None,
+                   help="write one animated GIF per episode here (trail, executed option, candidates; "
+                        "drawn from the world's geometry; default: none)")
+    e.add_argument("--quiet", action="store_true", help="no progress bars")
+    e.add_argument("--print-config", action="store_true",
+                   help="print the resolved configuration as JSON and exit (loads no planner, opens no session)")
+    add_zenoh_arguments(e, wait=10.0, wait_help="seconds to wait for a router and a live planner")
     e.set_defaults(func=_eval_cmd)
 
 
 def plan_overrides(items) -> dict:
-    """``--set plan.FIELD=VALUE`` items -> the plan overrides of the loaded planner (test-time settings only)."""
-    from shared.overrides import OverrideError, parse_overrides
+    """``--set plan.FIELD=VALUE`` items -> the plan overrides of the loaded planner (``shared.overrides``)."""
+    from shared.overrides import plan_overrides as parse
 
-    over = {}
-    for key, val in parse_overrides(items).items():
-        section, _, field = key.partition(".")
-        if section != "plan" or "." in field:
-            raise OverrideError(f"--set {key}: only test-time settings (plan.FIELD) can change at evaluation; "
-                                f"retrain with 'mstt-train --set {key}=...' for the others")
-        over[field] = val
-    return over
+    return parse(items)
 
 
 def method_artifacts(env: str, method: str, root: Path, target: Optional[str] = None) -> Optional[Path]:
@@ -505,14 +547,15 @@ def _compare_cmd(args) -> int:
             from sim_client.parallel import worker_spec
 
             spec = worker_spec(in_process=True, env=args.env, n_candidates=args.n_candidates, artifacts=str(path),
-                               plan_overrides=over)
+                               plan_overrides=over, device="cuda" if args.ray_gpus > 0 else "cpu")
             try:
                 by_method.setdefault(m, {}).update(evaluate(
                     args.env, [t], args.episodes, planner, seed=args.seed, demo_file=args.demo,
                     execution=args.execution or info.get("execution", "open_loop"),
                     png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
-                    workers=args.workers, worker_spec=spec))
+                    workers=args.workers, worker_spec=spec, ray=args.ray, ray_cpus=args.ray_cpus,
+                    ray_gpus=args.ray_gpus, video_dir=Path(args.video) / m if args.video else None))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -525,13 +568,86 @@ def _compare_cmd(args) -> int:
     print(f"({args.episodes} episodes per target and method, seed {args.seed}, in-process, "
           f"{time.perf_counter() - t0:.1f} s)")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({args.env: by_method, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}}, indent=2))
+        from sim_client.results import write_json_atomic
+
+        write_json_atomic(args.json.replace("{run}", args.run or "compare"), {args.env: by_method, "meta": {
+            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}})
     return 0 if not missing else 3
 
 
+def zenoh_plan_settings(over: dict, n_candidates: Optional[int]) -> Optional[int]:
+    """Over Zenoh, ``--set plan.FIELD=VALUE`` travels per request where the protocol carries FIELD
+    (``n_candidates``); any other field is a setting of the server's planner (a one-line error)."""
+    from shared.overrides import PER_REQUEST_PLAN_FIELDS
+
+    other = sorted(set(over) - set(PER_REQUEST_PLAN_FIELDS))
+    if other:
+        sets = " ".join(f"--set plan.{k}={json.dumps(over[k])}" for k in other)
+        raise ValueError(f"--set plan.{other[0]}: a plan request carries only {', '.join(PER_REQUEST_PLAN_FIELDS)}; "
+                         f"start the server with 'planner-server {sets}' (or evaluate with --in-process)")
+    if "n_candidates" in over:
+        v = over["n_candidates"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"--set plan.n_candidates: want a positive integer, got {json.dumps(v)}")
+        if n_candidates is not None and n_candidates != v:
+            raise ValueError(f"--n-candidates {n_candidates} and --set plan.n_candidates={v} disagree")
+        n_candidates = v
+    return n_candidates
+
+
+def eval_config(args) -> dict:
+    """The resolved settings of one ``sim-client eval`` (what ``--print-config`` prints)."""
+    from shared.zenoh_config import config_from_args, config_summary, zenoh_settings
+
+    world = get_world(args.env)
+    over = plan_overrides(args.overrides)
+    n_candidates = args.n_candidates
+    if not args.in_process:
+        n_candidates = zenoh_plan_settings(over, n_candidates)
+    out = {"program": "sim-client eval", "env": args.env,
+           "targets": args.targets.split(",") if args.targets else list(world.targets),
+           "episodes": args.episodes, "seed": args.seed, "demo": args.demo,
+           "transport": "in-process" if args.in_process else "zenoh",
+           "n_candidates": n_candidates, "execution": args.execution or "the artifact's plan.execution",
+           "replan_every": args.replan_every or "the artifact's plan.replan_every",
+           "workers": args.workers, "run": args.run, "json": args.json, "png_dir": args.png_dir or None,
+           "methods": args.methods, "goal": args.goal, "goals": args.goals, "goal_seed": args.goal_seed,
+           "send_goal": not args.no_goal}
+    if args.in_process:
+        out["plan_overrides"] = over
+        if args.methods:
+            out["artifacts_root"] = args.artifacts_root
+        else:
+            out["artifacts"] = args.artifacts or next(
+                (str(p) for p in _embedded() if p.name == args.env), None)
+    else:
+        out["per_request"] = {"n_candidates": n_candidates}
+        out["zenoh"] = {**zenoh_settings(args),
+                        "resolved": config_summary(config_from_args(args, default_mode="client"))}
+    return out
+
+
+def _embedded():
+    try:
+        from planner_server.methods import embedded_artifacts
+    except ImportError:             # the client role: no planner here
+        return []
+    return list(embedded_artifacts())
+
+
+def _where(zs: dict) -> str:
+    """Where an over-Zenoh run connected, for its closing line."""
+    eps = ", ".join(zs.get("connect") or [])
+    if zs.get("config"):
+        return f"{eps} ({zs['config']})" if eps else zs["config"]
+    return eps or "tcp/127.0.0.1:7447"
+
+
 def _eval_cmd(args) -> int:
+    if args.print_config:
+        from shared.cliargs import print_config
+
+        return print_config(eval_config(args))
     if args.methods:
         return _compare_cmd(args)
     world = get_world(args.env)
@@ -539,17 +655,20 @@ def _eval_cmd(args) -> int:
     for t in targets:
         if t not in world.env_ids or (t not in world.targets and not args.in_process):
             world.check_target(t)    # the source world is allowed in-process (a sanity row for mask-free planners)
+    from shared.zenoh_config import zenoh_settings
     from sim_client.remote import default_run_id
+    from sim_client.results import fill_run
 
     run = args.run or default_run_id()
+    json_path, png_dir = fill_run(args.json, run), fill_run(args.png_dir, run)
     over = plan_overrides(args.overrides)
-    if over and not args.in_process:
-        raise ValueError("--set changes the planner loaded here: use it with --in-process "
-                         "(a planner server takes its settings from its own artifacts)")
+    n_candidates = args.n_candidates
+    zs = zenoh_settings(args)
     if args.in_process:
-        planner = InProcess(args.artifacts, args.env, args.n_candidates, plan_overrides=over or None)
+        planner = InProcess(args.artifacts, args.env, n_candidates, plan_overrides=over or None)
     else:
-        planner = OverZenoh(args.env, args.connect, args.wait, args.n_candidates, run, args.prefix)
+        n_candidates = zenoh_plan_settings(over, n_candidates)
+        planner = OverZenoh(args.env, zs, n_candidates, run)
     try:
         info = planner.info()
         execution = args.execution or info.get("execution", "open_loop")
@@ -557,23 +676,26 @@ def _eval_cmd(args) -> int:
         t0 = time.perf_counter()
         from sim_client.parallel import worker_spec
 
-        spec = worker_spec(in_process=args.in_process, env=args.env, n_candidates=args.n_candidates,
+        spec = worker_spec(in_process=args.in_process, env=args.env, n_candidates=n_candidates,
                            artifacts=args.artifacts, plan_overrides=over if args.in_process else None,
-                           connect=args.connect, prefix=args.prefix, wait=args.wait,
-                           manifest_hash=None if args.in_process else planner.remote.manifest_hash)
+                           zenoh=zs, manifest_hash=None if args.in_process else planner.remote.manifest_hash,
+                           device="cuda" if args.ray_gpus > 0 else "cpu")
         if args.goal or args.goals:
             results = evaluate_goals(args.env, targets, args.episodes, planner,
                                      goals=[parse_goal(args.goal, args.env)] if args.goal else None,
                                      n_goals=args.goals, seed=args.seed, goal_seed=args.goal_seed, demo_file=args.demo,
                                      execution=execution, progress=not args.quiet, replan_every=replan_every,
                                      workers=args.workers, worker_spec=spec, tracking=info.get("tracking"),
-                                     send_goal=not args.no_goal)
+                                     send_goal=not args.no_goal, ray=args.ray, ray_cpus=args.ray_cpus,
+                                     ray_gpus=args.ray_gpus)
         else:
             results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
-                               execution=execution, png_dir=Path(args.png_dir) if args.png_dir else None,
+                               execution=execution, png_dir=Path(png_dir) if png_dir else None,
                                progress=not args.quiet, publish=not args.in_process,
                                replan_every=replan_every, workers=args.workers, worker_spec=spec,
-                               tracking=info.get("tracking"), send_goal=not args.no_goal)
+                               tracking=info.get("tracking"), ray=args.ray, ray_cpus=args.ray_cpus,
+                               ray_gpus=args.ray_gpus, video_dir=Path(args.video) if args.video else None,
+                               send_goal=not args.no_goal)
         wall = time.perf_counter() - t0
     finally:
         planner.close()
@@ -583,23 +705,42 @@ def _eval_cmd(args) -> int:
             "the planner plans from the demo alone (it takes no goal)" if not info.get("takes_goal") else "no goal sent"
         print(f"({args.episodes} episodes per goal, seed {args.seed}, "
               f"{'goal ' + args.goal if args.goal else f'{args.goals} goals per target (seed {args.goal_seed})'}; "
-              f"{sent}; {'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s)")
-        if args.json:
-            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(json.dumps({args.env: results, "meta": {
-                "episodes": args.episodes, "seed": args.seed, "goal_seed": args.goal_seed, "goals": args.goals,
-                "goal": args.goal, "sent_goal": bool(info.get("takes_goal")) and not args.no_goal,
+              f"{sent}; {'in-process' if args.in_process else 'over Zenoh ' + _where(zs)}, {wall:.1f} s)")
+        if json_path:
+            from sim_client.results import write_json_atomic
+
+            write_json_atomic(json_path, {args.env: results, "meta": {
+                "run": run, "episodes": args.episodes, "seed": args.seed, "goal_seed": args.goal_seed,
+                "goals": args.goals, "goal": args.goal, "sent_goal": bool(info.get("takes_goal")) and not args.no_goal,
                 "execution": execution, "replan_every": replan_every,
-                "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
+                "transport": "in-process" if args.in_process else "zenoh", "planner": info,
+                "wall_s": round(wall, 3)}})
         return 0
     print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
-          f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
-          f"{'PNGs in ' + args.png_dir if args.png_dir else 'no PNGs'})")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({args.env: results, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "execution": execution, "replan_every": replan_every,
-            "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
+          f"{'in-process' if args.in_process else 'over Zenoh ' + _where(zs)}, {wall:.1f} s; "
+          f"{'PNGs in ' + png_dir if png_dir else 'no PNGs'})")
+    doc = {args.env: results, "meta": {
+        "run": run, "episodes": args.episodes, "seed": args.seed, "execution": execution,
+        "replan_every": replan_every, "n_candidates": args.n_candidates, "demo": _demo_label(args.demo, args.env),
+        "transport": "in-process" if args.in_process else "zenoh", "planner": info,
+        "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3)}}
+    from sim_client.results import merge_into, write_json_atomic
+
+    if json_path:
+        write_json_atomic(json_path, doc)
+    if args.merge_into:
+        merged = merge_into(fill_run(args.merge_into, run), doc)
+        print(f"(merged into {fill_run(args.merge_into, run)}: {len(merged['meta']['runs'])} run(s))")
     return 0
+
+
+def _demo_label(demo_file: Optional[str], env: str) -> str:
+    """What a run's demo was, for merging runs: the built-in one, or a file's content hash."""
+    if not demo_file:
+        return "builtin"
+    from shared.protocol import demo_digest
+    from sim_client.demos import load_demo
+
+    return "file:" + demo_digest(load_demo(demo_file, env))[:16]

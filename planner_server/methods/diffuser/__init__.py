@@ -2,7 +2,7 @@
 the target's single observation-only demonstration. ``config.py``, ``model.py`` (the network, knots,
 demo states), ``train.py``, ``planner.py`` (the open-loop planner); the temporal U-Net and its
 sampler are ``planner_server/components/unet.py``."""
-from planner_server.methods.base import Method
+from planner_server.methods.base import Method, TrainRecipe
 
 
 def _train(args, spec, data, world_preset=None):
@@ -40,8 +40,9 @@ def _flags(p) -> None:
 
 
 METHOD = Method(name="diffuser", train=_train, load=_loader("diffuser"), needs_mask=False, add_arguments=_flags,
-                config=_config, description="temporal U-Net over [actions, observations], start and goal "
+                config=_config, recipe=TrainRecipe(), description="temporal U-Net over [actions, observations], start and goal "
                                             "inpainted, open-loop plan + tracking controller")
 DIFFUSER_T = Method(name="diffuser_t", train=_train_t, load=_loader("diffuser_t"), needs_mask=False,
                     add_arguments=_flags, config=_config,
+                    recipe=TrainRecipe(per_target=True, demo=True, init="diffuser"),
                     description="Diffuser fine-tuned on the target's observation-only demo (observation channels)")

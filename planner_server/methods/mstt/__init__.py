@@ -5,7 +5,7 @@ component, ``pipeline.py``), ``planner.py`` (mask inference, batched Algorithm 2
 (the demo-progress term)."""
 from __future__ import annotations
 
-from planner_server.methods.base import Method
+from planner_server.methods.base import Method, TrainRecipe
 
 
 def _train(args, spec, data, world_preset=None):
@@ -33,6 +33,6 @@ def _config(args, spec, world_preset=None) -> dict:
 
 
 METHOD = Method(name="mstt", train=_train, load=_load, needs_mask=True, add_arguments=_add_arguments,
-                train_devices=("cpu", "cuda"), config=_config,
+                train_devices=("cpu", "cuda"), config=_config, recipe=TrainRecipe(),
                 description="Masked Skill Token Training: tokens seen in the demo form the mask; the best "
                             "feasible option by the mask-conditioned critic is executed.")

@@ -184,6 +184,13 @@ class Planner(BasePlanner):
             self._goal_stay[key] = m
         return self._goal_stay[key]
 
+    def token_paths(self, context: DemoContext) -> np.ndarray:
+        """(F, H, skill_dim) float32: the decoded trajectory of each token the demo admits (in token
+        order), in the world's skill coordinates: what the demo admits, to draw."""
+        idx = torch.as_tensor(np.flatnonzero(np.asarray(context.mask, dtype=bool)), device=self.device)
+        with torch.no_grad():
+            return self.tok_norm.inverse(self._code_traj[idx]).cpu().numpy().astype(np.float32)
+
     def _progress(self, state: torch.Tensor, obs: torch.Tensor, guide) -> torch.Tensor:
         """The progress term of ``state``'s (S,) candidates (n, H, S) along ``guide`` (P, d), taken at
         each candidate's state ``plan.replan_every`` steps ahead (where the next decision starts)."""
