@@ -99,7 +99,7 @@ def main() -> int:
         from sim_client.demos import builtin_demo
         from sim_client.runner import make_world, run_episode
 
-        client = OverZenoh(args.world, ep, 30.0, None, "bench-studio")
+        client = OverZenoh(args.world, {"connect": [ep], "wait": 30.0}, None, "bench-studio")
         info = client.info()
         handle, _ = client.mask(builtin_demo(args.world, target))
         world = make_world(args.world, target)

@@ -251,7 +251,9 @@ def _merge_cmd(args) -> int:
 
 
 def add_parser(sub) -> None:
-    m = sub.add_parser("merge", help="merge several runs' results files into one table")
+    from shared.cliargs import HelpFormatter
+
+    m = sub.add_parser("merge", help="merge several runs' results files into one table", formatter_class=HelpFormatter)
     m.add_argument("inputs", nargs="+", help="results files (sim-client eval --json) or folders of them")
     m.add_argument("--out", help="write the merged document here (atomically; runs already in it are kept)")
     m.add_argument("--replace", action="store_true", help="with --out: start from the inputs only")

@@ -365,6 +365,11 @@ def run_sweep(args, jobs: List[Job], progress: bool = True) -> dict:
                            "seconds": None, "cpu_seconds": None, "node": None}
                 (work / "logs" / f"{j.name}.log").write_text(res["log"])
                 times[j.name] = {k: res[k] for k in ("rc", "seconds", "cpu_seconds", "node")}
+                # its time is on disk before its output: a sweep stopped in between redoes the job
+                # rather than keeping an output jobs.json does not know
+                tmp = times_path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(times, indent=2))
+                os.replace(tmp, times_path)
                 if res["rc"] == 0:
                     install(res["output"], j.dest)
                     refs[j.name] = ray.put(res["output"])
@@ -374,9 +379,6 @@ def run_sweep(args, jobs: List[Job], progress: bool = True) -> dict:
                     summary["failed"].append(j.name)
                     tqdm.write(f"mstt-sweep: {j.name} failed (exit {res['rc']}); log: {work / 'logs' / (j.name + '.log')}",
                                file=sys.stderr)
-                tmp = times_path.with_suffix(".tmp")
-                tmp.write_text(json.dumps(times, indent=2))
-                os.replace(tmp, times_path)
                 bar.update(1)
     except BaseException:
         for ref in running:

@@ -132,9 +132,10 @@ def _imports(folder: Path, local_extra=()) -> dict:
         for node in ast.walk(ast.parse(p.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else [])
+            beside = {q.stem for q in p.parent.glob("*.py")}    # a script importing the module next to it
             for n in names:
                 top = n.split(".")[0]
-                if top not in sys.stdlib_module_names and top not in local and top != "__future__":
+                if top not in sys.stdlib_module_names and top not in local | beside and top != "__future__":
                     out.setdefault(top, set()).add(str(p.relative_to(ROOT)))
     return out
 
@@ -142,7 +143,8 @@ def _imports(folder: Path, local_extra=()) -> dict:
 # which extra each folder's imports must be declared in; the documented exceptions beside
 ROLES = {"shared": ("client", {"minari": "sim,server"}),      # the dataset loader (imported lazily), both roles
          "sim_client": ("sim", {"torch": "server",             # sim-client eval --in-process loads a planner
-                                "starlette": "studio", "uvicorn": "studio", "websockets": "studio"}),  # the studio page
+                                "starlette": "studio", "uvicorn": "studio", "websockets": "studio",  # the studio page
+                                "ray": "cluster"}),                    # sim-client --ray (sim_client/cluster.py)
          "planner_server": ("server", {}),
          "compose": ("sim", {}),
          "examples": ("client", {}),

@@ -491,7 +491,7 @@ def test_a_path_drawn_on_an_image_world_becomes_its_frames():
         assert demo["frames"][0].startswith("data:image/png;base64,")
         seen = np.asarray(demo["points"])
         assert np.linalg.norm(seen[0] - path[0]) < 0.05 and np.linalg.norm(seen[-1] - path[-1]) < 0.5
-        assert s.demo.shape == (demo["n_points"], 64 * 64 * 3) and s.demo.dtype == np.uint8
+        assert s.demo.shape == (demo["n_points"], 64, 64, 3) and s.demo.dtype == np.uint8
     finally:
         s.close()
 

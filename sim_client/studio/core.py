@@ -135,8 +135,9 @@ def service_planners(connect: str, prefixes: List[str], wait: float, run_id: str
         for prefix in prefixes:
             label = "planner service" + ("" if prefixes == ["mstt"] else f" ({prefix})")
             entries.append(PlannerEntry(f"service:{prefix}", env, label,
-                                        lambda env=env, prefix=prefix: OverZenoh(env, connect, wait, None, run_id,
-                                                                                 prefix)))
+                                        lambda env=env, prefix=prefix: OverZenoh(
+                                            env, {"connect": [connect], "wait": wait, "prefix": prefix},
+                                            None, run_id)))
     return Planners(entries)
 
 

@@ -8,6 +8,7 @@ from typing import Tuple
 import numpy as np
 
 from sim_client.worlds.visualnav import layout as L
+from sim_client.worlds.base import state_of
 
 IMG_SHAPE = (64, 64, 3)
 
@@ -142,13 +143,13 @@ def demo_from_path(target: str, points, seed: int = 0) -> Tuple[np.ndarray, np.n
     try:
         obs, info = env.reset(seed=seed)
         follower = L.Follower(dense)
-        frames, pos = [obs["observation"]], [info["pos"]]
+        frames, pos = [state_of(obs)], [info["pos"]]
         for _ in range(L.EPISODE_LEN - 1):
             x, z, d = env.pose()
             if follower.k >= len(dense) - 2 and follower.remaining((x, z)) < L.FORWARD_STEP:
                 break
             obs, _, term, trunc, info = env.step(follower.act((x, z), d))
-            frames.append(obs["observation"])
+            frames.append(state_of(obs))
             pos.append(info["pos"])
             if term or trunc:
                 break
