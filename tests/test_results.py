@@ -28,8 +28,8 @@ class _FakeInProcess:
         ctx = self.p.encode_demo(demo)
         return ctx, ctx.n_feasible
 
-    def plan_fn(self, handle):
-        return lambda state, seed: self.p.plan(state, handle, seed=seed)
+    def plan_fn(self, handle, candidates=False, goal=None):
+        return lambda state, seed: self.p.plan(state, handle, seed=seed, goal=goal)
 
 
 def _doc(run, seed, episodes, targets=("T1",), planner=None):
