@@ -428,15 +428,11 @@ def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planne
         with pytest.raises(ProtocolError, match="goal"):
             pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0, 1.0])
     assert np.allclose(gp.goals[0][0], [2.0, 4.0]) and gp.goals[1] is None
-    saved, maze_planner.takes_goal = maze_planner.takes_goal, False      # a critic of the world's fixed goal
-    try:
-        ep2, prefix2 = serve([maze_planner], key_prefix=prefix + "m")      # MSTT that takes no goal: refused
-        with PlannerClient("maze2d", [ep2], prefix=prefix2, wait_s=20) as pc:
-            mask_id, _ = pc.infer_mask(demo_for(gp.spec))
-            with pytest.raises(ProtocolError, match="fixed goal"):
-                pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0])
-    finally:
-        maze_planner.takes_goal = saved
+    ep2, prefix2 = serve([maze_planner], key_prefix=prefix + "m")          # MSTT takes no goal: refused
+    with PlannerClient("maze2d", [ep2], prefix=prefix2, wait_s=20) as pc:
+        mask_id, _ = pc.infer_mask(demo_for(gp.spec))
+        with pytest.raises(ProtocolError, match="fixed goal"):
+            pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0])
 
 
 def test_token_paths_are_the_admitted_codes_in_world_coordinates(maze_planner):
