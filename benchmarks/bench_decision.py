@@ -12,9 +12,13 @@
    in four variants alternated call by call (medians of ``--calls``, and each variant's median
    ratio to the first): the Python loop on the plain weights (the code before the TorchScript
    loop), the Python loop on prepacked weights, the TorchScript loop (what the planner runs) and,
-   for comparison, the same with the other sampler. The first three give the same numbers (checked
-   here with ``torch.equal``). The prepacked variants need bfloat16 sampling on a CPU that runs it
-   natively; elsewhere they are skipped.
+   for comparison, the same with the other sampler (with ``plan.sampler=distilled``: the teacher's
+   DDIM chain that the student learnt). The first three give the same numbers (checked here with
+   ``torch.equal``). The prepacked variants need bfloat16 sampling on a CPU that runs it natively;
+   elsewhere they are skipped.
+
+The first line says where it ran: the CPU model, its ISA path (AMX / AVX-512 / AVX2, from
+/proc/cpuinfo) with torch's kernel level, and the sampling dtype.
 
 One torch thread. The host's speed moves from run to run: compare figures from one run only.
 """
@@ -26,6 +30,9 @@ import time
 
 import numpy as np
 import torch
+
+# the clock the timings read: wall time (default) or this process's CPU time (--clock cpu)
+CLOCK = [time.perf_counter]
 
 
 def _start(env: str):
@@ -48,14 +55,14 @@ def stages(p, state, demo, n: int) -> dict:
         f = getattr(obj, name)
 
         def g(*a, **k):
-            t = time.perf_counter()
+            t = CLOCK[0]()
             r = f(*a, **k)
-            acc[label] += time.perf_counter() - t
+            acc[label] += CLOCK[0]() - t
             return r
 
         setattr(obj, name, g)
 
-    for obj, name, label in ((p, "_noise", "draws"), (p.diffuser, "sample", "sampling"),
+    for obj, name, label in ((p, "_noise", "draws"), (p.sampling_model, "sample", "sampling"),
                              (p.codec, "decode", "decoding"), (p.tokenizer, "tokens", "tokens"),
                              (p.critic, "q_min_grouped", "critic"), (p, "compose_q", "known reward"),
                              (p, "_progress", "progress")):
@@ -63,23 +70,26 @@ def stages(p, state, demo, n: int) -> dict:
     for i in range(20):
         p.plan(state, mask, seed=i, guide=guide)
     acc.clear()
-    t0 = time.perf_counter()
+    t0 = CLOCK[0]()
     for i in range(n):
         p.plan(state, mask, seed=i, guide=guide)
-    total = (time.perf_counter() - t0) / n * 1e3
+    total = (CLOCK[0]() - t0) / n * 1e3
     out = {"decision": total}
     out.update({k: v / n * 1e3 for k, v in acc.items()})
     out["rest"] = total - sum(v for k, v in out.items() if k != "decision")
     return out
 
 
-def sampler_variants(p, state, calls: int) -> dict:
+@torch.no_grad()
+def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
+    """(Under no_grad: the plain weights require grad, and the schedule's cached constants may be
+    inference tensors, which autograd must not save.)"""
     from planner_server.methods.mstt.models import diffuser as dm
 
-    d, k, n = p.diffuser, p.sample_steps, p.config.plan.n_candidates
+    d, k, n = p.sampling_model, p.sample_steps, p.config.plan.n_candidates
     low = p._net_dtype
     cond = p.obs_norm(torch.as_tensor(state)[None].repeat(n, 1))
-    sampler = p.config.plan.sampler
+    sampler = p.chain_sampler
     other = "ddpm" if sampler == "ddim" else "ddim"
     gen = torch.Generator().manual_seed(0)
     noise = torch.randn(d.noise_slices(k, sampler), n, d.x_dim, generator=gen)
@@ -97,8 +107,13 @@ def sampler_variants(p, state, calls: int) -> dict:
                                                              True, True, x0)
     fs[f"TorchScript loop{', prepacked' if packed else ''} (planner)"] = (
         lambda: d.sample(cond, noise=noise, net_dtype=low, steps=k, sampler=sampler))
-    fs[f"the same, sampler={other}"] = lambda: d.sample(cond, noise=noise_other, net_dtype=low, steps=k,
-                                                       sampler=other)
+    if d is p.diffuser:
+        fs[f"the same, sampler={other}"] = lambda: d.sample(cond, noise=noise_other, net_dtype=low, steps=k,
+                                                           sampler=other)
+    else:                  # the distilled student: against its teacher's DDIM chain
+        tk = teacher_steps or p.config.distill.teacher_steps or p.diffuser.n_steps
+        fs[f"the teacher, {tk} ddim steps"] = lambda: p.diffuser.sample(cond, noise=noise[-1:], net_dtype=low,
+                                                                       steps=tk, sampler="ddim")
     ref = d.sample(cond, noise=noise, net_dtype=low, steps=k, sampler=sampler)
     same = {name: bool(torch.equal(f(), ref)) for name, f in list(fs.items())[:-1]}
     for f in fs.values():
@@ -107,9 +122,9 @@ def sampler_variants(p, state, calls: int) -> dict:
     ts = {name: [] for name in fs}
     for _ in range(calls):
         for name, f in fs.items():
-            t = time.perf_counter()
+            t = CLOCK[0]()
             f()
-            ts[name].append(time.perf_counter() - t)
+            ts[name].append(CLOCK[0]() - t)
     base = np.asarray(ts[next(iter(ts))])
     return {name: {"p50_ms": float(np.median(v)) * 1e3, "ratio": float(np.median(np.asarray(v) / base)),
                    "same_numbers": same.get(name)} for name, v in ts.items()}
@@ -122,9 +137,13 @@ def main(argv=None) -> int:
     ap.add_argument("--artifacts", default=None, help="artifact folder (default: the embedded one)")
     ap.add_argument("--plans", type=int, default=300)
     ap.add_argument("--calls", type=int, default=200)
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="wall: elapsed time (default); cpu: this process's CPU time, which other jobs on a "
+                         "shared machine distort less (they still share its caches)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="plan.FIELD=VALUE")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    CLOCK[0] = time.perf_counter if args.clock == "wall" else time.process_time
     from planner_server.methods import embedded_artifacts, load_planner
     from sim_client.evaluate import plan_overrides
 
@@ -135,8 +154,11 @@ def main(argv=None) -> int:
     p = load_planner(path, plan_overrides=plan_overrides(args.sets) or None)
     state, demo = _start(args.env)
     info = p.info()
+    from shared.hostinfo import describe, host_info
+
     print(f"{args.env}: {info['n_candidates']} candidates x {info['sample_steps']} {info['sampler']} steps, "
-          f"{info['sample_dtype']} sampling, one torch thread")
+          f"{info['sample_dtype']} sampling, one torch thread, {args.clock} clock")
+    print(f"  ran on: {describe(host_info(info['sample_dtype']))}")
     st = stages(p, state, demo, args.plans)
     print(f"stages ({args.plans} decisions back to back, ms per decision):")
     for k, v in st.items():

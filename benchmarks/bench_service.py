@@ -105,6 +105,7 @@ def bench_latency(args, ep, spec, demo):
     state[spec.skill_slice[0]:spec.skill_slice[1]] = demo[0]
     rp = RemotePlanner(args.env, connect=ep, wait_s=60, timeout_s=30)
     mid, _ = rp.infer_mask(demo)
+    info = rp.info()
     local, remote, server = [], [], []
     n, w = args.queries, args.warmup
     # two phases, not interleaved: with torch, one process's OpenMP threads still spin right after
@@ -129,7 +130,10 @@ def bench_latency(args, ep, spec, demo):
            "zenoh": {"p50": pct(remote, 50), "p99": pct(remote, 99)},
            "server_side": {"p50": pct(server, 50), "p99": pct(server, 99)},
            "server_breakdown_p50": {k: st[k].get("p50") for k in ("plan_queue_ms", "plan_compute_ms", "plan_server_ms")},
-           "queries": n}
+           "queries": n,
+           # where the server ran and how it sampled (its info reply: shared.hostinfo.host_info)
+           "server_host": dict(info.get("host") or {}, dtype=info.get("sample_dtype", "n/a")),
+           "sampler": {k: info.get(k) for k in ("n_candidates", "sample_steps", "sampler", "sample_dtype")}}
     res["overhead_p50_ms"] = res["zenoh"]["p50"] - res["in_process"]["p50"]
     # the same difference against the planner's time inside the server process (free of the
     # process-to-process differences in compute speed that a shared machine shows)
@@ -209,8 +213,10 @@ def main(argv=None) -> int:
         args.env = spec_name or args.env
     spec = get_world(args.env).spec
     demo = demo_for(spec)
+    from shared.hostinfo import host_info
+
     results = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                           "platform": platform.platform()},
+                           "platform": platform.platform(), **host_info()},
                "planner": "fake" if args.fake else args.artifacts, "env": args.env,
                "fake_cost_ms": {"per_call": args.fake_delay_ms, "per_row": args.fake_per_row_ms} if args.fake else None}
 
@@ -219,6 +225,12 @@ def main(argv=None) -> int:
     try:
         lat = bench_latency(args, ep, spec, demo)
         results["latency_ms"] = lat
+        from shared.hostinfo import describe
+
+        sp = lat["sampler"]
+        print(f"server ran on: {describe(lat['server_host'])}"
+              + (f"; {sp['n_candidates']} candidates x {sp['sample_steps']} {sp['sampler']} steps"
+                 if sp.get("sampler") else ""))
         print(f"latency, one query at a time ({lat['queries']} queries):")
         print(f"  in-process   p50 {lat['in_process']['p50']:7.3f} ms   p99 {lat['in_process']['p99']:7.3f} ms")
         print(f"  over zenoh   p50 {lat['zenoh']['p50']:7.3f} ms   p99 {lat['zenoh']['p99']:7.3f} ms   "

@@ -41,6 +41,7 @@ import numpy as np
 import zenoh
 
 from shared import codec
+from shared.hostinfo import host_info
 from shared.protocol import (
     DEFAULT_PREFIX,
     DEFAULT_REQUEST_LIMITS,
@@ -258,7 +259,7 @@ class _EnvServer:
             server_version=svc.version, server_id=svc.server_id, planner_info=pinfo, limits=svc.limits,
             batching={"max_batch": svc.max_batch, "max_wait_ms": svc.max_wait_s * 1e3, "workers": svc.workers,
                       "queue_limit": svc.queue_limit, "mask_cache": svc.mask_cache_size},
-            device=svc.device,
+            device=svc.device, host=host_info(),
         )
         self.obs_dim = int(pinfo.get("option_obs_dim") or self.spec.state_dim)
         codec.encode(self.info)                     # fails fast if planner.info() is not encodable

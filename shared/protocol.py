@@ -438,7 +438,7 @@ def traj_digest(arrays: Mapping[str, np.ndarray], meta: Optional[Mapping] = None
 
 def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server_version: str,
                server_id: str, planner_info: Optional[dict] = None, limits: RequestLimits = DEFAULT_REQUEST_LIMITS,
-               batching: Optional[dict] = None, device: str = "cpu") -> dict:
+               batching: Optional[dict] = None, device: str = "cpu", host: Optional[dict] = None) -> dict:
     info = {
         "schema": SCHEMA_VERSION,
         "env": env,
@@ -456,6 +456,8 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
         "limits": limits.to_dict(),
         "batching": batching or {},
         "device": str(device),
+        # where the server runs (shared.hostinfo.host_info: CPU model, ISA path, torch's kernel level)
+        "host": dict(host or {}),
     }
     # the planner's own metadata also appears flat (as in-process callers see it), never
     # overriding a protocol field

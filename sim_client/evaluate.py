@@ -239,6 +239,17 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
     return results
 
 
+def planner_host(info: dict, in_process: bool) -> dict:
+    """Where the planner ran (``shared.hostinfo``): this process's CPU in-process, the server's (its
+    info reply) over Zenoh; with the dtype its sampler used."""
+    from shared.hostinfo import host_info
+
+    host = host_info() if in_process else dict(info.get("host") or {"cpu": "unknown (the server did not say)",
+                                                                       "isa": "unknown"})
+    host["dtype"] = info.get("sample_dtype", "float32")
+    return host
+
+
 def add_parser(sub) -> None:
     from sim_client.worlds import world_names
 
@@ -352,13 +363,19 @@ def _compare_cmd(args) -> int:
               f"{p}/<target>; benchmarks/train_baselines.sh trains every baseline)")
     if not by_method:
         return 1
+    from shared.hostinfo import describe, host_info
+
+    host = host_info()
+    dtypes = sorted({i.get("sample_dtype") for t in infos.values() for i in t.values() if i.get("sample_dtype")})
     print(format_comparison(args.env, by_method))
+    print(f"(planners on {describe(host)}; sampling dtype {', '.join(dtypes) or 'n/a'})")
     print(f"({args.episodes} episodes per target and method, seed {args.seed}, in-process, "
           f"{time.perf_counter() - t0:.1f} s)")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({args.env: by_method, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}}, indent=2))
+            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos,
+            "host": host}}, indent=2))
     return 0 if not missing else 3
 
 
@@ -400,7 +417,11 @@ def _eval_cmd(args) -> int:
         wall = time.perf_counter() - t0
     finally:
         planner.close()
+    from shared.hostinfo import describe
+
+    host = planner_host(info, args.in_process)
     print(format_table(args.env, results, method=info.get("method", "mstt")))
+    print(f"(planner on {describe(host)})")
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + args.connect}, {wall:.1f} s; "
@@ -409,5 +430,5 @@ def _eval_cmd(args) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({args.env: results, "meta": {
             "episodes": args.episodes, "seed": args.seed, "execution": execution, "replan_every": replan_every,
-            "transport": "in-process" if args.in_process else "zenoh", "planner": info}}, indent=2))
+            "transport": "in-process" if args.in_process else "zenoh", "planner": info, "host": host}}, indent=2))
     return 0

@@ -339,9 +339,11 @@ def test_ddim_sampler_override_plans_from_one_draw(tiny_artifacts):
         load_planner(tiny_artifacts, plan_overrides={"sampler": "euler"})
 
 
-def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys):
+@pytest.mark.parametrize("dtype", ["bfloat16", "float32"])
+def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys, dtype):
     """``benchmarks/bench_decision.py`` on tiny artifacts: the stage table and the sampling-loop
-    variants, the scripted loop giving the same numbers as the Python one."""
+    variants, the scripted loop giving the same numbers as the Python one; on the float32 path too
+    (whose plain weights require grad: it once crashed there), and it says where it ran."""
     import importlib.util
     from pathlib import Path
 
@@ -350,9 +352,10 @@ def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.main(["--env", "maze2d", "--artifacts", str(tiny_artifacts), "--plans", "3", "--calls", "3",
-                     "--set", "plan.sample_dtype=bfloat16"]) == 0
+                     "--set", f"plan.sample_dtype={dtype}", "--clock", "cpu"]) == 0
     out = capsys.readouterr().out
     assert "stages" in out and "sampling" in out and "TorchScript loop" in out
+    assert "ran on: CPU" in out and f"sampling in {dtype}" in out
     assert "DIFFERENT numbers" not in out and "same numbers" in out
 
 

@@ -57,6 +57,27 @@ class DiffuserConfig:
 
 
 @dataclass
+class DistillConfig:
+    """The few-step student of the option diffuser (``plan.sampler=distilled``; trained by
+    ``mstt-train --only distill`` from the diffuser stage, see ``train/distill.py``)."""
+    student_steps: int = 1               # the student's denoising steps (1 to 4), what plan.sample_steps means for it
+    teacher_steps: int = 0               # the teacher's DDIM steps whose result the student learns (0 = diffuser.n_steps)
+    hidden: int = 0                      # the student's width (0 = the teacher's; then it starts from the teacher's weights)
+    n_layers: int = 0                    # its linear layers (0 = the teacher's)
+    pool: int = 262144                   # (start state, x_T) pairs whose teacher results are computed once
+    steps: int = 20000
+    batch: int = 512
+    lr: float = 3e-4
+
+    def validate(self):
+        _check(1 <= self.student_steps <= 4, "distill.student_steps must be in [1, 4]")
+        _check(self.teacher_steps >= 0, "distill.teacher_steps must be >= 0 (0 = diffuser.n_steps)")
+        _check(self.hidden == 0 or self.hidden >= 8, "distill.hidden must be 0 (the teacher's) or >= 8")
+        _check(self.n_layers == 0 or self.n_layers >= 2, "distill.n_layers must be 0 (the teacher's) or >= 2")
+        _check(self.pool >= 16 and self.steps >= 1 and self.batch >= 1, "distill.pool >= 16, steps and batch >= 1")
+
+
+@dataclass
 class CriticConfig:
     hidden: int = 256
     n_layers: int = 3
@@ -101,6 +122,9 @@ class CriticConfig:
         _check(self.dead_end in ("terminal_reward", "min_return"), "critic.dead_end: terminal_reward or min_return")
 
 
+SAMPLERS = ("ddpm", "ddim", "distilled")
+
+
 @dataclass
 class PlanConfig:
     n_candidates: int = 32               # per decision; 64 returns a little more, at 1.5x the latency
@@ -141,7 +165,9 @@ class PlanConfig:
     sample_steps: int = 0
     # The sampler those steps take: "ddpm", the (strided) DDPM posterior, drawing fresh noise at
     # every step; "ddim", its deterministic eta = 0 update, whose only draw is the start x_T
-    # (training is unchanged; measured per world in docs/method.md, "Speed of one decision").
+    # (training is unchanged; measured per world in docs/method.md, "Speed of one decision");
+    # "distilled", the few-step student (distill.*; the artifact folder's student.safetensors) taking
+    # its distill.student_steps DDIM steps from the same x_T, so sample_steps is 0 or that number.
     sampler: str = "ddpm"
 
     def validate(self):
@@ -159,7 +185,7 @@ class PlanConfig:
         _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
                "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
         _check(self.sample_steps >= 0, "plan.sample_steps must be >= 0 (0 = the trained diffuser.n_steps)")
-        _check(self.sampler in ("ddpm", "ddim"), f"plan.sampler must be 'ddpm' or 'ddim', got {self.sampler!r}")
+        _check(self.sampler in SAMPLERS, f"plan.sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
 
 
 @dataclass
@@ -171,14 +197,21 @@ class MSTTConfig:
     diffuser: DiffuserConfig = field(default_factory=DiffuserConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
 
     def validate(self) -> "MSTTConfig":
         _check(self.horizon >= 2, "horizon must be >= 2")
-        for part in (self.tokenizer, self.diffuser, self.critic, self.plan):
+        for part in (self.tokenizer, self.diffuser, self.critic, self.plan, self.distill):
             part.validate()
         _check(self.plan.sample_steps <= self.diffuser.n_steps,
                f"plan.sample_steps ({self.plan.sample_steps}) must not exceed the trained diffuser.n_steps "
                f"({self.diffuser.n_steps}); 0 = all of them")
+        _check(self.distill.teacher_steps <= self.diffuser.n_steps and self.distill.student_steps <= self.diffuser.n_steps,
+               f"distill.teacher_steps and student_steps must not exceed diffuser.n_steps ({self.diffuser.n_steps})")
+        _check(self.plan.sampler != "distilled" or self.plan.sample_steps in (0, self.distill.student_steps),
+               f"plan.sampler=distilled takes the student's own {self.distill.student_steps} steps "
+               f"(distill.student_steps): plan.sample_steps must be 0 or {self.distill.student_steps}, "
+               f"got {self.plan.sample_steps}")
         return self
 
     def to_dict(self) -> dict:
@@ -186,7 +219,8 @@ class MSTTConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "MSTTConfig":
-        sub = {"tokenizer": TokenizerConfig, "diffuser": DiffuserConfig, "critic": CriticConfig, "plan": PlanConfig}
+        sub = {"tokenizer": TokenizerConfig, "diffuser": DiffuserConfig, "critic": CriticConfig, "plan": PlanConfig,
+               "distill": DistillConfig}
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         _check(not unknown, f"unknown config keys: {sorted(unknown)}")
@@ -206,7 +240,8 @@ class MSTTConfig:
 TINY = {"tokenizer.hidden": 64, "tokenizer.steps": 150, "tokenizer.batch": 128,
         "diffuser.hidden": 64, "diffuser.n_layers": 3, "diffuser.steps": 150, "diffuser.batch": 64,
         "critic.hidden": 64, "critic.mask_emb": 32, "critic.steps": 100, "critic.batch": 64, "critic.bank_size": 4,
-        "plan.n_candidates": 16, "plan.max_rounds": 2}
+        "plan.n_candidates": 16, "plan.max_rounds": 2,
+        "distill.pool": 2048, "distill.steps": 100, "distill.batch": 64}
 
 
 def preset(spec, world_preset: Optional[Mapping[str, Any]] = None, size: str = "full",

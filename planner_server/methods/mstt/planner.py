@@ -41,7 +41,8 @@ class Planner:
     def __init__(self, spec: WorldSpec, config: MSTTConfig, tokenizer, tok_norm: Normalizer, diffuser,
                  obs_norm: Normalizer, codec: TrajCodec, critic, data_speed: float,
                  manifest_hash: str = "", path: Optional[Path] = None, manifest: Optional[dict] = None,
-                 code_error: Optional[dict] = None, reward_max: Optional[float] = None, device: str = "cpu"):
+                 code_error: Optional[dict] = None, reward_max: Optional[float] = None, device: str = "cpu",
+                 student=None):
         self.spec, self.config = spec, config
         self.device = torch.device(device)
         self.tokenizer, self.tok_norm = tokenizer.eval().to(self.device), tok_norm.to(self.device)
@@ -61,6 +62,17 @@ class Planner:
 
         self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
         self.sample_steps = int(config.plan.sample_steps or diffuser.n_steps)
+        # what samples the candidates: the diffuser by its own sampler, or (plan.sampler=distilled) the
+        # few-step student by the DDIM update over its distill.student_steps steps
+        self.student = None if student is None else student.eval().to(self.device)
+        self.sampling_model, self.chain_sampler = self.diffuser, config.plan.sampler
+        if config.plan.sampler == "distilled":
+            if self.student is None:
+                raise art.ArtifactError("plan.sampler=distilled needs the diffuser's few-step student, which this "
+                                        "artifact folder lacks: train it with 'mstt-train --only distill' "
+                                        "(then --assemble)")
+            self.sampling_model, self.chain_sampler = self.student, "ddim"
+            self.sample_steps = int(config.distill.student_steps)
 
     def _code_error_threshold(self, q: float) -> float:
         """The distance (normalized MSE) a candidate may lie from its code's trajectory; 0 = unchecked."""
@@ -159,7 +171,7 @@ class Planner:
         """Sampler noise (draws, B*n, x_dim), as many draws per row as ``plan.sampler`` takes
         (``OptionDiffuser.noise_slices``): per-request seeded so results do not depend on batching
         (drawn on the CPU, so a seed gives the same candidates on every device)."""
-        shape = (self.diffuser.noise_slices(self.sample_steps, self.config.plan.sampler), n, self.diffuser.x_dim)
+        shape = (self.diffuser.noise_slices(self.sample_steps, self.chain_sampler), n, self.diffuser.x_dim)
         parts = []
         for sd in seeds:
             g = torch.Generator().manual_seed(int(sd)) if sd is not None else self._rng
@@ -169,8 +181,8 @@ class Planner:
     @torch.no_grad()
     def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
         """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens, code errors)."""
-        x = self.diffuser.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype,
-                                 steps=self.sample_steps, sampler=self.config.plan.sampler)
+        x = self.sampling_model.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype,
+                                       steps=self.sample_steps, sampler=self.chain_sampler)
         obs, act = self.codec.decode(x, states)
         a, b = self.spec.skill_slice
         skill = self.tok_norm(obs[..., a:b])
@@ -323,9 +335,10 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
         mstt = dict(mstt, plan={**mstt.get("plan", {}), **plan_overrides})
     cfg = MSTTConfig.from_dict(mstt)
     spec = WorldSpec.from_dict(cfg_all["spec"])
-    tensors = {name: art.load_tensors(path, name) for name in ("tokenizer", "diffuser", "critic")}
+    names = ["tokenizer", "diffuser", "critic"] + (["student"] if "student.safetensors" in manifest["files"] else [])
+    tensors = {name: art.load_tensors(path, name) for name in names}
     c = load_components(cfg, spec, tensors, critic_option_dim=int(cfg_all["critic_option_dim"]), where=str(path))
     return Planner(spec, cfg, c.tokenizer, c.tok_norm, c.diffuser, c.obs_norm, c.codec, c.critic,
                    data_speed=float(cfg_all["data_speed"]), manifest_hash=art.manifest_hash(path), path=path,
                    manifest=manifest, code_error=cfg_all.get("code_error"), reward_max=cfg_all.get("reward_max"),
-                   device=device)
+                   device=device, student=c.student)

@@ -21,12 +21,19 @@ from planner_server.methods.mstt.components import load_components
 from shared.overrides import apply_overrides
 
 STAGES = ("tokenizer", "diffuser", "critic")
+# trained when asked (--only distill) or when the config samples with it (plan.sampler=distilled)
+OPTIONAL_STAGES = ("distill",)
 
 
 def make_config(args, spec, world_preset) -> MSTTConfig:
-    """The run's configuration: ``--config FILE`` or the world's preset (``--tiny``), then ``--set``."""
-    if args.config:
-        cfg = MSTTConfig.from_dict(json.loads(Path(args.config).read_text()))
+    """The run's configuration: ``--config FILE``, the config of ``--from`` 's artifact folder, or the
+    world's preset (``--tiny``), then ``--set``."""
+    src = getattr(args, "from_artifacts", None)
+    if args.config or src:
+        d = json.loads(Path(args.config).read_text()) if args.config else art.load_config(src).get("mstt")
+        if not isinstance(d, dict):
+            raise ValueError(f"--from {src}: not an MSTT artifact folder (its config.json has no 'mstt' section)")
+        cfg = MSTTConfig.from_dict(d)
         if args.overrides:
             cfg = MSTTConfig.from_dict(apply_overrides(cfg.to_dict(), args.overrides, "mstt config"))
     else:
@@ -47,8 +54,11 @@ def train(args, spec, data, world_preset=None) -> dict:
     from planner_server.methods.mstt.train.common import Windows
 
     win = Windows.from_data(data, spec, cfg.horizon)
+    if getattr(args, "from_artifacts", None):
+        seed_work(Path(args.from_artifacts), work, spec)
     timings, stats = {}, {}
-    stages = [] if args.assemble else [args.only] if args.only else list(STAGES)
+    stages = [] if args.assemble else [args.only] if args.only else list(STAGES) + (
+        ["distill"] if cfg.plan.sampler == "distilled" else [])
 
     def done(name):
         return (work / f"stage_{name}.safetensors").is_file()
@@ -104,10 +114,31 @@ def train(args, spec, data, world_preset=None) -> dict:
     ct = load_file(str(work / "stage_critic.safetensors"))
     stats["critic"] = json.loads((work / "stage_critic.json").read_text())
 
+    # --- distill (optional): the few-step student of the diffuser ------------------------------
+    from planner_server.methods.mstt.train.distill import student_identity, student_mismatch, train_distill
+
+    why_not = student_mismatch(cfg, work) if done("distill") else "there is none"
+    if "distill" in stages or (cfg.plan.sampler == "distilled" and why_not):
+        if args.assemble:
+            raise ValueError(f"--assemble: plan.sampler=distilled, but {work} holds no student of its diffuser "
+                             f"stage for this config ({why_not}): run 'mstt-train --only distill' first")
+        t0 = time.perf_counter()
+        teacher = load_components(cfg, spec, {"diffuser": dt}, where=str(work)).diffuser
+        student, st = train_distill(win, teacher, obs_norm, cfg, cfg.seed, work, args.resume, show, device)
+        save_file(prefixed("model", student.state_dict()), str(work / "stage_distill.safetensors"))
+        timings["distill_s"] = round(time.perf_counter() - t0, 1)
+        (work / "stage_distill.json").write_text(json.dumps({**st, "seconds": timings["distill_s"],
+                                                             **student_identity(cfg, work)}))
+        why_not = None
+    tensors = {"tokenizer": tt, "diffuser": dt, "critic": ct}
+    if not why_not:                  # a student of this diffuser stage, of this config's shape
+        stats["distill"] = json.loads((work / "stage_distill.json").read_text())
+        tensors["student"] = load_file(str(work / "stage_distill.safetensors"))
+
     config = {"method": "mstt", "mstt": cfg.to_dict(), "spec": spec.to_dict(), "data_speed": stats["tokenizer"]["data_speed"],
               "critic_option_dim": stats["critic"]["option_dim"],
               "code_error": code_error_table(tok, win, tok_norm), "reward_max": stats["critic"].get("reward_max")}
-    art.write_artifacts(out, config, {"tokenizer": tt, "diffuser": dt, "critic": ct},
+    art.write_artifacts(out, config, tensors,
                         extra_json={"train_stats": stats},
                         manifest_extra={"seed": cfg.seed, "dataset_id": data.meta.get("dataset_id"),
                                         "dataset_sha256": data.meta.get("content_sha256"),
@@ -116,7 +147,38 @@ def train(args, spec, data, world_preset=None) -> dict:
     summary = {"out": str(out), "device": device, "timings": timings, "total_s": round(time.perf_counter() - t_all, 1),
                "tokenizer": {k: stats["tokenizer"].get(k) for k in ("codebook_used", "perplexity", "recon_mse")},
                "critic": {k: stats["critic"].get(k) for k in ("holdout_masked_bellman_loss", "final_train_loss")}}
+    if "distill" in stats:
+        summary["distill"] = {k: stats["distill"].get(k) for k in ("student_steps", "holdout_mse",
+                                                                   "teacher_same_steps_mse")}
     return summary
+
+
+def seed_work(src: Path, work: Path, spec) -> list:
+    """``--from DIR``: the stages the work folder lacks, taken from a (verified) artifact folder of the
+    same world (its tensors and its train_stats), so that ``--only distill`` or ``--assemble`` work
+    on shipped weights without their original work folder. Returns the stages copied."""
+    manifest = art.verify(src)
+    cfg_all = art.load_config(src)
+    if cfg_all.get("method", "mstt") != "mstt" or cfg_all.get("spec", {}).get("name") != spec.name:
+        raise ValueError(f"--from {src}: holds {cfg_all.get('method')} artifacts of {cfg_all.get('spec', {}).get('name')!r}, "
+                         f"not mstt of {spec.name!r}")
+    stats = json.loads((src / "train_stats.json").read_text()) if (src / "train_stats.json").is_file() else {}
+    copied = []
+    pairs = [(n, n) for n in STAGES] + ([("distill", "student")] if "student.safetensors" in manifest["files"] else [])
+    for stage, component in pairs:
+        dst = work / f"stage_{stage}.safetensors"
+        if dst.is_file():
+            continue
+        st = dict(stats.get(stage, {}))
+        if stage == "critic":
+            st.setdefault("option_dim", cfg_all["critic_option_dim"])
+            st.setdefault("reward_max", cfg_all.get("reward_max"))
+        if stage == "tokenizer":
+            st.setdefault("data_speed", cfg_all["data_speed"])
+        save_file(art.load_tensors(src, component), str(dst))
+        (work / f"stage_{stage}.json").write_text(json.dumps(st))
+        copied.append(stage)
+    return copied
 
 
 def stay_function(tok, tok_norm, cfg: MSTTConfig, spec):
@@ -136,9 +198,15 @@ def stay_function(tok, tok_norm, cfg: MSTTConfig, spec):
 def add_arguments(p) -> None:
     """MSTT's own ``mstt-train`` flags."""
     p.add_argument("--work", help="logs, checkpoints and stage outputs (default OUT.work)")
-    p.add_argument("--only", choices=STAGES, help="(re)train one component; the others come from the work folder")
+    p.add_argument("--only", choices=STAGES + OPTIONAL_STAGES,
+                   help="(re)train one component; the others come from the work folder (distill: the "
+                        "few-step student of the diffuser, for plan.sampler=distilled)")
     p.add_argument("--resume", action="store_true", help="resume interrupted stages from their checkpoints")
     p.add_argument("--assemble", action="store_true",
                    help="train nothing: rebuild the artifact folder from the work folder's finished stages "
                         "(e.g. after changing a plan.* setting)")
     p.add_argument("--config", help="a JSON config (MSTTConfig.to_dict() layout) instead of the world's preset")
+    p.add_argument("--from", dest="from_artifacts", metavar="DIR",
+                   help="start from a trained artifact folder (e.g. the embedded one): its config instead of the "
+                        "world's preset, and its weights for the stages the work folder lacks (then e.g. "
+                        "--only distill trains a student of the shipped diffuser)")
