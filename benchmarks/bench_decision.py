@@ -48,7 +48,7 @@ def _start(env: str):
 
 
 def stages(p, state, demo, n: int) -> dict:
-    mask, guide = p.infer_mask(demo), p.demo_guide(demo)
+    ctx = p.encode_demo(demo)
     acc = collections.defaultdict(float)
 
     def wrap(obj, name, label):
@@ -68,11 +68,11 @@ def stages(p, state, demo, n: int) -> dict:
                              (p, "_progress", "progress")):
         wrap(obj, name, label)
     for i in range(20):
-        p.plan(state, mask, seed=i, guide=guide)
+        p.plan(state, ctx, seed=i)
     acc.clear()
     t0 = CLOCK[0]()
     for i in range(n):
-        p.plan(state, mask, seed=i, guide=guide)
+        p.plan(state, ctx, seed=i)
     total = (CLOCK[0]() - t0) / n * 1e3
     out = {"decision": total}
     out.update({k: v / n * 1e3 for k, v in acc.items()})
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
     path = args.artifacts or str(found[0])
     p = load_planner(path, plan_overrides=plan_overrides(args.sets) or None)
     state, demo = _start(args.env)
-    info = p.info()
+    info = p.info().to_dict()
     from shared.hostinfo import describe, host_info
 
     print(f"{args.env}: {info['n_candidates']} candidates x {info['sample_steps']} {info['sampler']} steps, "

@@ -79,19 +79,19 @@ def test_distill_stage_from_shipped_weights_makes_a_student_that_beats_the_teach
 def test_distilled_sampler_plans_from_one_draw_in_its_own_steps(distilled, tiny_artifacts):
     out, _ = distilled
     p = load_planner(out)
-    info = p.info()
+    info = p.info().to_dict()
     assert info["sampler"] == "distilled" and info["sample_steps"] == 2
     assert p.sampling_model is p.student and p.chain_sampler == "ddim"
     assert p._noise([1], 5).shape == (1, 5, p.diffuser.x_dim)
     demo = maze2d_demo("T2")
-    mask, guide = p.infer_mask(demo), p.demo_guide(demo)
+    ctx = p.encode_demo(demo)
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
-    a = p.plan(s, mask, seed=4, guide=guide)
-    assert np.array_equal(a["observations"], p.plan(s, mask, seed=4, guide=guide)["observations"])
+    a = p.plan(s, ctx, seed=4)
+    assert np.array_equal(a["observations"], p.plan(s, ctx, seed=4)["observations"])
     assert np.isfinite(a["q"]) and a["actions"].shape == (p.spec.horizon, 2)
     # the teacher still plans from the same folder
     t = load_planner(out, plan_overrides={"sampler": "ddim"})
-    assert t.sampling_model is t.diffuser and t.info()["sampler"] == "ddim"
+    assert t.sampling_model is t.diffuser and t.info().to_dict()["sampler"] == "ddim"
     # the student takes its own step count only; a folder without a student says how to get one
     with pytest.raises(ConfigError, match="student_steps"):
         load_planner(out, plan_overrides={"sample_steps": 3})
