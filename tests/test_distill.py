@@ -117,3 +117,43 @@ def test_assembly_keeps_a_fitting_student_and_refuses_a_stale_one(distilled, maz
     assert train_main(["--env", "maze2d", "--data", str(maze_data_dir), "--from", str(out), "--work", str(work),
                        "--out", str(tmp_path / "bad"), "--assemble", "--quiet",
                        "--set", "distill.student_steps=1"]) == 2
+
+
+@pytest.mark.parametrize("quantizer", ["vq", "fsq"])
+def test_the_planners_token_path_is_the_encoders(quantizer):
+    """``SkillTokenizer.tokens`` outside training takes the quantizer's token alone
+    (``quant.tokens``): the same tokens as the full ``encode``; in training mode nothing moves."""
+    from planner_server.methods.mstt.models.tokenizer import SkillTokenizer
+
+    torch.manual_seed(0)
+    tok = SkillTokenizer(8, 2, hidden=32, n_layers=3, quantizer=quantizer, codebook_size=64).eval()
+    w = torch.randn(300, 8, 2)
+    with torch.no_grad():
+        assert torch.equal(tok.tokens(w), tok.encode(w).tokens)
+    tok.train()
+    before = {k: v.clone() for k, v in tok.state_dict().items()}
+    with torch.no_grad():
+        t = tok.tokens(w)
+    assert tok.training and all(torch.equal(before[k], v) for k, v in tok.state_dict().items())
+    tok.eval()
+    with torch.no_grad():
+        assert torch.equal(t, tok.encode(w).tokens)
+
+
+def test_grouped_critic_keeps_its_numbers():
+    """``QHead.grouped`` (the planner's call; the layers after the first run from a kept list)
+    gives the numbers of the same products through the Sequential's slice, bit for bit."""
+    from planner_server.methods.mstt.models.critic import QHead
+
+    torch.manual_seed(0)
+    q = QHead(4, 6, 16, hidden=32, n_layers=3, mask_emb=8).eval()
+    s, o, m = torch.randn(3, 4), torch.randn(12, 6), (torch.rand(3, 16) > 0.5).float()
+    group = torch.arange(3).repeat_interleave(4)
+    with torch.no_grad():
+        emb = q.embed(m)
+        first = q.net[0]
+        w_s, w_o, w_e = first.weight.split([4, 6, 8], 1)
+        shared = torch.addmm(first.bias, s, w_s.t()) + emb @ w_e.t()
+        ref = q.net[1:](torch.addmm(shared[group], o, w_o.t())).squeeze(-1)
+        assert torch.equal(q.grouped(s, o, emb, group), ref)
+        assert torch.equal(q.grouped(s, o, emb), ref)

@@ -198,7 +198,7 @@ class Planner(BasePlanner):
         known, absorbed, tail = known_reward_terms(rew, self.spec.gamma, absorb)
         return compose_q(heads, known, absorbed, tail)
 
-    @torch.no_grad()
+    @torch.inference_mode()        # less per-operation overhead than no_grad (nothing here is trained)
     def plan_batch(self, states, contexts: Sequence[DemoContext], seeds=None, n_candidates: Optional[int] = None,
                    goals=None, candidates: bool = False) -> List[dict]:
         """Algorithm 2 for B states at once. A context's guide (``encode_demo``'s demo polyline)

@@ -83,7 +83,12 @@ class QHead(nn.Module):
         if group is None:
             group = torch.arange(len(state), device=state.device).repeat_interleave(len(option) // len(state))
         h = torch.addmm(shared[group], option, w_o.t())
-        return self.net[1:](h).squeeze(-1)
+        tail = self.__dict__.get("_tail")       # the layers after the first (slicing builds a new Sequential)
+        if tail is None:
+            tail = self.__dict__["_tail"] = list(self.net)[1:]
+        for m in tail:
+            h = m(h)
+        return h.squeeze(-1)
 
 
 class MaskedCritic(nn.Module):

@@ -52,6 +52,10 @@ class FSQ(nn.Module):
         z_q = zr / (self.levels - 1) * 2.0 - 1.0            # back to [-1, 1] for the decoder
         return QuantOut(z_q=z_q, tokens=tokens, aux_loss=z.new_zeros(()))
 
+    def tokens(self, z: torch.Tensor) -> torch.Tensor:
+        """``forward(z).tokens`` alone (the same operations, none of the decoder's inputs)."""
+        return (torch.round(self.bound(z)).to(torch.int64) * self.basis).sum(-1)
+
     def code_latents(self) -> torch.Tensor:
         """(L, D) decoder inputs of every code, in token order."""
         t = torch.arange(self.codebook_size)
@@ -92,6 +96,10 @@ class EMAVectorQuantizer(nn.Module):
         commit = F.mse_loss(z, q.detach())
         z_q = z + (q - z).detach()
         return QuantOut(z_q=z_q, tokens=tokens, aux_loss=self.beta * commit)
+
+    def tokens(self, z: torch.Tensor) -> torch.Tensor:
+        """``forward(z).tokens`` alone, outside training (the same nearest code, no commitment term)."""
+        return torch.cdist(z.detach(), self.codebook).argmin(-1)
 
     def code_latents(self) -> torch.Tensor:
         return self.codebook.clone()
@@ -134,8 +142,8 @@ class SkillTokenizer(nn.Module):
 
     @torch.no_grad()
     def tokens(self, windows: torch.Tensor) -> torch.Tensor:
-        if not self.training:             # the planner's case: no mode switch (a walk over the modules)
-            return self.encode(windows).tokens
+        if not self.training:             # the planner's case: no mode switch (a walk over the modules),
+            return self.quant.tokens(self.encoder(windows.flatten(1)))     # and the token alone
         self.eval()
         out = self.encode(windows).tokens
         self.train()
