@@ -237,31 +237,37 @@ class Dims:
     state_dim: int
     skill_dim: int
     horizon: int
+    obs_shape: tuple = ()                 # an image world's frame shape: a state may come in it too
 
     @classmethod
     def from_spec(cls, spec) -> "Dims":
-        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon))
+        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
+                   obs_shape=tuple(int(n) for n in getattr(spec, "obs_shape", ()) or ()))
 
 
 @dataclass(frozen=True)
 class MaskRequest:
     demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
+    paths: bool = False                   # reply with the admitted tokens' paths too (``paths``)
 
 
 @dataclass(frozen=True)
 class PlanRequest:
-    state: np.ndarray                     # (state_dim,) float32, finite
+    state: np.ndarray                     # (state_dim,) float32, finite (an image frame flattened row-major)
     demo: Optional[np.ndarray] = None     # exactly one of demo / mask_id
     mask_id: Optional[str] = None
     request_id: Optional[Any] = None      # str or int, echoed back
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
     candidates: bool = False              # also return the candidates the decision ranked
+    goal: Optional[np.ndarray] = None     # (skill_dim,) float32: plan for this goal (planners that take one)
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
-MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates"})
+MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
+                                  "goal"})
+MAX_PATH_ELEMENTS = 1 << 20               # a mask reply's token paths: at most this many floats
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -376,14 +382,20 @@ def parse_mask_request(payload: Optional[bytes], dims: Dims,
     obj = decode_map(payload, limits)
     _check_fields(obj, MASK_FIELDS_REQUIRED, MASK_FIELDS_OPTIONAL, "mask")
     _parse_request_id(obj, limits)
-    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits))
+    paths = obj.get("paths", False)
+    if not isinstance(paths, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'paths' must be true or false")
+    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits), paths=paths)
 
 
 def parse_plan_request(payload: Optional[bytes], dims: Dims,
                        limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> PlanRequest:
     obj = decode_map(payload, limits)
     _check_fields(obj, frozenset({"state"}), PLAN_FIELDS_OPTIONAL, "plan")
-    state = as_float_array(obj["state"], "state", (dims.state_dim,), keep_float64=False)
+    raw = obj["state"]
+    if dims.obs_shape and isinstance(raw, np.ndarray) and tuple(raw.shape) == dims.obs_shape:
+        raw = raw.reshape(-1)               # an image world's frame as the env gives it: flattened row-major
+    state = as_float_array(raw, "state", (dims.state_dim,), keep_float64=False)
     demo = obj.get("demo")
     mask_id = obj.get("mask_id")
     if demo is None and mask_id is None:
@@ -402,6 +414,9 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     cands = obj.get("candidates", False)
     if not isinstance(cands, bool):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
+    goal = obj.get("goal")
+    if goal is not None:
+        goal = as_float_array(goal, "goal", (dims.skill_dim,), keep_float64=False)
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -410,6 +425,7 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         n_candidates=n_candidates,
         seed=seed,
         candidates=cands,
+        goal=goal,
     )
 
 
@@ -471,15 +487,24 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
     return info
 
 
-def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:
+def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool,
+               paths: Optional[np.ndarray] = None) -> dict:
+    """``paths`` (asked with ``"paths": true``, where the planner has them): (F, H, d) float32, the path
+    in skill coordinates of each feasible token, in the order of ``feasible_tokens``."""
     feasible = np.flatnonzero(np.asarray(mask, dtype=bool))
-    return {
+    out = {
         "mask_id": mask_id,
         "feasible_tokens": [int(i) for i in feasible],
         "n_feasible": int(feasible.size),
         "n_windows": int(n_windows),
         "cached": bool(cached),
     }
+    if paths is not None:
+        p = np.ascontiguousarray(paths, dtype=np.float32)
+        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_PATH_ELEMENTS:
+            raise ValueError(f"planner returned token paths of shape {p.shape} for {feasible.size} feasible tokens")
+        out["paths"] = p
+    return out
 
 
 def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,

@@ -116,6 +116,7 @@ class PlannerClient:
         wait_s: float = 30.0,
         manifest_hash: Optional[str] = None,
         rng: Optional[random.Random] = None,
+        scouting: Optional[bool] = None,
     ):
         """
         env: the world to plan for; connect: router/planner endpoint(s) (default tcp/127.0.0.1:7447).
@@ -124,6 +125,8 @@ class PlannerClient:
         wait_s: how long to wait for a router at start and for a live planner (at start and after
             the replicas went away).
         manifest_hash: pin the run to these artifacts (default: the first replica's, logged).
+        config_file / mode / listen / scouting: the zenoh settings of ``shared.zenoh_config.make_config``
+            (the flags of ``add_zenoh_arguments``), when no ``session`` is given.
         """
         self.env = check_chunk(env, "env")
         self.keys = Keys(prefix)
@@ -139,7 +142,7 @@ class PlannerClient:
         self._owns_session = session is None
         if session is None:
             session = open_client_session(self.connect, config_file=config_file, mode=mode, listen=listen,
-                                          wait_s=self.wait_s)
+                                          wait_s=self.wait_s, scouting=scouting)
         self.session = session
         self._closed = False
         self._rng = rng or random.Random()
@@ -479,20 +482,31 @@ class PlannerClient:
 
     def infer_mask(self, demo) -> tuple[str, list[int]]:
         """Send a demo (T, skill_dim); returns (mask_id, feasible token ids)."""
+        reply = self.mask_reply(demo)
+        return reply["mask_id"], list(reply["feasible_tokens"])
+
+    def mask_reply(self, demo, paths: bool = False) -> dict:
+        """The whole mask reply for a demo; ``paths=True`` asks for the admitted tokens' paths too
+        (present as ``paths`` where the planner has them)."""
         demo = _float_demo(demo)
-        payload = codec.encode({"demo": demo})
+        payload = codec.encode({"demo": demo, "paths": True} if paths else {"demo": demo})
         rep, data, _ = self._request("mask", lambda rep: payload)
         reply = codec.decode(data, limits=REPLY_LIMITS)
         self._remember(reply["mask_id"], demo, rep)
-        return reply["mask_id"], list(reply["feasible_tokens"])
+        return reply
 
     def plan(self, state, mask_id: Optional[str] = None, demo=None, seed: Optional[int] = None,
-             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False) -> dict:
+             n_candidates: Optional[int] = None, request_id: Any = None, candidates: bool = False,
+             goal=None) -> dict:
         """One option for ``state`` under the mask of ``mask_id`` (or of ``demo``, sent inline);
-        ``candidates=True``: the reply also holds the candidates the decision ranked."""
+        ``candidates=True``: the reply also holds the candidates the decision ranked; ``goal``
+        (skill_dim,): plan for it (a planner whose info says ``takes_goal``)."""
         if (mask_id is None) == (demo is None):
             raise ValueError("pass exactly one of mask_id= or demo=")
-        state = np.ascontiguousarray(state, dtype=np.float32).reshape(-1)
+        state = np.asarray(state)
+        # a frame travels as its uint8 pixels (a quarter of float32's bytes; the server reads them
+        # exactly), flattened row-major; anything else as float32
+        state = np.ascontiguousarray(state if state.dtype == np.uint8 else state.astype(np.float32)).reshape(-1)
         with self._lock:
             self._req_n += 1
             rid = request_id if request_id is not None else f"{id(self):x}:{self._req_n}"
@@ -503,6 +517,8 @@ class PlannerClient:
             body["n_candidates"] = int(n_candidates)
         if candidates:
             body["candidates"] = True
+        if goal is not None:
+            body["goal"] = np.ascontiguousarray(goal, dtype=np.float32).reshape(-1)
         inline = _float_demo(demo) if demo is not None else None
 
         def make_payload(rep: _Replica) -> bytes:
@@ -578,10 +594,10 @@ def _float_demo(demo) -> np.ndarray:
 
 
 def open_client_session(connect: Sequence[str], *, config_file: Optional[str] = None, mode: Optional[str] = None,
-                        listen=None, wait_s: float = 30.0) -> zenoh.Session:
+                        listen=None, wait_s: float = 30.0, scouting: Optional[bool] = None) -> zenoh.Session:
     """A zenoh session for a client; ``PlannerUnavailable`` (saying what to do) if no router answers."""
     cfg = make_config(mode if (mode or config_file) else "client", connect=list(connect) or None,
-                      listen=listen, config_file=config_file, connect_timeout_s=wait_s)
+                      listen=listen, config_file=config_file, connect_timeout_s=wait_s, scouting=scouting)
     try:
         return zenoh.open(cfg)
     except Exception as e:

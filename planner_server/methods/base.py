@@ -12,6 +12,7 @@ benchmarks call these methods and nothing else::
     plan_batch(states, contexts, seeds, n_candidates, goals=None, candidates=False) -> [plan dict]
     plan(state, context, ...) -> plan dict       (written here, once)
     warmup()                                     (written here: a no-op unless a planner overrides it)
+    token_paths(context)      -> (F, H, d) | None  the admitted tokens' paths, to draw (here: None)
 
 The service caches contexts by the demo's content hash (``shared.protocol.mask_id_for``) and hands
 each request's context back to ``plan_batch``; two demos never share a context. A goal (for a
@@ -145,6 +146,11 @@ class BasePlanner(abc.ABC):
         """The demo's mask alone (``encode_demo(demo).mask``)."""
         return self.encode_demo(demo).mask
 
+    def token_paths(self, context: DemoContext) -> Optional[np.ndarray]:
+        """What the demo admits, to draw: (F, H, skill_dim) float32, the path in skill coordinates of
+        each token ``context.mask`` admits, in token order. Default: None (nothing to draw)."""
+        return None
+
 
 def check_contexts(contexts: Sequence[DemoContext], n: int, codebook_size: int) -> List[DemoContext]:
     """``contexts`` as a list of ``n`` DemoContexts whose masks have ``codebook_size`` entries."""
@@ -174,6 +180,19 @@ def seed_list(seeds, n: int) -> list:
 
 
 @dataclass(frozen=True)
+class TrainRecipe:
+    """What a sweep (``mstt-sweep``) gives ``mstt-train --method NAME`` besides the source data
+    (``--data``) and the training seed: a method trained per target gets one folder per target
+    (``--target T``) and may take the target's action-labelled expert data (``--target-data``),
+    its built-in observation-only demo (``--demo FILE``), and the folder of another method of its
+    package trained with the same seed (``--init``; that target's folder if it is per target too)."""
+    per_target: bool = False
+    target_data: bool = False
+    demo: bool = False
+    init: Optional[str] = None
+
+
+@dataclass(frozen=True)
 class Method:
     """One method: how to train it and how to load its artifact folder as a :class:`BasePlanner`.
 
@@ -190,6 +209,7 @@ class Method:
     add_arguments: Optional[Callable[[Any], None]] = None
     train_devices: tuple = ("cpu",)
     config: Optional[Callable[..., dict]] = None
+    recipe: Optional[TrainRecipe] = None     # what a sweep (mstt-sweep) trains it from; None: not swept
 
     def replace(self, **kw) -> "Method":
         return dataclasses.replace(self, **kw)

@@ -20,9 +20,9 @@ from planner_server import artifacts as art
 from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import compose_q, known_reward_terms, option_features
-from planner_server.methods.mstt.models.tokenizer import code_distance, stay_codes
+from planner_server.components.tokenizer import code_distance, stay_codes
 from planner_server.methods.mstt.progress import demo_guide, progress_bonus
-from planner_server.normalize import Normalizer, TrajCodec
+from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
 def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
@@ -150,6 +150,13 @@ class Planner(BasePlanner):
             mask[self.stay_tokens(demo[-1])] = True
         guide = demo_guide(demo, self.data_speed) if self.config.plan.progress_weight > 0 else None
         return DemoContext(mask=mask, n_windows=len(win), data=guide)
+
+    def token_paths(self, context: DemoContext) -> np.ndarray:
+        """(F, H, skill_dim) float32: the decoded trajectory of each token the demo admits (in token
+        order), in the world's skill coordinates: what the demo admits, to draw."""
+        idx = torch.as_tensor(np.flatnonzero(np.asarray(context.mask, dtype=bool)), device=self.device)
+        with torch.no_grad():
+            return self.tok_norm.inverse(self._code_traj[idx]).cpu().numpy().astype(np.float32)
 
     def _progress(self, state: torch.Tensor, obs: torch.Tensor, guide) -> torch.Tensor:
         """The progress term of ``state``'s (S,) candidates (n, H, S) along ``guide`` (P, d), taken at
@@ -322,7 +329,8 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
 
     ``plan_overrides`` changes test-time settings only (``PlanConfig`` fields, e.g. n_candidates).
     """
-    from planner_server.methods.mstt.components import load_components
+    from planner_server.components.config import plan_overrides as apply_plan
+    from planner_server.methods.mstt.models import load_components
     from shared.specs import WorldSpec
 
     from planner_server.devices import resolve_device
@@ -331,10 +339,7 @@ def load_planner(path, plan_overrides: Optional[dict] = None, device: str = "cpu
     path = Path(path)
     manifest = art.verify(path)
     cfg_all = art.load_config(path)
-    mstt = cfg_all["mstt"]
-    if plan_overrides:
-        mstt = dict(mstt, plan={**mstt.get("plan", {}), **plan_overrides})
-    cfg = MSTTConfig.from_dict(mstt)
+    cfg = apply_plan(MSTTConfig.from_dict(cfg_all["mstt"]), plan_overrides)
     spec = WorldSpec.from_dict(cfg_all["spec"])
     names = ["tokenizer", "diffuser", "critic"] + (["student"] if "student.safetensors" in manifest["files"] else [])
     tensors = {name: art.load_tensors(path, name) for name in names}
