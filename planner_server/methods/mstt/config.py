@@ -52,8 +52,7 @@ class DiffuserConfig(Config):
 
 
 @dataclass
-<<<<<<< HEAD
-class DistillConfig:
+class DistillConfig(Config):
     """The few-step student of the option diffuser (``plan.sampler=distilled``; trained by
     ``mstt-train --only distill`` from the diffuser stage, see ``train/distill.py``)."""
     student_steps: int = 1               # the student's denoising steps (1 to 4), what plan.sample_steps means for it
@@ -74,10 +73,7 @@ class DistillConfig:
 
 
 @dataclass
-class CriticConfig:
-=======
 class CriticConfig(Config):
->>>>>>> main
     hidden: int = 256
     n_layers: int = 3
     mask_emb: int = 128
@@ -214,29 +210,10 @@ class MSTTConfig(Config):
         return self
 
     @classmethod
-<<<<<<< HEAD
-    def from_dict(cls, d: dict) -> "MSTTConfig":
-        sub = {"tokenizer": TokenizerConfig, "diffuser": DiffuserConfig, "critic": CriticConfig, "plan": PlanConfig,
-               "distill": DistillConfig}
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        _check(not unknown, f"unknown config keys: {sorted(unknown)}")
-        kw = {}
-        for k, v in d.items():
-            if k in sub:
-                kf = {f.name for f in fields(sub[k])}
-                bad = set(v) - kf
-                _check(not bad, f"unknown {k} config keys: {sorted(bad)}")
-                kw[k] = sub[k](**v)
-            else:
-                kw[k] = v
-        return cls(**kw).validate()
-=======
     def tiny(cls) -> "MSTTConfig":
         """The tiny sizes over the defaults (with a world, ``preset(spec, size="tiny")`` applies them over
         its preset)."""
         return cls().with_overrides(TINY)
->>>>>>> main
 
 
 # The tiny configuration (tests: seconds on 2 cores), applied over the world's preset.
