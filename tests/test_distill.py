@@ -123,7 +123,7 @@ def test_assembly_keeps_a_fitting_student_and_refuses_a_stale_one(distilled, maz
 def test_the_planners_token_path_is_the_encoders(quantizer):
     """``SkillTokenizer.tokens`` outside training takes the quantizer's token alone
     (``quant.tokens``): the same tokens as the full ``encode``; in training mode nothing moves."""
-    from planner_server.methods.mstt.models.tokenizer import SkillTokenizer
+    from planner_server.components.tokenizer import SkillTokenizer
 
     torch.manual_seed(0)
     tok = SkillTokenizer(8, 2, hidden=32, n_layers=3, quantizer=quantizer, codebook_size=64).eval()

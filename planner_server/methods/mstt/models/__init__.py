@@ -28,11 +28,12 @@ class Components:
     obs_norm: Optional[Normalizer] = None
     codec: Optional[TrajCodec] = None
     critic: Optional[MaskedCritic] = None
+    student: Optional[OptionDiffuser] = None        # the few-step student (plan.sampler=distilled), if trained
 
 
 def load_components(cfg: MSTTConfig, spec: WorldSpec, tensors: Mapping[str, Mapping[str, torch.Tensor]],
                     critic_option_dim: Optional[int] = None, where: str = "") -> Components:
-    """Build every component present in ``tensors`` ("tokenizer", "diffuser", "critic") from its
+    """Build every component present in ``tensors`` ("tokenizer", "diffuser", "critic", "student") from its
     config, load its weights (eval mode) and its normalization statistics."""
     out = Components()
     try:
@@ -55,6 +56,12 @@ def load_components(cfg: MSTTConfig, spec: WorldSpec, tensors: Mapping[str, Mapp
             out.critic = build_critic(cfg.critic, spec.state_dim, int(critic_option_dim), out.tokenizer.codebook_size)
             out.critic.load_state_dict(sub(tensors["critic"], "model"))
             out.critic.eval()
+        if "student" in tensors:
+            from planner_server.methods.mstt.models.student import build_student
+
+            out.student = build_student(cfg, cfg.horizon, spec.state_dim, spec.action_dim)
+            out.student.load_state_dict(sub(tensors["student"], "model"))
+            out.student.eval()
     except (RuntimeError, KeyError) as e:
         raise ArtifactError(f"{where or 'tensors'}: weights do not match the config ({str(e).splitlines()[0]})") from None
     return out

@@ -20,7 +20,7 @@ from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.diffuser import OptionDiffuser
 from planner_server.methods.mstt.models.student import build_student, ddim_chain, same_shape
 from planner_server.methods.mstt.train.common import Checkpointer, StepLogger, Windows, progress
-from planner_server.normalize import Normalizer
+from planner_server.components.normalize import Normalizer
 
 
 def teacher_pool(teacher: OptionDiffuser, conds: torch.Tensor, steps: int, seed: int, chunk: int = 4096,
