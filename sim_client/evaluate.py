@@ -269,6 +269,17 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
     return results
 
 
+def planner_host(info: dict, in_process: bool) -> dict:
+    """Where the planner ran (``shared.hostinfo``): this process's CPU in-process, the server's (its
+    info reply) over Zenoh; with the dtype its sampler used."""
+    from shared.hostinfo import host_info
+
+    host = host_info() if in_process else dict(info.get("host") or {"cpu": "unknown (the server did not say)",
+                                                                       "isa": "unknown"})
+    host["dtype"] = info.get("sample_dtype", "float32")
+    return host
+
+
 def add_parser(sub) -> None:
     from shared.cliargs import HelpFormatter
     from shared.zenoh_config import add_zenoh_arguments
@@ -393,14 +404,20 @@ def _compare_cmd(args) -> int:
               f"{p}/<target>; benchmarks/train_baselines.sh trains every baseline)")
     if not by_method:
         return 1
+    from shared.hostinfo import describe, host_info
+
+    host = host_info()
+    dtypes = sorted({i.get("sample_dtype") for t in infos.values() for i in t.values() if i.get("sample_dtype")})
     print(format_comparison(args.env, by_method))
+    print(f"(planners on {describe(host)}; sampling dtype {', '.join(dtypes) or 'n/a'})")
     print(f"({args.episodes} episodes per target and method, seed {args.seed}, in-process, "
           f"{time.perf_counter() - t0:.1f} s)")
     if args.json:
         from sim_client.results import write_json_atomic
 
         write_json_atomic(args.json.replace("{run}", args.run or "compare"), {args.env: by_method, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}})
+            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos,
+            "host": host}})
     return 0 if not missing else 3
 
 
@@ -517,7 +534,11 @@ def _eval_cmd(args) -> int:
         wall = time.perf_counter() - t0
     finally:
         planner.close()
+    from shared.hostinfo import describe
+
+    host = planner_host(info, args.in_process)
     print(format_table(args.env, results, method=info.get("method", "mstt")))
+    print(f"(planner on {describe(host)})")
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + _where(zs)}, {wall:.1f} s; "
@@ -526,7 +547,7 @@ def _eval_cmd(args) -> int:
         "run": run, "episodes": args.episodes, "seed": args.seed, "execution": execution,
         "replan_every": replan_every, "n_candidates": args.n_candidates, "demo": _demo_label(args.demo, args.env),
         "transport": "in-process" if args.in_process else "zenoh", "planner": info,
-        "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3)}}
+        "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3), "host": host}}
     from sim_client.results import merge_into, write_json_atomic
 
     if json_path:
