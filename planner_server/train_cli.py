@@ -46,7 +46,7 @@ def build_parser(method: str = "mstt") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mstt-train", description=__doc__, formatter_class=_Help)
     p.add_argument("--method", default="mstt", choices=method_names(), help="the method to train")
     p.add_argument("--env", help="the dataset's world (checked against the dataset; optional)")
-    p.add_argument("--data", required=True, help="dataset folder from 'sim-client collect'")
+    p.add_argument("--data", help="dataset folder from 'sim-client collect' (required unless --print-config --env ENV)")
     p.add_argument("--out", help="artifact folder to write (required unless --print-config)")
     p.add_argument("--tiny", action="store_true", help="tiny configuration (tests: seconds)")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", default=[], dest="set",
@@ -89,7 +89,16 @@ def main(argv=None) -> int:
             raise DeviceError(f"method {args.method!r} trains on {' or '.join(method.train_devices)} only, "
                               f"not {args.device!r}")
         args.overrides = parse_overrides(args.set)
-        spec, world_preset = dataset_world(read_meta(args.data), args.env, args.method)
+        if args.data is None:
+            if not (args.print_config and args.env):
+                raise ValueError("--data DIR is required (a dataset folder from 'sim-client collect'); "
+                                 "only --print-config --env ENV goes without one")
+            from sim_client.worlds import get_world
+
+            w = get_world(args.env)
+            spec, world_preset = w.spec, dict(w.train_presets.get(args.method, {}))
+        else:
+            spec, world_preset = dataset_world(read_meta(args.data), args.env, args.method)
         if args.print_config:
             if method.config is None:
                 raise ValueError(f"method {args.method!r} does not describe its configuration")

@@ -41,9 +41,11 @@ MSTT_PRESET = {
     # the 0.9 quantile of the dataset windows' distance to its code's trajectory.
     "plan.replan_every": 3, "plan.n_candidates": 320, "plan.max_rounds": 4, "plan.execution": "track",
     "plan.code_error_quantile": 0.9,
-    # Candidates denoised in 6 of the trained schedule's 16 steps by the deterministic DDIM update
-    # (one Gaussian draw per candidate; docs/method.md, "Speed of one decision", "Quality by setting").
-    "plan.sample_steps": 6, "plan.sampler": "ddim",
+    # Candidates sampled in one step by the diffuser's distilled student, which learnt the 6-step
+    # DDIM chain of the trained 16-step schedule from the same single draw (docs/method.md,
+    # "Few-step student"; before: those 6 DDIM steps, "Speed of one decision", "Quality by setting").
+    "plan.sampler": "distilled", "distill.student_steps": 1, "distill.teacher_steps": 6,
+    "distill.pool": 131072, "distill.steps": 12000, "distill.batch": 256,
     # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA;
     # the same section).
     "plan.sample_dtype": "auto",

@@ -57,10 +57,13 @@ WORLD = World(
     # known reward with absorption: with stay tokens in the mask (the planner's default) an option
     # that ends in the goal may stay there, and Q counts the option's own rewards exactly; 48
     # candidates, the diffuser's network in bfloat16 where the CPU runs it fast
-    # (plan.sample_dtype=auto), its 16 steps by the deterministic DDIM update (plan.sampler=ddim).
-    # What each setting measured: docs/method.md ("Demo robustness", "Speed of one decision").
+    # (plan.sample_dtype=auto), sampled in one step by the diffuser's distilled student of its 16-step
+    # DDIM chain (plan.sampler=distilled). What each setting measured: docs/method.md ("Demo
+    # robustness", "Speed of one decision", "Few-step student").
     train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
-                            "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "ddim"},
+                            "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "distilled",
+                            "distill.student_steps": 1, "distill.pool": 131072, "distill.steps": 12000,
+                            "distill.batch": 256},
                    "diffuser": DIFFUSER_PRESET},
     expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
