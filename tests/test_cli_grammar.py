@@ -55,14 +55,20 @@ def _reference() -> dict:
     return _zenoh_group(p)
 
 
-@pytest.mark.parametrize("program", ["planner-server", "sim-client eval", "sim-client record", "external_client"])
+@pytest.mark.parametrize("program", ["planner-server", "sim-client eval", "sim-client record", "sim-client studio",
+                                     "external_client"])
 def test_every_zenoh_process_takes_the_same_zenoh_flags(program):
     parser = {"planner-server": _server_parser, "external_client": _external_parser,
               "sim-client eval": lambda: _sim_parsers()["eval"],
-              "sim-client record": lambda: _sim_parsers()["record"]}[program]()
+              "sim-client record": lambda: _sim_parsers()["record"],
+              "sim-client studio": lambda: _sim_parsers()["studio"]}[program]()
     got, ref = _zenoh_group(parser), _reference()
     assert ZENOH_FLAGS <= set(got)
-    for flag in ZENOH_FLAGS:            # same kind of flag: repeatable lists, choices, types
+    flags = ZENOH_FLAGS
+    if program == "sim-client studio":  # its --prefix repeats (several services side by side for Compare)
+        assert isinstance(got["--prefix"], argparse._AppendAction) and got["--prefix"].dest == "prefix"
+        flags = ZENOH_FLAGS - {"--prefix"}
+    for flag in flags:                  # same kind of flag: repeatable lists, choices, types
         a, b = got[flag], ref[flag]
         assert type(a) is type(b) and a.dest == b.dest and a.choices == b.choices and a.type == b.type, flag
 
@@ -77,8 +83,7 @@ def test_connect_and_listen_repeat_and_the_server_keeps_router():
 def _all_parsers():
     yield "planner-server", _server_parser()
     for name, p in _sim_parsers().items():
-        if name != "studio":        # merged from main at the end of issue 20's CLI work: not yet on the grammar
-            yield f"sim-client {name}", p
+        yield f"sim-client {name}", p
 
 
 @pytest.mark.parametrize("name,parser", list(_all_parsers()), ids=lambda x: x if isinstance(x, str) else "")

@@ -126,8 +126,9 @@ class Planners:
             e.close()
 
 
-def service_planners(connect: str, prefixes: List[str], wait: float, run_id: str) -> Planners:
-    """Clients of a running planner service, one per world and key prefix."""
+def service_planners(zenoh: dict, prefixes: List[str], run_id: str) -> Planners:
+    """Clients of a running planner service, one per world and key prefix (``zenoh``: the settings
+    of ``shared.zenoh_config.add_zenoh_arguments``, ``zenoh_settings``)."""
     from sim_client.evaluate import OverZenoh
 
     entries = []
@@ -135,9 +136,8 @@ def service_planners(connect: str, prefixes: List[str], wait: float, run_id: str
         for prefix in prefixes:
             label = "planner service" + ("" if prefixes == ["mstt"] else f" ({prefix})")
             entries.append(PlannerEntry(f"service:{prefix}", env, label,
-                                        lambda env=env, prefix=prefix: OverZenoh(
-                                            env, {"connect": [connect], "wait": wait, "prefix": prefix},
-                                            None, run_id)))
+                                        lambda env=env, prefix=prefix: OverZenoh(env, {**zenoh, "prefix": prefix},
+                                                                                 None, run_id)))
     return Planners(entries)
 
 

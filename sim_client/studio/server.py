@@ -153,9 +153,12 @@ def serve(args) -> int:
         planners = in_process_planners(args.artifacts_root)
         where = "planners loaded here"
     else:
-        connect = args.connect or "tcp/127.0.0.1:7447"
-        planners = service_planners(connect, args.prefix or ["mstt"], args.wait, f"studio-{default_run_id()}")
-        where = f"the planner service at {connect}"
+        from shared.protocol import DEFAULT_ENDPOINT
+        from shared.zenoh_config import zenoh_settings
+
+        zs = zenoh_settings(args)
+        planners = service_planners(zs, args.prefix or ["mstt"], f"studio-{default_run_id()}")
+        where = f"the planner service at {', '.join(zs['connect'] or [args.config or DEFAULT_ENDPOINT])}"
     studio = Studio(planners, replay_dir=args.replay_dir, default_world=args.world)
     port = args.port or _free_port(args.host)
     app = build_app(studio, token=args.token)
