@@ -7,7 +7,20 @@ import sys
 from pathlib import Path
 
 
+MAP_HELP = ("a world built from a map (--env maze): a map file (# wall, . open, S start, G goal, "
+            "'target NAME: x,y ...'; docs/mazes.md) or a named layout (umaze, medium, large)")
+
+
+def _configure(args) -> None:
+    """``--map``: build the world from the map before anything asks for it."""
+    if getattr(args, "map", None):
+        from sim_client.worlds import configure_world
+
+        configure_world(args.env, args.map)
+
+
 def _collect(args) -> int:
+    _configure(args)
     if args.expert:
         from sim_client.data import collect_expert_to_minari
 
@@ -35,6 +48,10 @@ def _show_data(args) -> int:
     if "world" not in data.meta:
         raise ValueError(f"{args.data}: the dataset does not say which world it comes from ('world' in its metadata)")
     world = get_world(data.meta["world"])
+    if data.meta.get("world_source") and world.configure is not None:     # e.g. a maze's map
+        from sim_client.worlds import configure_world
+
+        world = configure_world(world.name, data.meta["world_source"])
     out = Path(args.out or Path(args.data) / "dataset.png")
     if world.show_data is None:
         raise ValueError(f"{world.name} has no dataset picture")
@@ -48,6 +65,7 @@ def _demo(args) -> int:
 
     from sim_client.worlds import get_world
 
+    _configure(args)
     demo = builtin_demo(args.env, args.target, seed=args.seed)
     world = get_world(args.env)
     path = world.save_demo(args.out, demo) if world.save_demo is not None else save_demo(args.out, demo)
@@ -74,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--episodes", type=int, default=20, help="with --expert: episodes (default 20)")
     c.add_argument("--workers", type=int, default=1,
                    help="collect in N processes (worker k: seed + 1000003*k), merged into one dataset")
+    c.add_argument("--map", help=MAP_HELP)
     c.set_defaults(func=_collect)
 
     s = sub.add_parser("show-data", help="draw a dataset (PNG) and count sub-trajectories per route")
@@ -83,9 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="write one observation-only demonstration in a target world")
     d.add_argument("--env", choices=worlds, required=True)
-    d.add_argument("--target", required=True, help="one of the world's targets (its spec's 'targets')")
+    d.add_argument("--target", required=True,
+                   help="one of the world's targets (its spec's 'targets'), or Source where the world has a source demo")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", required=True, help=".csv/.txt, .json or .npy")
+    d.add_argument("--map", help=MAP_HELP)
     d.set_defaults(func=_demo)
 
     from sim_client import evaluate, recorder

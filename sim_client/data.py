@@ -116,6 +116,8 @@ def collect_to_minari(env: str, out: Path, steps: int, seed: int, progress: bool
         stream, meta = world.collect(steps=steps, seed=seed, progress=progress)
     meta = dict(meta, world=world.name, collect_seconds=round(time.perf_counter() - t0, 3),
                 spec=world.spec.to_dict(), train_presets={k: dict(v) for k, v in world.train_presets.items()})
+    if world.source is not None:            # a world built from a description (--map): how to build it again
+        meta["world_source"] = world.source
     write_minari(out, world.dataset_id, world.env_id("Source"), stream, world.obs_builder,
                  int(meta.get("chunk", 5000)), meta, world.description, segments=segments)
     meta = json.loads((Path(out) / DATASET_META).read_text())
@@ -138,6 +140,8 @@ def collect_expert_to_minari(env: str, variant: str, out: Path, episodes: int, s
     meta = {"world": world.name, "variant": variant, "seed": seed, "controller": "scripted-expert",
             "episodes": episodes, "steps_per_episode": int(len(eps[0]["actions"])) if eps else 0,
             "collect_seconds": round(time.perf_counter() - t0, 3), "spec": world.spec.to_dict()}
+    if world.source is not None:
+        meta["world_source"] = world.source
     base = world.dataset_id.rsplit("-v", 1)[0]
     base = base[: -len("-source")] if base.endswith("-source") else base      # mstt/maze2d-t1-expert-v0
     write_minari_episodes(out, f"{base}-{variant.lower()}-expert-v0",

@@ -125,8 +125,10 @@ def jittered(points, sigma: float, seed: int, low, high) -> np.ndarray:
 
 
 def builtin_demo(env: str, target: str, seed: int = 0) -> np.ndarray:
-    """The world's own demonstration of ``target`` (observation-only positions, (T, skill_dim))."""
+    """The world's own demonstration of ``target`` (observation-only positions, (T, skill_dim));
+    "Source" too, where the world's demo function draws one there (an in-domain demo)."""
     world = get_world(env)
-    world.check_target(target)
+    if target not in world.env_ids:
+        world.check_target(target)
     world.register()
     return np.asarray(world.demo(target, seed=seed))

@@ -247,6 +247,8 @@ def add_parser(sub) -> None:
     e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
+    e.add_argument("--map", help="a world built from a map (--env maze): the map file or named layout its "
+                                 "data was collected on")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
     e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
@@ -363,6 +365,10 @@ def _compare_cmd(args) -> int:
 
 
 def _eval_cmd(args) -> int:
+    if args.map:
+        from sim_client.worlds import configure_world
+
+        configure_world(args.env, args.map)
     if args.methods:
         return _compare_cmd(args)
     world = get_world(args.env)

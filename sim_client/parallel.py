@@ -33,16 +33,29 @@ _W: dict = {}           # the worker's planner and its masks (one per demo)
 def worker_spec(*, in_process: bool, env: str, n_candidates: Optional[int], artifacts: Optional[str] = None,
                 plan_overrides: Optional[dict] = None, connect: Optional[str] = None, prefix: str = "mstt",
                 wait: float = 30.0, manifest_hash: Optional[str] = None) -> dict:
-    """How a worker builds its planner (see the module docstring)."""
+    """How a worker builds its planner (see the module docstring), and its world where it was
+    built from a description (``World.source``: a maze's ``--map``)."""
+    from sim_client.worlds import get_world
+
+    source = get_world(env).source
     if in_process:
         return {"kind": "in_process", "env": env, "artifacts": artifacts, "n_candidates": n_candidates,
-                "plan_overrides": plan_overrides or None}
+                "plan_overrides": plan_overrides or None, "world_source": source}
     return {"kind": "zenoh", "env": env, "connect": connect, "prefix": prefix, "wait": float(wait),
-            "n_candidates": n_candidates, "manifest_hash": manifest_hash}
+            "n_candidates": n_candidates, "manifest_hash": manifest_hash, "world_source": source}
+
+
+def _world(env: str, source: Optional[str]) -> None:
+    """In a worker: the parent's configured world (``World.source``), built again."""
+    if source:
+        from sim_client.worlds import configure_world
+
+        configure_world(env, source)
 
 
 def _init(spec_bytes: bytes) -> None:
     spec = codec.decode(spec_bytes, limits=_LIMITS)
+    _world(spec["env"], spec.get("world_source"))
     if spec["kind"] == "zenoh":
         from sim_client.planner_client import PlannerClient
 
@@ -126,6 +139,7 @@ def _collect_part(job_bytes: bytes) -> bytes:
     from sim_client.worlds import get_world
 
     job = codec.decode(job_bytes, limits=_LIMITS)
+    _world(job["env"], job.get("world_source"))
     world = get_world(job["env"])
     world.register()
     stream, meta = world.collect(steps=job["steps"], seed=job["seed"], progress=False)
@@ -142,10 +156,13 @@ def collect_parallel(env: str, steps: int, seed: int, workers: int) -> tuple[dic
     workers = int(workers)
     sizes = [steps // workers + (1 if k < steps % workers else 0) for k in range(workers)]
     seeds = worker_seeds(seed, workers)
+    from sim_client.worlds import get_world
+
+    source = get_world(env).source
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(workers) as pool:
         parts = [codec.decode(b, limits=_LIMITS) for b in
-                 pool.map(_collect_part, [codec.encode({"env": env, "steps": n, "seed": s})
+                 pool.map(_collect_part, [codec.encode({"env": env, "steps": n, "seed": s, "world_source": source})
                                           for n, s in zip(sizes, seeds)], chunksize=1)]
     merged: dict = {}
     segments, offset = [], 0

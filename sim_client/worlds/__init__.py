@@ -17,6 +17,7 @@ _REGISTRY: Registry[World] = Registry("world", {
     "maze2d": "sim_client.worlds.maze2d:WORLD",
     "fetch": "sim_client.worlds.fetch:WORLD",
     "visualnav": "sim_client.worlds.visualnav:WORLD",
+    "maze": "sim_client.worlds.maze:WORLD",
 })
 
 
@@ -41,6 +42,20 @@ def register_world(name: str, entry) -> World:
 
 def unregister_world(name: str) -> None:
     _REGISTRY.remove(name)
+
+
+def configure_world(name: str, source: str) -> World:
+    """Replace world ``name`` by the one its ``configure`` builds from ``source`` (``--map``) and
+    register its ids; returns it."""
+    world = get_world(name)
+    if world.configure is None:
+        raise ValueError(f"the {name} world takes no --map (only worlds built from a description do)")
+    new = world.configure(source)
+    if new.name != name:
+        raise ValueError(f"configuring {name!r} gave a world named {new.name!r}")
+    _REGISTRY.add(name, new)
+    new.register()
+    return new
 
 
 def register_all() -> None:

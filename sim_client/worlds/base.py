@@ -52,6 +52,11 @@ class World:
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
     demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)
+    # worlds built from a user's description (a maze's map): configure(source) -> the World for
+    # ``--map SOURCE`` (a file, a named layout or the text itself); ``source`` is what a configured
+    # world was built from, so worker processes and datasets can build it again
+    configure: Optional[Callable[[str], "World"]] = None
+    source: Optional[str] = None
 
     @property
     def name(self) -> str:
@@ -92,11 +97,19 @@ def lazy(entry: str) -> Callable:
     return call
 
 
-def register_ids(env_ids: Mapping[str, str], entry_point: str, max_episode_steps: int) -> None:
-    """Register ``variant -> id`` with Gymnasium (string entry point, ``variant`` as keyword); idempotent."""
+def register_ids(env_ids: Mapping[str, str], entry_point: str, max_episode_steps: int,
+                 kwargs: Optional[Mapping[str, Any]] = None) -> None:
+    """Register ``variant -> id`` with Gymnasium (string entry point, ``variant`` and ``kwargs`` as
+    keywords); idempotent. An id already registered with other keywords or length (a world
+    configured again, e.g. another map) is registered anew."""
     import gymnasium as gym
 
     for variant, env_id in env_ids.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, kwargs={"variant": variant},
-                         max_episode_steps=max_episode_steps)
+        kw = {**dict(kwargs or {}), "variant": variant}
+        old = gym.registry.get(env_id)
+        if old is not None and (old.kwargs != kw or old.max_episode_steps != max_episode_steps
+                                or old.entry_point != entry_point):
+            del gym.registry[env_id]
+            old = None
+        if old is None:
+            gym.register(id=env_id, entry_point=entry_point, kwargs=kw, max_episode_steps=max_episode_steps)

@@ -1,11 +1,11 @@
 """The three-path Maze2D (PointMaze underneath): Source has all three routes open, T1/T2/T3 each
-leave one open. Everything about this world lives in this folder; this entry names it for the registry."""
+leave one open. A maze world on its own map (``spec.py``); everything else comes from the maze
+worlds' shared code (``sim_client/worlds/maze/``)."""
 from __future__ import annotations
 
-from functools import partial
-
-from sim_client.worlds.base import Column, World, lazy, register_ids
-from sim_client.worlds.maze2d.spec import SPEC
+from sim_client.worlds.base import lazy
+from sim_client.worlds.maze.world import maze_world
+from sim_client.worlds.maze2d.spec import LAYOUT, OPEN_ROUTE, SPEC
 
 ENV_IDS = {v: f"mstt/Maze2D-{v}-v0" for v in ("Source",) + SPEC.targets}
 
@@ -28,10 +28,9 @@ PAPER = {
     "mstt": _t1({"T1": ("163.97±67.11", "186.92±66.85", "89%"), "T2": ("145.51±50.93", "211.01±46.74", "95%"),
                  "T3": ("111.59±34.74", "249.33±35.02", "99%"), "Average": ("140.35", "215.75", "94.33%")}),
 }
-FLOORS = {"T1": 120, "T2": 120, "T3": 160}      # physical floor of Steps (route length / max speed)
 
 # Diffuser on this world (docs/baselines.md): its Maze2D controller a = (plan[t+1][:2] - pos) +
-# (plan[t+1][2:] - vel) in this world's tracker (control.py), and (vx, vy) = d(x, y)/dt for the
+# (plan[t+1][2:] - vel) in the maze worlds' tracker (maze/control.py), and (vx, vy) = d(x, y)/dt for the
 # observation-only demo of Diffuser_t; a horizon of 192 steps (the source data's start-to-goal
 # transits take 166 steps at the median; route C's 8 cells fit at 0.042/step), 32 knots; for the
 # 10-minute budget on one core, a U-Net of dims 32·(1, 2, 2) trained 14k steps with the fused Adam
@@ -40,21 +39,13 @@ DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": 
                    "diffuser.velocity_dims": [2, 3], "diffuser.horizon": 192, "diffuser.stride": 6,
                    "diffuser.dim_mults": [1, 2, 2], "diffuser.steps": 14000, "diffuser.fused_adam": True}
 
-WORLD = World(
-    spec=SPEC,
-    env_ids=ENV_IDS,
-    register=partial(register_ids, ENV_IDS, "sim_client.worlds.maze2d.env:Maze2DEnv", SPEC.episode_len),
-    collect=lazy("sim_client.worlds.maze2d.collect:collect"),
-    obs_builder=lazy("sim_client.worlds.maze2d.collect:obs_builder"),
-    demo=lazy("sim_client.worlds.maze2d.demo:maze2d_demo"),
+WORLD = maze_world(
+    LAYOUT, name="maze2d", env_ids=ENV_IDS, title="Maze2D",
+    entry_point="sim_client.worlds.maze2d.env:Maze2DEnv",
+    horizon=SPEC.horizon, episode_len=SPEC.episode_len,
     dataset_id="mstt/maze2d-source-v0",
     description="Three-path Maze2D source world, D4RL-style noisy waypoint controller.",
-    tracker=lazy("sim_client.worlds.maze2d.control:tracking_action"),
-    columns=(Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent")),
     paper=PAPER,
-    floors=FLOORS,
-    plot_target=lazy("sim_client.worlds.maze2d.plots:plot_target"),
-    show_data=lazy("sim_client.worlds.maze2d.plots:show_data"),
     # known reward with absorption: with stay tokens in the mask (the planner's default) an option
     # that ends in the goal may stay there, and Q counts the option's own rewards exactly
     # (docs/method.md, "Demo robustness": return 172/144/129 -> 206/204/163 over 100 episodes).
@@ -67,6 +58,6 @@ WORLD = World(
     train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
                             "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "ddim"},
                    "diffuser": DIFFUSER_PRESET},
-    expert=lazy("sim_client.worlds.maze2d.expert:expert_episodes"),
+    route_names=OPEN_ROUTE,
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),
 )

@@ -1,4 +1,4 @@
-"""Executing an option on Maze2D (the runner's execution ``track``)."""
+"""Executing an option in a maze world (the runner's execution ``track``)."""
 from __future__ import annotations
 
 import numpy as np
