@@ -18,6 +18,7 @@ _REGISTRY: Registry[World] = Registry("world", {
     "fetch": "sim_client.worlds.fetch:WORLD",
     "visualnav": "sim_client.worlds.visualnav:WORLD",
     "maze": "sim_client.worlds.maze:WORLD",
+    "maze2d_large": "sim_client.worlds.maze2d_large:WORLD",
 })
 
 
