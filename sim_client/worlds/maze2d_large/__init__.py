@@ -30,6 +30,11 @@ TARGETS = {
 }
 LAYOUT = layout_from_rows(GRID, start_rowcol=(1, 1), goal_rowcol=(7, 9), targets=TARGETS, settings={"episode_len": 800})
 ENV_IDS = {v: f"mstt/Maze2DLarge-{v}-v0" for v in LAYOUT.variants}
+# Diffuser (docs/mazes.md): the three-path maze's controller and U-Net, over D4RL's large-maze
+# horizon of 384 steps (48 knots at a stride of 8)
+DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": false}',
+                   "diffuser.velocity_dims": [2, 3], "diffuser.horizon": 384, "diffuser.stride": 8,
+                   "diffuser.dim_mults": [1, 2, 2], "diffuser.steps": 12000, "diffuser.fused_adam": True}
 # D4RL maze2d-large's references of the normalized score (random and expert returns)
 D4RL_REF = (6.7, 273.99)
 
@@ -39,5 +44,5 @@ WORLD = maze_world(
     metrics=partial(d4rl_score, *D4RL_REF),
     columns=(Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent"),
              Column("D4RL score", "d4rl_score")),
-    train_presets={"mstt": dict(MSTT_PRESET)},
+    train_presets={"mstt": dict(MSTT_PRESET), "diffuser": DIFFUSER_PRESET},
 )
