@@ -237,30 +237,37 @@ class Dims:
     state_dim: int
     skill_dim: int
     horizon: int
+    obs_shape: tuple = ()                 # an image world's frame shape: a state may come in it too
 
     @classmethod
     def from_spec(cls, spec) -> "Dims":
-        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon))
+        return cls(state_dim=int(spec.state_dim), skill_dim=int(spec.skill_dim), horizon=int(spec.horizon),
+                   obs_shape=tuple(int(n) for n in getattr(spec, "obs_shape", ()) or ()))
 
 
 @dataclass(frozen=True)
 class MaskRequest:
     demo: np.ndarray                      # (T, skill_dim) float32 or float64, T >= 2, finite
+    paths: bool = False                   # reply with the admitted tokens' paths too (``paths``)
 
 
 @dataclass(frozen=True)
 class PlanRequest:
-    state: np.ndarray                     # (state_dim,) float32, finite
+    state: np.ndarray                     # (state_dim,) float32, finite (an image frame flattened row-major)
     demo: Optional[np.ndarray] = None     # exactly one of demo / mask_id
     mask_id: Optional[str] = None
     request_id: Optional[Any] = None      # str or int, echoed back
     n_candidates: Optional[int] = None
     seed: Optional[int] = None
+    candidates: bool = False              # also return the candidates the decision ranked
+    goal: Optional[np.ndarray] = None     # (skill_dim,) float32: plan for this goal (planners that take one)
 
 
 MASK_FIELDS_REQUIRED = frozenset({"demo"})
-MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id"})
-PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed"})
+MASK_FIELDS_OPTIONAL = frozenset({"schema", "request_id", "paths"})
+PLAN_FIELDS_OPTIONAL = frozenset({"schema", "demo", "mask_id", "request_id", "n_candidates", "seed", "candidates",
+                                  "goal"})
+MAX_PATH_ELEMENTS = 1 << 20               # a mask reply's token paths: at most this many floats
 
 
 def decode_map(payload: Optional[bytes], limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> dict:
@@ -375,14 +382,20 @@ def parse_mask_request(payload: Optional[bytes], dims: Dims,
     obj = decode_map(payload, limits)
     _check_fields(obj, MASK_FIELDS_REQUIRED, MASK_FIELDS_OPTIONAL, "mask")
     _parse_request_id(obj, limits)
-    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits))
+    paths = obj.get("paths", False)
+    if not isinstance(paths, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'paths' must be true or false")
+    return MaskRequest(demo=_parse_demo(obj["demo"], dims, limits), paths=paths)
 
 
 def parse_plan_request(payload: Optional[bytes], dims: Dims,
                        limits: RequestLimits = DEFAULT_REQUEST_LIMITS) -> PlanRequest:
     obj = decode_map(payload, limits)
     _check_fields(obj, frozenset({"state"}), PLAN_FIELDS_OPTIONAL, "plan")
-    state = as_float_array(obj["state"], "state", (dims.state_dim,), keep_float64=False)
+    raw = obj["state"]
+    if dims.obs_shape and isinstance(raw, np.ndarray) and tuple(raw.shape) == dims.obs_shape:
+        raw = raw.reshape(-1)               # an image world's frame as the env gives it: flattened row-major
+    state = as_float_array(raw, "state", (dims.state_dim,), keep_float64=False)
     demo = obj.get("demo")
     mask_id = obj.get("mask_id")
     if demo is None and mask_id is None:
@@ -398,6 +411,12 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
     seed = obj.get("seed")
     if seed is not None and (not _is_int(seed) or not 0 <= seed < 2 ** 63):
         raise ProtocolError(ErrorCode.BAD_VALUE, "'seed' must be an integer in [0, 2**63)")
+    cands = obj.get("candidates", False)
+    if not isinstance(cands, bool):
+        raise ProtocolError(ErrorCode.BAD_VALUE, "'candidates' must be true or false")
+    goal = obj.get("goal")
+    if goal is not None:
+        goal = as_float_array(goal, "goal", (dims.skill_dim,), keep_float64=False)
     return PlanRequest(
         state=state,
         demo=_parse_demo(demo, dims, limits) if demo is not None else None,
@@ -405,6 +424,8 @@ def parse_plan_request(payload: Optional[bytes], dims: Dims,
         request_id=_parse_request_id(obj, limits),
         n_candidates=n_candidates,
         seed=seed,
+        candidates=cands,
+        goal=goal,
     )
 
 
@@ -464,15 +485,24 @@ def info_reply(*, env: str, spec, codebook_size: int, manifest_hash: str, server
     return info
 
 
-def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool) -> dict:
+def mask_reply(*, mask_id: str, mask: np.ndarray, n_windows: int, cached: bool,
+               paths: Optional[np.ndarray] = None) -> dict:
+    """``paths`` (asked with ``"paths": true``, where the planner has them): (F, H, d) float32, the path
+    in skill coordinates of each feasible token, in the order of ``feasible_tokens``."""
     feasible = np.flatnonzero(np.asarray(mask, dtype=bool))
-    return {
+    out = {
         "mask_id": mask_id,
         "feasible_tokens": [int(i) for i in feasible],
         "n_feasible": int(feasible.size),
         "n_windows": int(n_windows),
         "cached": bool(cached),
     }
+    if paths is not None:
+        p = np.ascontiguousarray(paths, dtype=np.float32)
+        if p.ndim != 3 or len(p) != feasible.size or p.size > MAX_PATH_ELEMENTS:
+            raise ValueError(f"planner returned token paths of shape {p.shape} for {feasible.size} feasible tokens")
+        out["paths"] = p
+    return out
 
 
 def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing: dict, spec=None,
@@ -490,7 +520,7 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
                              f"expected ({H}, {width}) / ({H}, {spec.action_dim})")
     q = float(out["q"])
     fallback = out.get("fallback")
-    return {
+    reply = {
         "observations": obs,
         "actions": act,
         "token": int(out["token"]),
@@ -504,6 +534,26 @@ def plan_reply(out: Mapping[str, Any], *, mask_id: str, request_id: Any, timing:
         "replica": replica,
         "load": load or {},
     }
+    if out.get("candidates") is not None:
+        reply["candidates"] = candidates_reply(out["candidates"], obs.shape)
+    return reply
+
+
+def candidates_reply(c: Mapping[str, Any], option_shape: tuple) -> dict:
+    """The ranked candidates of one decision on the wire: ``observations`` (n, H, obs_dim) float32,
+    ``tokens`` (n,) int64, ``feasible`` (n,) bool, ``q`` (n,) float32 (NaN = not scored), ``chosen``
+    (index of the executed one, -1 if it was not among them)."""
+    obs = np.asarray(c["observations"], dtype=np.float32)
+    if obs.ndim != 3 or obs.shape[1:] != tuple(option_shape):
+        raise ValueError(f"candidates' observations must be (n, {option_shape[0]}, {option_shape[1]}), "
+                         f"got {obs.shape}")
+    n = obs.shape[0]
+    tok = np.asarray(c["tokens"], dtype=np.int64).reshape(-1)
+    feas = np.asarray(c["feasible"], dtype=bool).reshape(-1)
+    q = np.asarray(c["q"], dtype=np.float32).reshape(-1)
+    if not (len(tok) == len(feas) == len(q) == n):
+        raise ValueError(f"candidates: {n} paths, {len(tok)} tokens, {len(feas)} flags, {len(q)} values")
+    return {"observations": obs, "tokens": tok, "feasible": feas, "q": q, "chosen": int(c.get("chosen", -1))}
 
 
 PLAN_REPLY_FIELDS = ("observations", "actions", "token", "q", "n_feasible", "fallback", "mask_id", "timing")

@@ -4,12 +4,34 @@ main_job) asks the registry for the entry and never names a world.
 
 The data interface between a world and every method (shapes):
 
+- an env observation: a dict whose ``"observation"`` is the state (goal-conditioned worlds) or the
+  state itself, e.g. an image world's (64, 64, 3) uint8 frame (:func:`state_of` reads either);
 - a collected stream: ``observations`` (N+1, state_dim), ``actions`` (N, action_dim) in [-1, 1],
   ``rewards`` (N,), contiguous (row k+1 follows row k), plus any extra arrays the world keeps;
 - a demo: (T, skill_dim) positions (observation-only), T >= 2;
 - a plan (from any planner): ``observations`` (H, state_dim), ``actions`` (H, action_dim), ``token``,
   ``q``, ``n_feasible``, ``fallback``, ``diagnostics``;
 - an episode record (``sim_client.runner.run_episode``): states, actions, rewards, options, tokens, ...
+
+A world's geometry (``World.geometry(variant) -> dict``) is plain JSON-able data that the studio
+(``sim-client studio``), the episode videos (``sim-client eval --video``) and any other drawing code
+read instead of knowing a world. Coordinates are the world's *position* coordinates (``dims``)::
+
+    {"dims": ["x", "y"],                              names of the position coordinates
+     "position": {"from": "state", "index": [0, 1]}   the position is these entries of the state (an
+                | {"from": "info", "key": "pos"},     option's planned observations give its path the
+                                                      same way), or an ``info`` entry the runner records
+                                                      per step (``info_keys``; options are then not drawn)
+     "demo": "positions" | "path",                    a drawn path is the demo itself, or the world turns
+                                                      it into its demo (``World.demo_from_path``)
+     "views": [{"name", "title", "axes": [i, j],      each view draws position dims i (to the right) and
+                "bounds": [xmin, ymin, xmax, ymax]}], j (upward) inside these bounds
+     "shapes": [{"kind": "box", "role", "low": [...], "high": [...], "label"?}, ...],
+                                                      in every position dim (a view draws its two axes);
+                                                      roles: wall, blocked, forbidden, table, workspace,
+                                                      room, door, box
+     "start": [...], "goal": [...], "goal_radius": r,
+     "draw_low": [...], "draw_high": [...]}           where the points of a drawn demo must lie
 """
 from __future__ import annotations
 
@@ -52,6 +74,9 @@ class World:
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
     demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)
+    geometry: Optional[Callable[[str], dict]] = None   # geometry(variant) -> plain data (the schema above)
+    # worlds whose demo is not the drawn positions (geometry "demo": "path", e.g. image worlds):
+    demo_from_path: Optional[Callable] = None      # demo_from_path(target, points (T, len(dims))) -> (demo, positions seen)
     # worlds built from a user's description (a maze's map): configure(source) -> the World for
     # ``--map SOURCE`` (a file, a named layout or the text itself); ``source`` is what a configured
     # world was built from, so worker processes and datasets can build it again
@@ -76,6 +101,35 @@ class World:
         if target not in self.spec.targets:
             raise ValueError(f"unknown target {target!r} for {self.name}; choose from {', '.join(self.spec.targets)}")
         return target
+
+
+def state_of(obs):
+    """The state in an env's observation: ``obs["observation"]`` of a goal-conditioned dict
+    observation (Maze2D, FetchReach), else the observation itself (an image world's frame)."""
+    return obs["observation"] if isinstance(obs, Mapping) else obs
+
+
+def import_gymnasium_robotics():
+    """``import gymnasium_robotics``, without the notice its releases 1.2.1-1.4.2 print to stderr
+    on every import (through ``farama_notifications``) about the Adroit hand envs' rewards. The
+    worlds here use PointMaze and FetchReach only, so that notice is answered here, once, by
+    dropping the entry for the installed release before the first import."""
+    import importlib
+    import sys
+
+    if "gymnasium_robotics" not in sys.modules:
+        try:
+            from importlib.metadata import version
+
+            import farama_notifications
+
+            notes = farama_notifications.notifications.get("gymnasium_robotics", {})
+            msg = notes.get(version("gymnasium-robotics"), "")
+            if "Adroit" in msg:
+                notes.pop(version("gymnasium-robotics"))
+        except Exception:          # no notifications package, or another release: nothing to answer
+            pass
+    return importlib.import_module("gymnasium_robotics")
 
 
 def lazy(entry: str) -> Callable:

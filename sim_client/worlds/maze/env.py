@@ -23,6 +23,9 @@ class MazeEnv(gym.Env):
 
     def __init__(self, layout: Union[MazeLayout, Mapping], variant: str = "Source", render_mode: Optional[str] = None,
                  position_noise: float = 0.25):
+        from sim_client.worlds.base import import_gymnasium_robotics
+
+        import_gymnasium_robotics()        # (quietly: see there)
         from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
 
         self.layout = layout if isinstance(layout, MazeLayout) else MazeLayout.from_dict(layout)

@@ -26,6 +26,9 @@ def named_layout(name: str, targets=None, settings=None) -> MazeLayout:
     """A named layout (``umaze``, ``medium``, ``large``), optionally with target variants."""
     if name not in NAMED:
         raise MapError(f"unknown maze layout {name!r}; named layouts: {', '.join(NAMED)} (or a map file)")
+    from sim_client.worlds.base import import_gymnasium_robotics
+
+    import_gymnasium_robotics()        # (quietly)
     from gymnasium_robotics.envs.maze import maps
 
     attr, start, goal, episode_len = NAMED[name]

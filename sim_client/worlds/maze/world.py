@@ -89,6 +89,7 @@ def maze_world(layout: MazeLayout, *, name: str, env_ids: Mapping[str, str], tit
         expert=partial(lazy("sim_client.worlds.maze.expert:expert_episodes"), layout, spec),
         demo_suite=demo_suite if demo_suite is not None else partial(lazy("sim_client.worlds.maze.suite:suite_demos"),
                                                                       layout, spec),
+        geometry=partial(lazy("sim_client.worlds.maze.geometry:geometry"), layout, spec),
         configure=configure,
         source=source,
     )
