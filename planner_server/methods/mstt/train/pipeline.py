@@ -62,12 +62,14 @@ def train(args, spec, data, world_preset=None) -> dict:
     from planner_server.methods.mstt.train.tokenizer import code_error_table, encode_all, train_tokenizer
 
     if "tokenizer" in stages or not done("tokenizer"):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tok, tok_norm, st = train_tokenizer(win, cfg.tokenizer, cfg.seed, work, args.resume, show, device)
         save_file({**prefixed("model", tok.state_dict()), **tok_norm.state_dict("norm.skill")},
                   str(work / "stage_tokenizer.safetensors"))
         timings["tokenizer_s"] = round(time.perf_counter() - t0, 1)
-        (work / "stage_tokenizer.json").write_text(json.dumps({**st, "seconds": timings["tokenizer_s"]}))
+        timings["tokenizer_cpu_s"] = round(time.process_time() - c0, 1)
+        (work / "stage_tokenizer.json").write_text(json.dumps({**st, "seconds": timings["tokenizer_s"],
+                                                               "cpu_seconds": timings["tokenizer_cpu_s"]}))
     tt = load_file(str(work / "stage_tokenizer.safetensors"))
     loaded = load_components(cfg, spec, {"tokenizer": tt}, where=str(work))
     tok, tok_norm = loaded.tokenizer, loaded.tok_norm
@@ -77,12 +79,14 @@ def train(args, spec, data, world_preset=None) -> dict:
     from planner_server.methods.mstt.train.diffuser import train_diffuser
 
     if "diffuser" in stages or not done("diffuser"):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         dif, obs_norm, codec, st = train_diffuser(win, cfg.diffuser, cfg.seed, work, args.resume, show, device)
         save_file({**prefixed("model", dif.state_dict()), **obs_norm.state_dict("norm.obs"),
                    **codec.state_dict("norm.traj")}, str(work / "stage_diffuser.safetensors"))
         timings["diffuser_s"] = round(time.perf_counter() - t0, 1)
-        (work / "stage_diffuser.json").write_text(json.dumps({**st, "seconds": timings["diffuser_s"]}))
+        timings["diffuser_cpu_s"] = round(time.process_time() - c0, 1)
+        (work / "stage_diffuser.json").write_text(json.dumps({**st, "seconds": timings["diffuser_s"],
+                                                              "cpu_seconds": timings["diffuser_cpu_s"]}))
     dt = load_file(str(work / "stage_diffuser.safetensors"))
     obs_norm = load_components(cfg, spec, {"diffuser": dt}, where=str(work)).obs_norm
     stats["diffuser"] = json.loads((work / "stage_diffuser.json").read_text())
@@ -91,7 +95,7 @@ def train(args, spec, data, world_preset=None) -> dict:
     from planner_server.methods.mstt.train.critic import train_critic
 
     if "critic" in stages or not done("critic"):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tokens = encode_all(tok, win, tok_norm)
         critic, st = train_critic(win, tokens, tok.codebook_size, obs_norm, cfg.critic, spec.gamma, cfg.seed,
                                   work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec),
@@ -99,7 +103,9 @@ def train(args, spec, data, world_preset=None) -> dict:
         option_dim = critic.q1.net[0].in_features - spec.state_dim - cfg.critic.mask_emb
         save_file(prefixed("model", critic.state_dict()), str(work / "stage_critic.safetensors"))
         timings["critic_s"] = round(time.perf_counter() - t0, 1)
+        timings["critic_cpu_s"] = round(time.process_time() - c0, 1)
         (work / "stage_critic.json").write_text(json.dumps({**st, "seconds": timings["critic_s"],
+                                                            "cpu_seconds": timings["critic_cpu_s"],
                                                             "option_dim": option_dim}))
     ct = load_file(str(work / "stage_critic.safetensors"))
     stats["critic"] = json.loads((work / "stage_critic.json").read_text())
