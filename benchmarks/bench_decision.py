@@ -73,6 +73,7 @@ def stages(p, state, demo, n: int) -> dict:
     return out
 
 
+@torch.no_grad()
 def sampler_variants(p, state, calls: int) -> dict:
     from planner_server.methods.mstt.models import diffuser as dm
 

@@ -155,7 +155,7 @@ def format_table(env: str, results: Dict[str, dict], method: str = "mstt") -> st
     for t, r in results.items():
         row = f"{t:<8}" + "".join(f"{_cell(c, r):>{w}}" for c, w in zip(cols, widths))
         if world.floors:
-            row += f"{world.floors.get(t, 0):>7}"
+            row += f"{world.floors.get(t, '-'):>7}"
         p = paper.get(t, {})
         row += "   | " + " / ".join(p.get(c.title, "-") for c in cols)
         lines.append(row)

@@ -16,7 +16,7 @@ def test_large_maze_targets_change_the_route():
         assert LAYOUT.route_length(t) == moves
         assert LAYOUT.route(t) != src                            # every target changes the shortest route
     assert len({tuple(LAYOUT.route(t)) for t in LAYOUT.targets}) == 3
-    assert lay.floors == {"T1": 440, "T2": 280, "T3": 440} and lay.spec.episode_len == 800
+    assert lay.floors == {"Source": 280, "T1": 440, "T2": 280, "T3": 440} and lay.spec.episode_len == 800
 
 
 def test_source_demo_and_the_in_domain_score():

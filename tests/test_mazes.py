@@ -58,7 +58,7 @@ def test_three_path_maze_is_one_instance_with_the_hand_listed_routes():
     assert ROUTES == {"A": ((1, 1), (1, 4), (4, 4)), "B": ((1, 1), (3, 1), (3, 4), (4, 4)),
                       "C": ((1, 1), (5, 1), (5, 4), (4, 4))}
     assert ROUTE_CELLS == {"A": ((1, 2), (1, 3)), "B": ((3, 2), (3, 3)), "C": ((5, 2), (5, 3))}
-    assert w.floors == {"T1": 120, "T2": 120, "T3": 160}
+    assert w.floors == {"Source": 120, "T1": 120, "T2": 120, "T3": 160}
     assert w.spec.bounds_low == (0.5, 0.5) and w.spec.bounds_high == (5.5, 4.5) and w.spec.goal == (4.0, 4.0)
 
 

@@ -63,7 +63,7 @@ class World:
     metrics: Optional[Callable[[Sequence[dict]], dict]] = None   # extra summary entries from episodes
     columns: Tuple[Column, ...] = (Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent"))
     paper: Mapping[str, Mapping[str, Mapping[str, str]]] = field(default_factory=dict)  # method -> target -> column title -> figure
-    floors: Mapping[str, int] = field(default_factory=dict)      # target -> physical floor of Steps
+    floors: Mapping[str, int] = field(default_factory=dict)      # variant -> physical floor of Steps
     plot_target: Optional[Callable] = None         # plot_target(target, demo, episodes, out_png)
     show_data: Optional[Callable] = None           # show_data(observations, out_png) -> dict for the CLI
     train_presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # method -> {"section.field": value}

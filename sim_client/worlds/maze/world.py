@@ -68,7 +68,7 @@ def maze_world(layout: MazeLayout, *, name: str, env_ids: Mapping[str, str], tit
     spec = maze_spec(layout, name, horizon or layout.settings.get("horizon", 32),
                      episode_len or layout.settings.get("episode_len", 350), gamma)
     kwargs = None if entry_point else {"layout": layout.to_dict()}
-    floors = {t: int(round(layout.route_length(t) / MAX_STEP)) for t in layout.targets}
+    floors = {v: int(round(layout.route_length(v) / MAX_STEP)) for v in layout.variants}
     return World(
         spec=spec,
         env_ids=dict(env_ids),
