@@ -155,7 +155,7 @@ def format_table(env: str, results: Dict[str, dict], method: str = "mstt") -> st
     for t, r in results.items():
         row = f"{t:<8}" + "".join(f"{_cell(c, r):>{w}}" for c, w in zip(cols, widths))
         if world.floors:
-            row += f"{world.floors.get(t, 0):>7}"
+            row += f"{world.floors.get(t, '-'):>7}"
         p = paper.get(t, {})
         row += "   | " + " / ".join(p.get(c.title, "-") for c in cols)
         lines.append(row)
@@ -291,6 +291,8 @@ def add_parser(sub) -> None:
     e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
     e.add_argument("--episodes", type=int, default=100, help="episodes per target")
     e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
+    e.add_argument("--map", help="a world built from a map (--env maze): the map file or named layout its "
+                                 "data was collected on")
     e.add_argument("--seed", type=int, default=0, help="episode i of a target runs with seed SEED + i")
     e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
     e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
@@ -489,6 +491,10 @@ def _where(zs: dict) -> str:
 
 
 def _eval_cmd(args) -> int:
+    if args.map:
+        from sim_client.worlds import configure_world
+
+        configure_world(args.env, args.map)
     if args.print_config:
         from shared.cliargs import print_config
 

@@ -102,20 +102,36 @@ def worker_spec(*, in_process: bool, env: str, n_candidates: Optional[int], arti
                 plan_overrides: Optional[dict] = None, zenoh: Optional[dict] = None,
                 manifest_hash: Optional[str] = None, device: str = "cpu") -> dict:
     """How a worker builds its planner (see the module docstring). ``zenoh``: the parent's zenoh
-    flags (``shared.zenoh_config.zenoh_settings``); a worker uses them but listens nowhere."""
+    flags (``shared.zenoh_config.zenoh_settings``); a worker uses them but listens nowhere. Both
+    carry the world's ``source`` where it was built from a description (a maze's ``--map``), so
+    the worker builds the same world."""
+    from sim_client.worlds import get_world
+
+    source = get_world(env).source
     if in_process:
         return {"kind": "in_process", "env": env, "artifacts": artifacts, "n_candidates": n_candidates,
-                "plan_overrides": plan_overrides or None, "device": device}
+                "plan_overrides": plan_overrides or None, "device": device, "world_source": source}
     z = dict(zenoh or {})
     return {"kind": "zenoh", "env": env, "connect": z.get("connect"), "config": z.get("config"),
             "mode": z.get("mode"), "scouting": bool(z.get("scouting")), "prefix": z.get("prefix") or "mstt",
-            "wait": float(z.get("wait") or 30.0), "n_candidates": n_candidates, "manifest_hash": manifest_hash}
+            "wait": float(z.get("wait") or 30.0), "n_candidates": n_candidates, "manifest_hash": manifest_hash,
+            "world_source": source}
+
+
+def _world(env: str, source: Optional[str]) -> None:
+    """In a worker: the parent's configured world (``World.source``), built again where it differs."""
+    if source:
+        from sim_client.worlds import configure_world, get_world
+
+        if get_world(env).source != source:
+            configure_world(env, source)
 
 
 def _planner(spec: dict) -> dict:
     key = codec.digest(spec)
     if key in _PLANNERS:
         return _PLANNERS[key]
+    _world(spec["env"], spec.get("world_source"))
     w: dict = {"masks": {}}
     if spec["kind"] == "zenoh":
         from sim_client.planner_client import PlannerClient
@@ -201,10 +217,11 @@ def worker_seeds(seed: int, workers: int) -> list[int]:
 
 
 def collect_task(job_bytes: bytes) -> bytes:
-    """One collection part: ``{"env", "steps", "seed"}`` -> ``{"stream", "meta"}`` (msgpack)."""
+    """One collection part: ``{"env", "steps", "seed", "world_source"}`` -> ``{"stream", "meta"}`` (msgpack)."""
     from sim_client.worlds import get_world
 
     job = codec.decode(job_bytes, limits=_LIMITS)
+    _world(job["env"], job.get("world_source"))
     world = get_world(job["env"])
     world.register()
     stream, meta = world.collect(steps=job["steps"], seed=job["seed"], progress=False)
@@ -224,11 +241,14 @@ def collect_parallel(env: str, steps: int, seed: int, workers: int, executor: Op
     workers = int(workers)
     sizes = [steps // workers + (1 if k < steps % workers else 0) for k in range(workers)]
     seeds = worker_seeds(seed, workers)
+    from sim_client.worlds import get_world
+
+    source = get_world(env).source
     own = executor is None
     executor = executor or LocalPool(workers)
     try:
         parts = [codec.decode(b, limits=_LIMITS) for b in
-                 executor.map(COLLECT, [codec.encode({"env": env, "steps": n, "seed": s})
+                 executor.map(COLLECT, [codec.encode({"env": env, "steps": n, "seed": s, "world_source": source})
                                         for n, s in zip(sizes, seeds)], progress=progress)]
     finally:
         if own:
