@@ -76,7 +76,7 @@ def test_distill_stage_from_shipped_weights_makes_a_student_that_beats_the_teach
     assert st["holdout_mse"] < st["teacher_same_steps_mse"]
 
 
-def test_distilled_sampler_plans_from_one_draw_in_its_own_steps(distilled, tiny_artifacts):
+def test_distilled_sampler_plans_from_one_draw_in_its_own_steps(distilled, tiny_artifacts, maze_data_dir):
     out, _ = distilled
     p = load_planner(out)
     info = p.info().to_dict()
@@ -95,8 +95,12 @@ def test_distilled_sampler_plans_from_one_draw_in_its_own_steps(distilled, tiny_
     # the student takes its own step count only; a folder without a student says how to get one
     with pytest.raises(ConfigError, match="student_steps"):
         load_planner(out, plan_overrides={"sample_steps": 3})
+    plain = out.parent / "no_student"                 # a folder trained without the student
+    assert train_main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(plain), "--tiny", "--quiet",
+                       "--set", "plan.sampler=ddim"]) == 0
+    assert "student.safetensors" not in json.loads((plain / "manifest.json").read_text())["files"]
     with pytest.raises(ArtifactError, match="only distill"):
-        load_planner(tiny_artifacts, plan_overrides={"sampler": "distilled"})
+        load_planner(plain, plan_overrides={"sampler": "distilled"})
 
 
 def test_assembly_keeps_a_fitting_student_and_refuses_a_stale_one(distilled, maze_data_dir, tmp_path):
