@@ -196,3 +196,90 @@ def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
     assert o["diagnostics"]["option_index"] in k3 and np.isclose(o["q"], q[k3].max())
     with pytest.raises(ValueError, match="plan.select"):
         get_method("mstt_visual").load(path, plan_overrides={"select": "best"})
+
+
+def test_ranked_ties_and_pool_groups():
+    from planner_server.methods.mstt_visual.model import coarser, pooled_frames, ranked
+    from planner_server.methods.mstt_visual.planner import VisualPlanner
+
+    d = np.array([3.0, 1.0, 2.0, 1.0, 2.0, 2.0, 0.5])
+    assert ranked(d, "index").tolist() == [6, 1, 3, 2, 4, 5, 0]          # equal distances in dataset order
+    orders = {tuple(ranked(d, "random", np.random.default_rng(s))) for s in range(20)}
+    assert len(orders) > 1 and all(np.all(np.diff(d[list(o)]) >= 0) for o in orders)
+    o = ranked(d, "index")
+    assert VisualPlanner._with_ties(d, o, 2) == 3 and VisualPlanner._with_ties(d, o, 4) == 6
+    assert VisualPlanner._with_ties(d, o, 1) == 1 and VisualPlanner._with_ties(d, o, 9) == 7
+    # block sums are exact and a coarser raster of them equals pooling the frame coarser
+    f = np.random.default_rng(0).integers(0, 256, (3, 64 * 64 * 3)).astype(np.uint8)
+    p8 = pooled_frames(f, 8)
+    assert p8.shape == (3, 192) and p8.dtype == np.int64 and p8.sum() == f.astype(np.int64).sum()
+    assert np.array_equal(coarser(p8, 8, 4), pooled_frames(f, 4))
+
+
+def _boundary_tie(planner, frame, rank_a=7):
+    """Make the options ranked rank_a and rank_a + 1 for ``frame`` start on the same latent (an exact
+    tie across the pool's edge); the second one gets the best Q."""
+    z = planner.latents(frame[None])[0]
+    order = np.argsort(((planner.z_start - z) ** 2).sum(1), kind="stable")
+    i, j = int(order[rank_a]), int(order[rank_a + 1])
+    planner.z_start = planner.z_start.copy()
+    planner.z_start[j] = planner.z_start[i]
+    q = np.full(len(planner.starts), 0.5)
+    q[j] = 1.0
+    planner.values = lambda mask: q
+    return i, j
+
+
+def test_a_tie_across_the_pool_edge_does_not_decide(tiny_visual):
+    """Options that start on the same frame are as near as each other; with pool_ties they join the
+    pool together, so the order a sort gives equal keys (CPU-dependent in numpy) decides nothing."""
+    from planner_server.methods import get_method
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    _, path = tiny_visual
+    frames, _ = record_demo("Target")
+    frame = frames[30].reshape(-1)
+    ctx = DemoContext(mask=np.ones(get_method("mstt_visual").load(path).codebook_size, bool))
+    chosen = {}
+    for pool_ties in (True, False):
+        planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "random", "pool_ties": pool_ties})
+        _, j = _boundary_tie(planner, frame)
+        chosen[pool_ties] = {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(12)}
+    assert chosen[True] == {j}                   # every tie order: the tied option with the best Q competes
+    assert len(chosen[False]) > 1 and j in chosen[False]     # the old pool: in or out by the sort's order
+    planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "index"})
+    _, j = _boundary_tie(planner, frame)
+    assert {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(4)} == {j}
+
+
+def test_pixel_retrieval_is_exact_and_needs_the_frames(tiny_visual, tmp_path):
+    import json
+    import shutil
+    from planner_server.methods import get_method
+    from planner_server.methods.mstt_visual.model import pooled_frames
+    from shared.dataset import load_offline
+
+    planner, path = tiny_visual
+    assert planner.pix is not None and planner.pix.shape == (len(planner.starts), 192)
+    px = get_method("mstt_visual").load(path, plan_overrides={"retrieval": "pixels", "select": "nearest",
+                                                               "k_feasible": 1})
+    mask = np.ones(px.codebook_size, bool)
+    data = load_offline(path.parent / "data")
+    obs = np.asarray(data.observations).reshape(len(data.observations), -1)
+    t = int(planner.starts[25])
+    o = px.plan(obs[t], DemoContext(mask=mask), seed=0)
+    d = ((pooled_frames(obs[planner.starts], 8) - pooled_frames(obs[t:t + 1], 8)) ** 2).sum(1)
+    assert o["diagnostics"]["start_distance"] == 0.0 and d[o["diagnostics"]["option_index"]] == 0
+    assert o["diagnostics"]["retrieval"] == "pixels"
+    # artifacts from before the frames component: latent retrieval works, pixels says what is missing
+    old = tmp_path / "old"
+    shutil.copytree(path, old)
+    (old / "frames.safetensors").unlink()
+    man = json.loads((old / "manifest.json").read_text())
+    del man["files"]["frames.safetensors"]
+    (old / "manifest.json").write_text(json.dumps(man))
+    assert get_method("mstt_visual").load(old).pix is None
+    with pytest.raises(ValueError, match="frames.safetensors"):
+        get_method("mstt_visual").load(old, plan_overrides={"retrieval": "pixels"})
+    with pytest.raises(ValueError, match="plan.ties"):
+        get_method("mstt_visual").load(path, plan_overrides={"ties": "cpu"})

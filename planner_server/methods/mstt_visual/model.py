@@ -18,6 +18,33 @@ def knn(query: np.ndarray, keys: np.ndarray, k: int) -> np.ndarray:
     return np.take_along_axis(idx, order, 1)
 
 
+def pooled_frames(frames: np.ndarray, grid: int, side: int = 64, channels: int = 3) -> np.ndarray:
+    """(N, side*side*channels) uint8 frames (row-major H, W, C) -> (N, grid*grid*channels) int64 block
+    sums: exact integers, so distances between them are the same on every CPU."""
+    r = side // grid
+    f = np.asarray(frames).reshape(len(frames), grid, r, grid, r, channels).astype(np.int64)
+    return f.sum((2, 4)).reshape(len(frames), -1)
+
+
+def coarser(blocks: np.ndarray, grid: int, to: int, channels: int = 3) -> np.ndarray:
+    """Block sums on a grid x grid raster -> on a to x to raster (``to`` divides ``grid``), exactly."""
+    r = grid // to
+    b = np.asarray(blocks, np.int64).reshape(len(blocks), to, r, to, r, channels)
+    return b.sum((2, 4)).reshape(len(blocks), -1)
+
+
+def ranked(d: np.ndarray, ties: str, rng=None) -> np.ndarray:
+    """Indices of ``d`` nearest first. Exactly equal distances (options starting on the same frame)
+    keep the dataset's order (``index``), are shuffled by ``rng`` (``random``), or are left to
+    numpy's default argsort (``sort``: its order of equal keys depends on the CPU's SIMD path)."""
+    if ties == "sort":
+        return np.argsort(d)
+    if ties == "random":
+        perm = rng.permutation(len(d))
+        return perm[np.argsort(d[perm], kind="stable")]
+    return np.argsort(d, kind="stable")
+
+
 def masked_values(succ: np.ndarray, tokens: np.ndarray, ret: np.ndarray, terminal: np.ndarray, mask: np.ndarray,
                   gamma_h: float, iters: int = 200, tol: float = 1e-7, dead_end: Optional[np.ndarray] = None) -> np.ndarray:
     """The masked Bellman backup (paper Eq. 1-2) solved on the dataset's option graph.

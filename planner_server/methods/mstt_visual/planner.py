@@ -25,19 +25,20 @@ from planner_server import artifacts as art
 from planner_server.methods.base import BasePlanner, DemoContext, PlannerInfo, check_contexts, no_goals, seed_list
 from planner_server.components.config import plan_overrides
 from planner_server.components.frames import FrameEncoder, as_frames
-from planner_server.methods.mstt_visual.config import VisualConfig
-from planner_server.methods.mstt_visual.model import masked_values
+from planner_server.methods.mstt_visual.config import PIXEL_GRID, VisualConfig
+from planner_server.methods.mstt_visual.model import coarser, masked_values, pooled_frames, ranked
 from planner_server.components.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
 from shared.specs import WorldSpec
 
 METHOD_NAME = "mstt_visual"
 COMPONENTS = ("encoder", "tokenizer", "critic")
+OPTIONAL = ("frames",)      # each option's start frame block-summed (plan.retrieval = pixels); older artifacts lack it
 
 
 class VisualPlanner(BasePlanner):
     def __init__(self, spec: WorldSpec, cfg: VisualConfig, encoder: FrameEncoder, mean: np.ndarray, std: np.ndarray,
                  tokenizer: SkillTokenizer, tables: dict, manifest_hash: str = "", manifest: Optional[dict] = None,
-                 path: Optional[Path] = None, mask_cache: int = 64):
+                 path: Optional[Path] = None, mask_cache: int = 64, frames: Optional[dict] = None):
         self.spec, self.config = spec, cfg
         self.encoder, self.tokenizer = encoder.eval(), tokenizer.eval()
         self.mean, self.std = mean.astype(np.float32), std.astype(np.float32)
@@ -55,6 +56,13 @@ class VisualPlanner(BasePlanner):
         self._values: "OrderedDict[bytes, np.ndarray]" = OrderedDict()
         self._cache = mask_cache
         self.gamma_h = cfg.gamma ** cfg.horizon
+        self.pix = None
+        if frames is not None:
+            self.pix = coarser(frames["pix"], PIXEL_GRID, cfg.plan.pixel_grid)     # (n_options, g*g*3) int64
+            self.pix_step = float(frames["pix_step"][0]) * (PIXEL_GRID / cfg.plan.pixel_grid) ** 2
+        if cfg.plan.retrieval == "pixels" and self.pix is None:
+            raise ValueError("plan.retrieval=pixels needs the options' start frames (frames.safetensors), which "
+                             "these artifacts do not keep: retrain them, or use plan.retrieval=latent")
 
     # ------------------------------------------------------------------ contract
     def info(self) -> PlannerInfo:
@@ -106,44 +114,58 @@ class VisualPlanner(BasePlanner):
                           for c in check_contexts(contexts, len(states), self.codebook_size)])
         p = self.config.plan
         n = int(n_candidates or p.n_candidates)
-        z = self.latents(states)
-        d = ((z[:, None, :] - self.z_start[None]) ** 2).sum(-1)          # (B, n_options)
-        order = np.argsort(d, axis=1)
+        if p.retrieval == "pixels":       # exact integers: the same distances and order on every CPU
+            q = coarser(pooled_frames(as_frames(states, self.spec.state_dim), PIXEL_GRID), PIXEL_GRID, p.pixel_grid)
+            d = np.stack([((self.pix - row[None]) ** 2).sum(1) for row in q])      # (B, n_options) int64
+            scale = self.pix_step
+        else:
+            z = self.latents(states)
+            d = ((z[:, None, :] - self.z_start[None]) ** 2).sum(-1)          # (B, n_options)
+            scale = self.step_scale
         seeds = seed_list(seeds, len(states))
+        N = d.shape[1]
         outs = []
         for b in range(len(states)):
             rng = np.random.default_rng(seeds[b])
+            db = d[b]
+            order = ranked(db, p.ties, rng)
+            rank = np.empty(N, np.int64)
+            rank[order] = np.arange(N)
             mask = masks[b]
             q_all = self.values(mask)
             feas_all = mask[self.tokens]
             # the pool: options starting where this state is (within pool_radius steps of driving),
             # at most ``pool``, at least ``min_pool``
-            close = int(np.searchsorted(d[b, order[b]], (p.pool_radius * self.step_scale) ** 2))
+            close = int(np.searchsorted(db[order], (p.pool_radius * scale) ** 2))
             pool = int(np.clip(close, p.min_pool, max(p.pool, n)))
             fallback, chosen, n_feas, cand = None, None, 0, None
             if p.select == "nearest":
                 # the generator's options in order of distance, filtered by the mask: the k nearest
                 # feasible compete (looking farther only until k are found, at most 4^max_rounds pools)
-                lim = min(order.shape[1], max(p.pool, n) * 4 ** p.max_rounds)
-                near = order[b, :lim]
-                feas = near[feas_all[near]][:max(1, p.k_feasible)]
+                lim = min(N, max(p.pool, n) * 4 ** p.max_rounds)
+                near = order[:lim]
+                fe = near[feas_all[near]]
+                k = self._with_ties(db, fe, max(1, p.k_feasible)) if p.pool_ties else max(1, p.k_feasible)
+                feas = fe[:k]
                 cand, n_feas = near, len(feas)
                 if n_feas:
-                    chosen = self._select(feas, q_all[feas], d[b], rng, p.temperature)
+                    chosen = self._select(feas, q_all[feas], db, rng, p.temperature, None if p.ties == "sort" else rank)
             for _ in range(0 if p.select == "nearest" else 1 + p.max_rounds):
-                near = order[b, :min(pool, order.shape[1])]
-                cand = near if len(near) <= n else np.sort(rng.choice(near, n, replace=False))
+                m = self._with_ties(db, order, pool) if p.pool_ties else min(pool, N)
+                near = order[:m]
+                # options tied with the pool's last one do not make the pool a draw
+                cand = near if len(near) <= max(n, m if pool <= n else n) else np.sort(rng.choice(near, n, replace=False))
                 feas = cand[feas_all[cand]]
                 n_feas = len(feas)
                 if n_feas:
-                    chosen = self._select(feas, q_all[feas], d[b], rng, p.temperature)
+                    chosen = self._select(feas, q_all[feas], db, rng, p.temperature, None if p.ties == "sort" else rank)
                     break
                 pool *= 4
             if chosen is None:
                 if mask.any():
                     fallback = "nearest_feasible_start"
                     f = np.nonzero(feas_all)[0]
-                    chosen = f[np.argmin(d[b, f])]
+                    chosen = f[np.argmin(db[f])] if p.ties == "sort" else f[np.lexsort((rank[f], db[f]))[0]]
                 else:
                     fallback = "empty_mask"
                     chosen = cand[np.argmax(q_all[cand])]
@@ -155,7 +177,8 @@ class VisualPlanner(BasePlanner):
                    "token": int(self.tokens[chosen]), "q": float(q_all[chosen]), "n_feasible": int(n_feas),
                    "fallback": fallback,
                    "diagnostics": {"n_sampled": int(len(cand)), "option_index": int(chosen),
-                                   "start_distance": float(np.sqrt(d[b, chosen]))}}
+                                   "start_distance": float(np.sqrt(db[chosen])),
+                                   "retrieval": p.retrieval}}
             if candidates:      # the proposed options (their latents), the mask's verdict and Q
                 starts = self.starts[cand]
                 row["candidates"] = {
@@ -167,15 +190,30 @@ class VisualPlanner(BasePlanner):
         return outs
 
     @staticmethod
-    def _select(feas: np.ndarray, q: np.ndarray, dist: np.ndarray, rng, temperature: float) -> int:
-        """argmax Q (ties: the nearest start), or with ``temperature`` > 0 a softmax over Q relative to
-        the best: near-best options share the choice, so a frame where the best option does not move
-        the agent (a wall) is left by another at the next decision."""
+    def _with_ties(dist: np.ndarray, ordered: np.ndarray, k: int) -> int:
+        """How many of ``ordered`` (nearest first) the first ``k`` become when every option exactly as
+        near as the k-th joins them (options that start on the same frame come as a group or not at all)."""
+        k = min(k, len(ordered))
+        if k == 0:
+            return 0
+        last = dist[ordered[k - 1]]
+        while k < len(ordered) and dist[ordered[k]] == last:
+            k += 1
+        return k
+
+    @staticmethod
+    def _select(feas: np.ndarray, q: np.ndarray, dist: np.ndarray, rng, temperature: float,
+                rank: Optional[np.ndarray] = None) -> int:
+        """argmax Q (ties: the nearest start, then the first in ``rank``), or with ``temperature`` > 0 a
+        softmax over Q relative to the best: near-best options share the choice, so a frame where the
+        best option does not move the agent (a wall) is left by another at the next decision."""
         if temperature > 0 and q.max() > 0:
             w = np.exp((q / q.max() - 1.0) / temperature)
             return int(feas[rng.choice(len(feas), p=w / w.sum())])
         best = feas[q >= q.max() - 1e-12]
-        return int(best[np.argmin(dist[best])])
+        if rank is None:                # the old rule: the first nearest in the candidates' order
+            return int(best[np.argmin(dist[best])])
+        return int(best[np.lexsort((rank[best], dist[best]))[0]])
 
 
 def load(path, overrides: Optional[dict] = None) -> VisualPlanner:
@@ -189,5 +227,8 @@ def load(path, overrides: Optional[dict] = None) -> VisualPlanner:
                          codebook_size=cfg.tokenizer.codebook_size, latent_dim=cfg.tokenizer.latent_dim)
     art.load_weights(tok, tt, "model", path)
     tables = {k: v.numpy() for k, v in ct.items()}
+    frames = None
+    if "frames.safetensors" in manifest.get("files", {}):
+        frames = {k: v.numpy() for k, v in art.load_tensors(path, "frames").items()}
     return VisualPlanner(spec, cfg, enc, et["norm.mean"].numpy(), et["norm.std"].numpy(), tok, tables,
-                         manifest_hash=art.manifest_hash(path), manifest=manifest, path=path)
+                         manifest_hash=art.manifest_hash(path), manifest=manifest, path=path, frames=frames)

@@ -12,6 +12,8 @@ Stages and their outputs (tensors for safetensors):
    to where it ends — the continuation the data shows is always one of them. The masked critic of
    a mask is the fixed point of the masked backup on this graph (``model.masked_values``), solved
    exactly when a mask is first used; the tables it needs are stored.
+4. ``frames``: each option's start frame block-summed to 8 x 8 x 3 (exact integers), for
+   ``plan.retrieval = pixels``.
 """
 from __future__ import annotations
 
@@ -29,7 +31,8 @@ from planner_server.components.frames import encode_frames, train_encoder
 from planner_server.components.tokenizer import SkillTokenizer   # the same VQ-VAE as MSTT
 from planner_server.components.training import progress_bar
 from planner_server.methods.mstt_visual.config import TokenizerConfig, VisualConfig
-from planner_server.methods.mstt_visual.model import option_tables
+from planner_server.methods.mstt_visual.config import PIXEL_GRID
+from planner_server.methods.mstt_visual.model import option_tables, pooled_frames
 
 METHOD_NAME = "mstt_visual"
 
@@ -104,6 +107,14 @@ def train_tokenizer(z: np.ndarray, starts: np.ndarray, horizon: int, cfg: Tokeni
     return tok, tokens, stats
 
 
+def frame_table(frames: np.ndarray, starts: np.ndarray) -> dict:
+    """Each option's start frame block-summed to PIXEL_GRID^2 x 3 (uint16: exact; ``plan.retrieval =
+    pixels``) and the pixel distance one step of driving moves (median), the scale of pool_radius there."""
+    pix = pooled_frames(frames[starts], PIXEL_GRID)
+    step = float(np.median(np.sqrt(((pooled_frames(frames[starts + 1], PIXEL_GRID) - pix) ** 2).sum(1))))
+    return {"pix": pix.astype(np.uint16), "pix_step": np.array([step])}
+
+
 def train_all(frames: np.ndarray, actions_onehot: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
               cfg: VisualConfig, progress: bool = True, log: Optional[Callable[[str], None]] = None) -> dict:
     """The whole pipeline on arrays; returns tensors per component, stats and timings."""
@@ -135,5 +146,6 @@ def train_all(frames: np.ndarray, actions_onehot: np.ndarray, rewards: np.ndarra
         "tokenizer": art.prefixed("model", tok.state_dict()),
         "critic": {"z": torch.as_tensor(z.astype(np.float32)),
                    **{k: torch.as_tensor(v) for k, v in tab.items()}},
+        "frames": {k: torch.as_tensor(v) for k, v in frame_table(frames, starts).items()},
     }
     return {"tensors": tensors, "stats": stats, "timings": timings}
