@@ -182,7 +182,8 @@ def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
     from sim_client.worlds.visualnav.demo import record_demo
 
     _, path = tiny_visual
-    planner = get_method("mstt_visual").load(path, plan_overrides={"select": "nearest", "k_feasible": 3})
+    planner = get_method("mstt_visual").load(path, plan_overrides={"select": "nearest", "k_feasible": 3,
+                                                                                "retrieval": "latent"})
     frames, _ = record_demo("Target")
     mask = planner.infer_mask(frames)
     o = planner.plan(frames[30].reshape(-1), DemoContext(mask=mask), seed=0)
@@ -242,12 +243,13 @@ def test_a_tie_across_the_pool_edge_does_not_decide(tiny_visual):
     ctx = DemoContext(mask=np.ones(get_method("mstt_visual").load(path).codebook_size, bool))
     chosen = {}
     for pool_ties in (True, False):
-        planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "random", "pool_ties": pool_ties})
+        planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "random", "pool_ties": pool_ties,
+                                                                                "retrieval": "latent"})
         _, j = _boundary_tie(planner, frame)
         chosen[pool_ties] = {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(12)}
     assert chosen[True] == {j}                   # every tie order: the tied option with the best Q competes
     assert len(chosen[False]) > 1 and j in chosen[False]     # the old pool: in or out by the sort's order
-    planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "index"})
+    planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "index", "retrieval": "latent"})
     _, j = _boundary_tie(planner, frame)
     assert {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(4)} == {j}
 
@@ -278,7 +280,9 @@ def test_pixel_retrieval_is_exact_and_needs_the_frames(tiny_visual, tmp_path):
     man = json.loads((old / "manifest.json").read_text())
     del man["files"]["frames.safetensors"]
     (old / "manifest.json").write_text(json.dumps(man))
+    assert planner.config.plan.retrieval == "pixels" and planner.info().extra["retrieval"] == "pixels"  # auto
     assert get_method("mstt_visual").load(old).pix is None
+    assert get_method("mstt_visual").load(old).config.plan.retrieval == "latent"                       # auto
     with pytest.raises(ValueError, match="frames.safetensors"):
         get_method("mstt_visual").load(old, plan_overrides={"retrieval": "pixels"})
     with pytest.raises(ValueError, match="plan.ties"):

@@ -7,7 +7,7 @@ from planner_server.components.config import Config, check
 from planner_server.components.frames import EncoderConfig
 
 SELECTS = ("sampled", "nearest")
-RETRIEVALS = ("latent", "pixels")
+RETRIEVALS = ("auto", "latent", "pixels")
 TIES = ("sort", "index", "random")
 PIXEL_GRID = 8                    # the critic tables keep each option's start frame block-summed to 8 x 8 x 3
 
@@ -35,18 +35,23 @@ class PlanConfig(Config):
     temperature: float = 0.0      # 0: argmax Q; > 0: softmax over Q / max Q among the feasible
     replan_every: int = 4         # steps executed per decision (H = 8)
     max_rounds: int = 2           # widen the pool x4 per round when no candidate is feasible
-    select: str = "sampled"       # "sampled": n_candidates drawn from the pool, argmax Q among the feasible;
+    # measured (issue 22, pixel retrieval): the 4 nearest feasible 100 % goal, Cost 0.13-0.15, no fallbacks;
+    # the 8 nearest of the pool 95-100 %, Cost 0.18, 10 % fallbacks (20 episodes each)
+    select: str = "nearest"       # "sampled": n_candidates drawn from the pool, argmax Q among the feasible;
                                   # "nearest": the k_feasible nearest feasible options, argmax Q among them
-    k_feasible: int = 8           # (select = nearest) how many of the nearest feasible options compete
+    k_feasible: int = 4           # (select = nearest) how many of the nearest feasible options compete
     # measured (docs/visualnav.md, issue 22): 22 % of the options start on a frame another option also
     # starts on (bit-identical latents, exactly equal distances); numpy's argsort orders such ties
     # differently on AVX2 / AVX-512 / baseline CPUs, which alone moved the goal rate from 92 % to 33 %
-    retrieval: str = "latent"     # "latent": distance between encoder latents (float32, kernel rounding);
+    retrieval: str = "auto"       # "latent": distance between encoder latents (float32, kernel rounding);
                                   # "pixels": exact integer distance between frames pooled to pixel_grid^2 blocks
+                                  # (measured: 100 % goal where latents gave 10-33 %); "auto": pixels where the
+                                  # artifacts keep the start frames (a frames component), else latent
     pixel_grid: int = 8           # (retrieval = pixels) the frame is block-summed to pixel_grid x pixel_grid x 3
-    ties: str = "index"           # equal distances and equal Q: "index" (dataset order, the same on every CPU),
-                                  # "random" (drawn by the request's seed: any CPU's order), "sort" (numpy's
-                                  # own argsort order: depends on the CPU's SIMD path; the old behaviour)
+    ties: str = "random"          # equal distances and equal Q: "random" (drawn by the request's seed, the same
+                                  # on every CPU: no option wins by its place in the data), "index" (dataset
+                                  # order), "sort" (numpy's own argsort order: depends on the CPU's SIMD path;
+                                  # the old behaviour, with pool_ties = false)
     pool_ties: bool = True        # options exactly as near as the pool's last one join the pool
 
     def validate(self) -> "PlanConfig":
@@ -55,7 +60,7 @@ class PlanConfig(Config):
               "plan.n_candidates, plan.pool, plan.min_pool and plan.k_feasible must be >= 1")
         check(self.replan_every >= 1 and self.max_rounds >= 0, "plan.replan_every >= 1, plan.max_rounds >= 0")
         check(self.temperature >= 0, "plan.temperature must be >= 0")
-        check(self.retrieval in RETRIEVALS, f"plan.retrieval must be 'latent' or 'pixels', got {self.retrieval!r}")
+        check(self.retrieval in RETRIEVALS, f"plan.retrieval must be 'auto', 'latent' or 'pixels', got {self.retrieval!r}")
         check(self.ties in TIES, f"plan.ties must be 'sort', 'index' or 'random', got {self.ties!r}")
         check(self.pixel_grid >= 1 and PIXEL_GRID % self.pixel_grid == 0, f"plan.pixel_grid must divide {PIXEL_GRID}")
         return self

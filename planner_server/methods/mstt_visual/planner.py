@@ -60,6 +60,8 @@ class VisualPlanner(BasePlanner):
         if frames is not None:
             self.pix = coarser(frames["pix"], PIXEL_GRID, cfg.plan.pixel_grid)     # (n_options, g*g*3) int64
             self.pix_step = float(frames["pix_step"][0]) * (PIXEL_GRID / cfg.plan.pixel_grid) ** 2
+        if cfg.plan.retrieval == "auto":
+            cfg.plan.retrieval = "pixels" if self.pix is not None else "latent"
         if cfg.plan.retrieval == "pixels" and self.pix is None:
             raise ValueError("plan.retrieval=pixels needs the options' start frames (frames.safetensors), which "
                              "these artifacts do not keep: retrain them, or use plan.retrieval=latent")
@@ -71,7 +73,8 @@ class VisualPlanner(BasePlanner):
                            codebook_size=self.codebook_size, needs_mask=True, execution="open_loop",
                            replan_every=p.replan_every, option_obs_dim=int(self.z.shape[1]),
                            extra={"n_candidates": p.n_candidates, "max_rounds": p.max_rounds, "option_obs": "latent",
-                                  "discrete_actions": True, "dataset_id": self.manifest.get("dataset_id")})
+                                  "discrete_actions": True, "dataset_id": self.manifest.get("dataset_id"),
+                                  "retrieval": p.retrieval, "ties": p.ties})
 
     def latents(self, frames) -> np.ndarray:
         a = as_frames(frames, self.spec.state_dim)
