@@ -241,17 +241,21 @@ def test_a_tie_across_the_pool_edge_does_not_decide(tiny_visual):
     frames, _ = record_demo("Target")
     frame = frames[30].reshape(-1)
     ctx = DemoContext(mask=np.ones(get_method("mstt_visual").load(path).codebook_size, bool))
-    chosen = {}
-    for pool_ties in (True, False):
-        planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "random", "pool_ties": pool_ties,
-                                                                                "retrieval": "latent"})
-        _, j = _boundary_tie(planner, frame)
-        chosen[pool_ties] = {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(12)}
-    assert chosen[True] == {j}                   # every tie order: the tied option with the best Q competes
-    assert len(chosen[False]) > 1 and j in chosen[False]     # the old pool: in or out by the sort's order
-    planner = get_method("mstt_visual").load(path, plan_overrides={"ties": "index", "retrieval": "latent"})
-    _, j = _boundary_tie(planner, frame)
-    assert {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(4)} == {j}
+    # the pool of the 8 nearest (select = sampled: the edge between ranks 8 and 9) and the 4 nearest
+    # feasible (select = nearest, every option feasible here: the edge between ranks 4 and 5)
+    for plan, edge in (({"select": "sampled", "n_candidates": 8, "min_pool": 8}, 7),
+                       ({"select": "nearest", "k_feasible": 4}, 3)):
+        chosen = {}
+        for pool_ties in (True, False):
+            planner = get_method("mstt_visual").load(path, plan_overrides={
+                **plan, "ties": "random", "pool_ties": pool_ties, "retrieval": "latent"})
+            _, j = _boundary_tie(planner, frame, edge)
+            chosen[pool_ties] = {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(12)}
+        assert chosen[True] == {j}               # every tie order: the tied option with the best Q competes
+        assert len(chosen[False]) > 1 and j in chosen[False]     # the old pool: in or out by the sort's order
+        planner = get_method("mstt_visual").load(path, plan_overrides={**plan, "ties": "index", "retrieval": "latent"})
+        _, j = _boundary_tie(planner, frame, edge)
+        assert {planner.plan(frame, ctx, seed=s)["diagnostics"]["option_index"] for s in range(4)} == {j}
 
 
 def test_pixel_retrieval_is_exact_and_needs_the_frames(tiny_visual, tmp_path):
