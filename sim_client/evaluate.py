@@ -158,7 +158,7 @@ def format_table(env: str, results: Dict[str, dict], method: str = "mstt") -> st
     for t, r in results.items():
         row = f"{t:<8}" + "".join(f"{_cell(c, r):>{w}}" for c, w in zip(cols, widths))
         if world.floors:
-            row += f"{world.floors.get(t, 0):>7}"
+            row += f"{world.floors.get(t, '-'):>7}"
         p = paper.get(t, {})
         row += "   | " + " / ".join(p.get(c.title, "-") for c in cols)
         lines.append(row)
@@ -430,6 +430,17 @@ def _fmt_goal(g) -> str:
     return "(" + ", ".join(f"{v:.2f}" for v in g) + ")"
 
 
+def planner_host(info: dict, in_process: bool) -> dict:
+    """Where the planner ran (``shared.hostinfo``): this process's CPU in-process, the server's (its
+    info reply) over Zenoh; with the dtype its sampler used."""
+    from shared.hostinfo import host_info
+
+    host = host_info() if in_process else dict(info.get("host") or {"cpu": "unknown (the server did not say)",
+                                                                       "isa": "unknown"})
+    host["dtype"] = info.get("sample_dtype", "float32")
+    return host
+
+
 def add_parser(sub) -> None:
     from shared.cliargs import HelpFormatter
     from shared.zenoh_config import add_zenoh_arguments
@@ -441,6 +452,8 @@ def add_parser(sub) -> None:
     e.add_argument("--targets", help="comma-separated (default: all targets of the env)")
     e.add_argument("--episodes", type=int, default=100, help="episodes per target")
     e.add_argument("--demo", help="a demo file to use instead of the built-in demo")
+    e.add_argument("--map", help="a world built from a map (--env maze): the map file or named layout its "
+                                 "data was collected on")
     e.add_argument("--seed", type=int, default=0, help="episode i of a target runs with seed SEED + i")
     e.add_argument("--in-process", action="store_true", help="load the planner here instead of using Zenoh")
     e.add_argument("--artifacts", help="artifact folder for --in-process (default: the embedded one)")
@@ -564,14 +577,20 @@ def _compare_cmd(args) -> int:
               f"{p}/<target>; benchmarks/train_baselines.sh trains every baseline)")
     if not by_method:
         return 1
+    from shared.hostinfo import describe, host_info
+
+    host = host_info()
+    dtypes = sorted({i.get("sample_dtype") for t in infos.values() for i in t.values() if i.get("sample_dtype")})
     print(format_comparison(args.env, by_method))
+    print(f"(planners on {describe(host)}; sampling dtype {', '.join(dtypes) or 'n/a'})")
     print(f"({args.episodes} episodes per target and method, seed {args.seed}, in-process, "
           f"{time.perf_counter() - t0:.1f} s)")
     if args.json:
         from sim_client.results import write_json_atomic
 
         write_json_atomic(args.json.replace("{run}", args.run or "compare"), {args.env: by_method, "meta": {
-            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos}})
+            "episodes": args.episodes, "seed": args.seed, "missing": sorted(missing), "planners": infos,
+            "host": host}})
     return 0 if not missing else 3
 
 
@@ -644,6 +663,10 @@ def _where(zs: dict) -> str:
 
 
 def _eval_cmd(args) -> int:
+    if args.map:
+        from sim_client.worlds import configure_world
+
+        configure_world(args.env, args.map)
     if args.print_config:
         from shared.cliargs import print_config
 
@@ -699,8 +722,12 @@ def _eval_cmd(args) -> int:
         wall = time.perf_counter() - t0
     finally:
         planner.close()
+    from shared.hostinfo import describe
+
+    host = planner_host(info, args.in_process)
     if args.goal or args.goals:
         print(format_goal_table(args.env, results))
+        print(f"(planner on {describe(host)})")
         sent = "the goal sent to the planner" if info.get("takes_goal") and not args.no_goal else \
             "the planner plans from the demo alone (it takes no goal)" if not info.get("takes_goal") else "no goal sent"
         print(f"({args.episodes} episodes per goal, seed {args.seed}, "
@@ -714,9 +741,10 @@ def _eval_cmd(args) -> int:
                 "goals": args.goals, "goal": args.goal, "sent_goal": bool(info.get("takes_goal")) and not args.no_goal,
                 "execution": execution, "replan_every": replan_every,
                 "transport": "in-process" if args.in_process else "zenoh", "planner": info,
-                "wall_s": round(wall, 3)}})
+                "wall_s": round(wall, 3), "host": host}})
         return 0
     print(format_table(args.env, results, method=info.get("method", "mstt")))
+    print(f"(planner on {describe(host)})")
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + _where(zs)}, {wall:.1f} s; "
@@ -725,7 +753,7 @@ def _eval_cmd(args) -> int:
         "run": run, "episodes": args.episodes, "seed": args.seed, "execution": execution,
         "replan_every": replan_every, "n_candidates": args.n_candidates, "demo": _demo_label(args.demo, args.env),
         "transport": "in-process" if args.in_process else "zenoh", "planner": info,
-        "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3)}}
+        "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3), "host": host}}
     from sim_client.results import merge_into, write_json_atomic
 
     if json_path:

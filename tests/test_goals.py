@@ -161,18 +161,57 @@ def test_fixed_goal_critic_refuses_goals(tiny_artifacts, gc_artifacts):
 def test_maze_goals_demo_and_expert():
     from sim_client.runner import run_policy
     from sim_client.worlds.maze2d.env import START, cell_of, free_cells
-    from sim_client.worlds.maze2d.goals import goal_demo, goal_policy, sample_goals
 
-    g = sample_goals("T2", 20, seed=0)
-    assert g.shape == (20, 2) and np.array_equal(g, sample_goals("T2", 20, seed=0))
+    w = get_world("maze2d")                                                # the maze worlds' goals, on this map
+    g = w.sample_goals("T2", 20, seed=0)
+    assert g.shape == (20, 2) and np.array_equal(g, w.sample_goals("T2", 20, seed=0))
     cells = {tuple(c) for c in cell_of(g).tolist()}
     open_ = set(free_cells("T2")) - {START}
     assert cells <= open_ and len(cells) == len(open_)                     # spread over every open cell
     goal = np.array([5.1, 3.2])                                            # T2: up route A, round the top
-    demo = goal_demo("T2", goal, seed=0)
+    demo = w.goal_demo("T2", goal, seed=0)
     assert np.linalg.norm(demo[-1] - goal) < 0.2 and demo[:, 0].min() < 1.3   # through x = 1 (route B is not C)
-    rec = run_policy("maze2d", "T2", goal_policy("T2", goal), seed=0, goal=goal)
+    rec = run_policy("maze2d", "T2", w.goal_policy("T2", goal), seed=0, goal=goal)
     assert rec["goal"] and rec["return"] > 100
+
+
+def test_maze_env_episode_goal():
+    """MazeEnv (any maze): the reset's goal is the episode's reward, success and desired_goal."""
+    from sim_client.worlds.maze2d.env import Maze2DEnv
+
+    env = Maze2DEnv("T1")
+    try:
+        obs, info = env.reset(seed=0, options={"goal": [3.0, 1.0]})
+        assert np.allclose(obs["desired_goal"], [3.0, 1.0]) and not info["success"]
+        obs = env.set_state([3.1, 1.1])
+        _, r, _, _, info = env.step([0.0, 0.0])
+        assert r == 1.0 and info["success"]
+        obs, _ = env.reset(seed=0)                                         # no goal: the task's again
+        assert np.allclose(obs["desired_goal"], MAZE.goal)
+        with pytest.raises(ValueError, match="goal bounds"):
+            env.reset(seed=0, options={"goal": [9.0, 9.0]})
+    finally:
+        env.close()
+
+
+def test_maze2d_large_goals():
+    """The large maze gets goals from maze_world too: spread over its open cells, the expert reaches one."""
+    from sim_client.runner import run_policy
+    from sim_client.worlds.maze.layout import cell_of
+    from sim_client.worlds.maze.world import layout_of
+
+    w = get_world("maze2d_large")
+    lay = layout_of("maze2d_large")
+    g = w.sample_goals("T1", 8, seed=1)
+    open_ = set(lay.free_cells("T1")) - set(lay.starts)
+    assert g.shape == (8, 2) and {tuple(c) for c in cell_of(g).tolist()} <= open_
+    goal = np.array(lay.free_cells("T1")[0], dtype=float)                 # the top-left-most open cell
+    if tuple(goal.astype(int)) in lay.starts:
+        goal = np.array(lay.free_cells("T1")[1], dtype=float)
+    demo = w.goal_demo("T1", goal, seed=0)
+    assert np.linalg.norm(demo[-1] - goal) < 0.2
+    rec = run_policy("maze2d_large", "T1", w.goal_policy("T1", goal), seed=0, goal=goal)
+    assert rec["goal"]
 
 
 def test_fetch_goals_demo_and_expert():

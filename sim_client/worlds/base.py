@@ -63,7 +63,7 @@ class World:
     metrics: Optional[Callable[[Sequence[dict]], dict]] = None   # extra summary entries from episodes
     columns: Tuple[Column, ...] = (Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent"))
     paper: Mapping[str, Mapping[str, Mapping[str, str]]] = field(default_factory=dict)  # method -> target -> column title -> figure
-    floors: Mapping[str, int] = field(default_factory=dict)      # target -> physical floor of Steps
+    floors: Mapping[str, int] = field(default_factory=dict)      # variant -> physical floor of Steps
     plot_target: Optional[Callable] = None         # plot_target(target, demo, episodes, out_png)
     show_data: Optional[Callable] = None           # show_data(observations, out_png) -> dict for the CLI
     train_presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # method -> {"section.field": value}
@@ -84,6 +84,11 @@ class World:
     goal_demo: Optional[Callable] = None           # goal_demo(target, goal, seed) -> (T, skill_dim) a demo driven to goal
     goal_policy: Optional[Callable] = None         # goal_policy(target, goal) -> (obs -> action), the route-knowing
                                                    # expert to goal for one episode (the reference of the goal table)
+    # worlds built from a user's description (a maze's map): configure(source) -> the World for
+    # ``--map SOURCE`` (a file, a named layout or the text itself); ``source`` is what a configured
+    # world was built from, so worker processes and datasets can build it again
+    configure: Optional[Callable[[str], "World"]] = None
+    source: Optional[str] = None
 
     @property
     def name(self) -> str:
@@ -153,11 +158,19 @@ def lazy(entry: str) -> Callable:
     return call
 
 
-def register_ids(env_ids: Mapping[str, str], entry_point: str, max_episode_steps: int) -> None:
-    """Register ``variant -> id`` with Gymnasium (string entry point, ``variant`` as keyword); idempotent."""
+def register_ids(env_ids: Mapping[str, str], entry_point: str, max_episode_steps: int,
+                 kwargs: Optional[Mapping[str, Any]] = None) -> None:
+    """Register ``variant -> id`` with Gymnasium (string entry point, ``variant`` and ``kwargs`` as
+    keywords); idempotent. An id already registered with other keywords or length (a world
+    configured again, e.g. another map) is registered anew."""
     import gymnasium as gym
 
     for variant, env_id in env_ids.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, kwargs={"variant": variant},
-                         max_episode_steps=max_episode_steps)
+        kw = {**dict(kwargs or {}), "variant": variant}
+        old = gym.registry.get(env_id)
+        if old is not None and (old.kwargs != kw or old.max_episode_steps != max_episode_steps
+                                or old.entry_point != entry_point):
+            del gym.registry[env_id]
+            old = None
+        if old is None:
+            gym.register(id=env_id, entry_point=entry_point, kwargs=kw, max_episode_steps=max_episode_steps)
