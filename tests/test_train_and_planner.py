@@ -313,9 +313,10 @@ def test_bfloat16_sampling_plans_nearly_the_same(tiny_artifacts):
 def test_sample_steps_override_plans_and_is_checked(tiny_artifacts):
     """``plan.sample_steps`` at load time: fewer denoising steps than trained, reported in ``info``,
     deterministic per seed; more than trained is refused with the trained count in the message."""
-    full = load_planner(tiny_artifacts)
+    chain = {"sampler": "ddpm"}          # the diffuser's own chain (the preset samples by the student)
+    full = load_planner(tiny_artifacts, plan_overrides=chain)
     n = full.diffuser.n_steps
-    half = load_planner(tiny_artifacts, plan_overrides={"sample_steps": max(1, n // 2)})
+    half = load_planner(tiny_artifacts, plan_overrides={**chain, "sample_steps": max(1, n // 2)})
     assert full.info().extra["sample_steps"] == n and half.info().extra["sample_steps"] == max(1, n // 2)
     mask = full.infer_mask(maze2d_demo("T2"))
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
@@ -323,7 +324,7 @@ def test_sample_steps_override_plans_and_is_checked(tiny_artifacts):
     assert np.array_equal(a["observations"], b["observations"]) and np.isfinite(a["q"])
     assert not np.array_equal(a["observations"], full.plan(s, C(mask), seed=4)["observations"])
     with pytest.raises(ValueError, match="diffuser.n_steps"):
-        load_planner(tiny_artifacts, plan_overrides={"sample_steps": n + 1})
+        load_planner(tiny_artifacts, plan_overrides={**chain, "sample_steps": n + 1})
 
 
 def test_ddim_sampler_override_plans_from_one_draw(tiny_artifacts):
