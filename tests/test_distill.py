@@ -161,3 +161,21 @@ def test_grouped_critic_keeps_its_numbers():
         ref = q.net[1:](torch.addmm(shared[group], o, w_o.t())).squeeze(-1)
         assert torch.equal(q.grouped(s, o, emb, group), ref)
         assert torch.equal(q.grouped(s, o, emb), ref)
+
+
+def test_the_student_trained_beside_the_critic_is_the_one_trained_after_it(maze_data_dir, tmp_path, capsys):
+    """``--jobs 2``: the distill stage in a second process while the critic trains; the artifacts are
+    the same tensors as ``--jobs 1`` (each stage seeds itself), and the summary gives both stages' times."""
+    from safetensors.torch import load_file
+
+    folders = {}
+    for jobs in (1, 2):
+        folders[jobs] = tmp_path / f"jobs{jobs}"
+        assert train_main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(folders[jobs]), "--tiny",
+                           "--quiet", "--jobs", str(jobs)]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert summary["timings"]["distill_s"] > 0 and summary["timings"]["critic_s"] > 0
+        assert ("critic_and_distill_s" in summary["timings"]) == (jobs == 2)
+    for part in ("student", "critic", "diffuser", "tokenizer"):
+        a, b = (load_file(str(folders[j] / f"{part}.safetensors")) for j in (1, 2))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), part

@@ -8,6 +8,7 @@ outputs), so a stage can be re-run alone (``--only critic``) and an interrupted 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -101,46 +102,68 @@ def train(args, spec, data, world_preset=None) -> dict:
     obs_norm = load_components(cfg, spec, {"diffuser": dt}, where=str(work)).obs_norm
     stats["diffuser"] = json.loads((work / "stage_diffuser.json").read_text())
 
+    # --- distill beside the critic (--jobs 2): the student needs only the diffuser stage ------
+    from planner_server.methods.mstt.train.distill import student_mismatch
+
+    def distill_wanted():
+        return "distill" in stages or (cfg.plan.sampler == "distilled"
+                                       and (not done("distill") or student_mismatch(cfg, work)))
+
+    child, t_par = None, time.perf_counter()
+    if (getattr(args, "jobs", 1) >= 2 and not args.assemble and distill_wanted()
+            and ("critic" in stages or not done("critic")) and getattr(args, "data", None)):
+        child = start_distill_process(args, spec, cfg, work, device)
+        if show:
+            print(f"mstt-train: the distill stage runs in a second process (--jobs {args.jobs}), "
+                  f"beside the critic; its progress is in {work / 'distill_log.csv'}", file=sys.stderr)
+
     # --- critic --------------------------------------------------------------------------------
     from planner_server.methods.mstt.train.critic import train_critic
 
-    if "critic" in stages or not done("critic"):
-        t0, c0 = time.perf_counter(), time.process_time()
-        tokens = encode_all(tok, win, tok_norm)
-        critic, st = train_critic(win, tokens, tok.codebook_size, obs_norm, cfg.critic, spec.gamma, cfg.seed,
-                                  work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec),
-                                  device=device)
-        goal_dim = spec.goal_dim if cfg.critic.goal_conditioned else 0
-        option_dim = critic.q1.net[0].in_features - spec.state_dim - goal_dim - cfg.critic.mask_emb
-        save_file(prefixed("model", critic.state_dict()), str(work / "stage_critic.safetensors"))
-        timings["critic_s"] = round(time.perf_counter() - t0, 1)
-        timings["critic_cpu_s"] = round(time.process_time() - c0, 1)
-        (work / "stage_critic.json").write_text(json.dumps({**st, "seconds": timings["critic_s"],
-                                                            "cpu_seconds": timings["critic_cpu_s"],
-                                                            "option_dim": option_dim}))
-    ct = load_file(str(work / "stage_critic.safetensors"))
-    stats["critic"] = json.loads((work / "stage_critic.json").read_text())
-    trained_gc = bool(stats["critic"].get("goal_conditioned", False))
-    if trained_gc != bool(cfg.critic.goal_conditioned):
-        raise ValueError(f"{work}: its critic stage was trained with critic.goal_conditioned={str(trained_gc).lower()}, "
-                         f"this configuration says {str(cfg.critic.goal_conditioned).lower()}: retrain it "
-                         f"(--only critic) or --set critic.goal_conditioned={str(trained_gc).lower()}")
+    try:
+        if "critic" in stages or not done("critic"):
+            t0, c0 = time.perf_counter(), time.process_time()
+            tokens = encode_all(tok, win, tok_norm)
+            critic, st = train_critic(win, tokens, tok.codebook_size, obs_norm, cfg.critic, spec.gamma, cfg.seed,
+                                      work, args.resume, show, stay_fn=stay_function(tok, tok_norm, cfg, spec),
+                                      device=device)
+            goal_dim = spec.goal_dim if cfg.critic.goal_conditioned else 0
+            option_dim = critic.q1.net[0].in_features - spec.state_dim - goal_dim - cfg.critic.mask_emb
+            save_file(prefixed("model", critic.state_dict()), str(work / "stage_critic.safetensors"))
+            timings["critic_s"] = round(time.perf_counter() - t0, 1)
+            timings["critic_cpu_s"] = round(time.process_time() - c0, 1)
+            (work / "stage_critic.json").write_text(json.dumps({**st, "seconds": timings["critic_s"],
+                                                                "cpu_seconds": timings["critic_cpu_s"],
+                                                                "option_dim": option_dim}))
+        ct = load_file(str(work / "stage_critic.safetensors"))
+        stats["critic"] = json.loads((work / "stage_critic.json").read_text())
+        trained_gc = bool(stats["critic"].get("goal_conditioned", False))
+        if trained_gc != bool(cfg.critic.goal_conditioned):
+            raise ValueError(f"{work}: its critic stage was trained with critic.goal_conditioned={str(trained_gc).lower()}, "
+                             f"this configuration says {str(cfg.critic.goal_conditioned).lower()}: retrain it "
+                             f"(--only critic) or --set critic.goal_conditioned={str(trained_gc).lower()}")
+    except BaseException:
+        if child is not None:        # the critic failed: the student's process goes with it
+            child.terminate()
+            child.join()
+        raise
 
     # --- distill (optional): the few-step student of the diffuser ------------------------------
-    from planner_server.methods.mstt.train.distill import student_identity, student_mismatch, train_distill
-
+    if child is not None:
+        child.join()
+        if child.exitcode != 0:
+            raise ValueError(f"the distill stage's process failed (exit code {child.exitcode}; its error is "
+                             f"printed above): rerun with --jobs 1, or 'mstt-train --only distill'")
+        timings["distill_s"] = json.loads((work / "stage_distill.json").read_text())["seconds"]
+        timings["distill_cpu_s"] = json.loads((work / "stage_distill.json").read_text()).get("cpu_seconds")
+        timings["critic_and_distill_s"] = round(time.perf_counter() - t_par, 1)
     why_not = student_mismatch(cfg, work) if done("distill") else "there is none"
-    if "distill" in stages or (cfg.plan.sampler == "distilled" and why_not):
+    if child is None and ("distill" in stages or (cfg.plan.sampler == "distilled" and why_not)):
         if args.assemble:
             raise ValueError(f"--assemble: plan.sampler=distilled, but {work} holds no student of its diffuser "
                              f"stage for this config ({why_not}): run 'mstt-train --only distill' first")
-        t0 = time.perf_counter()
-        teacher = load_components(cfg, spec, {"diffuser": dt}, where=str(work)).diffuser
-        student, st = train_distill(win, teacher, obs_norm, cfg, cfg.seed, work, args.resume, show, device)
-        save_file(prefixed("model", student.state_dict()), str(work / "stage_distill.safetensors"))
-        timings["distill_s"] = round(time.perf_counter() - t0, 1)
-        (work / "stage_distill.json").write_text(json.dumps({**st, "seconds": timings["distill_s"],
-                                                             **student_identity(cfg, work)}))
+        st = distill_stage(cfg, spec, win, dt, obs_norm, work, args.resume, show, device)
+        timings["distill_s"], timings["distill_cpu_s"] = st["seconds"], st["cpu_seconds"]
         why_not = None
     tensors = {"tokenizer": tt, "diffuser": dt, "critic": ct}
     if not why_not:                  # a student of this diffuser stage, of this config's shape
@@ -162,6 +185,53 @@ def train(args, spec, data, world_preset=None) -> dict:
         summary["distill"] = {k: stats["distill"].get(k) for k in ("student_steps", "holdout_mse",
                                                                    "teacher_same_steps_mse")}
     return summary
+
+
+def distill_stage(cfg: MSTTConfig, spec, win, diffuser_tensors: dict, obs_norm, work: Path, resume: bool,
+                  show: bool, device: str) -> dict:
+    """Train the few-step student of the work folder's diffuser stage and write ``stage_distill.*``;
+    returns the stage's statistics (with its wall and CPU seconds)."""
+    from planner_server.methods.mstt.train.distill import student_identity, train_distill
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    teacher = load_components(cfg, spec, {"diffuser": diffuser_tensors}, where=str(work)).diffuser
+    student, st = train_distill(win, teacher, obs_norm, cfg, cfg.seed, work, resume, show, device)
+    save_file(prefixed("model", student.state_dict()), str(work / "stage_distill.safetensors"))
+    st = {**st, "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1),
+          **student_identity(cfg, work)}
+    (work / "stage_distill.json").write_text(json.dumps(st))
+    return st
+
+
+def _distill_process(data_path: str, spec_dict: dict, cfg_dict: dict, work: str, resume: bool, device: str,
+                     threads: int) -> None:
+    """The distill stage in a process of its own (``--jobs 2``): it reloads the dataset and the diffuser
+    stage from disk, so nothing but these plain arguments crosses the process boundary."""
+    from shared.dataset import load_offline
+    from shared.specs import WorldSpec
+    from planner_server.methods.mstt.train.common import Windows
+
+    torch.set_num_threads(max(1, threads))
+    spec = WorldSpec.from_dict(spec_dict)
+    cfg = MSTTConfig.from_dict(cfg_dict).validate()
+    win = Windows.from_data(load_offline(data_path), spec, cfg.horizon)
+    work = Path(work)
+    dt = load_file(str(work / "stage_diffuser.safetensors"))
+    obs_norm = load_components(cfg, spec, {"diffuser": dt}, where=str(work)).obs_norm
+    distill_stage(cfg, spec, win, dt, obs_norm, work, resume, False, device)
+
+
+def start_distill_process(args, spec, cfg: MSTTConfig, work: Path, device: str):
+    """Start :func:`_distill_process` (a fresh interpreter: ``spawn``, never a fork of this process's
+    thread pools) and return it."""
+    import multiprocessing as mp
+
+    proc = mp.get_context("spawn").Process(
+        target=_distill_process, name="mstt-distill",
+        args=(str(args.data), spec.to_dict(), cfg.to_dict(), str(work), bool(args.resume), device,
+              int(getattr(args, "threads", 1))))
+    proc.start()
+    return proc
 
 
 def seed_work(src: Path, work: Path, spec) -> list:
@@ -206,6 +276,17 @@ def stay_function(tok, tok_norm, cfg: MSTTConfig, spec):
     return fn
 
 
+def default_jobs() -> int:
+    """2 where this process may run on two or more cores (the critic and the student side by side), else 1."""
+    import os
+
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return 2 if n >= 2 else 1
+
+
 def add_arguments(p) -> None:
     """MSTT's own ``mstt-train`` flags."""
     p.add_argument("--work", help="logs, checkpoints and stage outputs (default OUT.work)")
@@ -213,6 +294,10 @@ def add_arguments(p) -> None:
                    help="(re)train one component; the others come from the work folder (distill: the "
                         "few-step student of the diffuser, for plan.sampler=distilled)")
     p.add_argument("--resume", action="store_true", help="resume interrupted stages from their checkpoints")
+    p.add_argument("--jobs", type=int, default=default_jobs(), metavar="N",
+                   help="processes for the stages that can run side by side: with 2, the few-step student "
+                        "(distill) trains in a second process beside the critic (default: 2 where this "
+                        "process may use 2 or more cores, else 1)")
     p.add_argument("--assemble", action="store_true",
                    help="train nothing: rebuild the artifact folder from the work folder's finished stages "
                         "(e.g. after changing a plan.* setting)")
