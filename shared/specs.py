@@ -100,7 +100,10 @@ class WorldSpec:
         if not np.isfinite(g).all():
             raise ValueError(f"the goal {g.tolist()} is not finite")
         low, high = (np.asarray(v, dtype=np.float64) for v in self.goal_bounds)
-        if np.any(g < low) or np.any(g > high):
+        # compared in float32, the wire's dtype: a goal on a bound (FetchReach's task goal y = 1.1) that
+        # arrives as float32 (1.10000002) is on it, not outside
+        g32, low32, high32 = (v.astype(np.float32) for v in (g, low, high))
+        if np.any(g32 < low32) or np.any(g32 > high32):
             raise ValueError(f"the goal {np.round(g, 4).tolist()} lies outside the {self.name} goal bounds "
                              f"{[float(v) for v in low]} .. {[float(v) for v in high]}")
         return g

@@ -32,6 +32,11 @@ def test_spec_goal_coordinates_reward_and_checks():
         MAZE.check_goal([1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="outside the maze2d goal bounds"):
         MAZE.check_goal([9.0, 1.0])
+    # FetchReach's task goal lies on its bounds (y = 1.1, z = 0.6); as float32 (the wire's, the env's
+    # desired_goal) it is still inside, and a step beyond float32 rounding is not
+    assert FETCH.check_goal(np.array([1.1, 1.1, 0.6], np.float32)).shape == (3,)
+    with pytest.raises(ValueError, match="outside the fetch goal bounds"):
+        FETCH.check_goal([1.1, 1.1 + 1e-5, 0.6])
     from shared.specs import WorldSpec
 
     assert WorldSpec.from_dict(FETCH.to_dict()) == FETCH
@@ -59,6 +64,14 @@ def test_goal_in_plan_requests_and_its_typed_errors():
         with pytest.raises(ProtocolError) as e:
             parse_plan_request(_plan_payload(goal=goal), dims)
         assert e.value.code == code.value, (goal, e.value)
+    # FetchReach's task goal lies on its bounds (y = 1.1, z = 0.6): on the wire (float32, or a list of
+    # float64 numbers) it is inside, as sim-client eval sends it; a step past float32 rounding is not
+    fetch = Dims.from_spec(FETCH)
+    for goal in (np.array([1.1, 1.1, 0.6], np.float32), [1.1, 1.1, 0.6]):
+        assert parse_plan_request(_plan_payload(state=np.zeros(10, np.float32), goal=goal), fetch).goal.shape == (3,)
+    with pytest.raises(ProtocolError) as e:
+        parse_plan_request(_plan_payload(state=np.zeros(10, np.float32), goal=[1.1, 1.1001, 0.6]), fetch)
+    assert e.value.code == ErrorCode.GOAL_OUT_OF_BOUNDS.value
 
 
 def test_info_reply_says_how_to_send_a_goal():
@@ -108,13 +121,23 @@ def test_goal_rewards_and_known_reward_against_the_goal():
 
 
 @pytest.fixture(scope="module")
-def gc_artifacts(maze_data_dir, tmp_path_factory):
-    """Tiny goal-conditioned Maze2D artifacts, trained by the real CLI."""
+def gc_artifacts(tiny_artifacts):
+    """Tiny goal-conditioned Maze2D artifacts: the world's preset (critic.goal_conditioned), trained
+    by the real CLI (conftest's ``tiny_artifacts``)."""
+    from planner_server import artifacts as art
+
+    assert art.load_config(tiny_artifacts)["mstt"]["critic"]["goal_conditioned"] is True
+    return tiny_artifacts
+
+
+@pytest.fixture(scope="module")
+def fixed_artifacts(maze_data_dir, tmp_path_factory):
+    """Tiny Maze2D artifacts whose critic is the world's fixed goal's (as every artifact before goals)."""
     from planner_server.train_cli import main
 
-    out = tmp_path_factory.mktemp("art") / "maze2d_gc"
+    out = tmp_path_factory.mktemp("art") / "maze2d_fixed"
     assert main(["--env", "maze2d", "--data", str(maze_data_dir), "--out", str(out), "--tiny", "--quiet",
-                 "--set", "critic.goal_conditioned=true"]) == 0
+                 "--set", "critic.goal_conditioned=false"]) == 0
     return out
 
 
@@ -145,12 +168,11 @@ def test_goal_conditioned_planner(gc_artifacts):
             p.plan(s, ctx, seed=0, goal=bad)
 
 
-def test_fixed_goal_critic_refuses_goals(tiny_artifacts, gc_artifacts):
+def test_fixed_goal_critic_refuses_goals(fixed_artifacts):
     from planner_server.methods.mstt.planner import load_planner
-    from planner_server.methods.mstt.models import load_components  # noqa: F401  (the shared loader)
 
-    p = load_planner(tiny_artifacts, plan_overrides=None)
-    p.takes_goal = False           # a critic of the world's fixed goal (every artifact before goals)
+    p = load_planner(fixed_artifacts, plan_overrides=None)
+    assert p.info().takes_goal is False
     s = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
     with pytest.raises(ValueError, match="does not take a goal"):
         p.plan(s, DemoContext(mask=np.ones(p.codebook_size, bool)), goal=[2.0, 2.0])
@@ -252,7 +274,7 @@ def test_eval_goals_cli(gc_artifacts, tmp_path, capsys):
 
 # ---------------------------------------------------------------------------------------- over Zenoh
 
-def test_goal_over_zenoh_and_the_external_client(serve, gc_artifacts, tiny_artifacts, capsys):
+def test_goal_over_zenoh_and_the_external_client(serve, gc_artifacts, fixed_artifacts, capsys):
     """The service passes a request's goal to a planner that takes goals (the same plan as in
     process), refuses one of the wrong width or out of bounds, and a planner trained for its world's
     fixed goal answers goal_not_taken; the external client (docs/protocol.md alone) sends one."""
@@ -262,8 +284,7 @@ def test_goal_over_zenoh_and_the_external_client(serve, gc_artifacts, tiny_artif
     from sim_client.planner_client import PlannerClient
 
     served, local = load_planner(gc_artifacts), load_planner(gc_artifacts)
-    fixed = load_planner(tiny_artifacts, plan_overrides={"n_candidates": 8})
-    fixed.takes_goal = False                    # as every artifact trained before goals
+    fixed = load_planner(fixed_artifacts, plan_overrides={"n_candidates": 8})
     fixed.spec = fixed.spec.__class__(**{**fixed.spec.__dict__, "name": "fixedgoal"})
     ep, prefix = serve([served, fixed])
     demo = np.array([[1.0, 1.0], [1.0, 4.0], [4.0, 4.0]])
@@ -301,3 +322,32 @@ def test_goal_over_zenoh_and_the_external_client(serve, gc_artifacts, tiny_artif
     assert "goal [3.0, 1.0]" in text and "step 1:" in text
     assert ext.main(["--connect", ep, "--prefix", prefix, "--env", "maze2d", "--steps", "1", "--goal", "9,9"]) == 2
     assert "goal_out_of_bounds" in capsys.readouterr().err
+
+
+def test_a_demo_that_goes_on_past_the_goal_is_cut_there():
+    """A request's goal on the way of a demo: the progress guide leads to the goal, not on to the
+    demo's end; a demo ending at the goal is kept as it is; a goal off the demo is joined from the
+    demo's nearest approach."""
+    from planner_server.methods.mstt.progress import demo_guide, guide_to_goal
+
+    guide = demo_guide(np.array([[1.0, 1.0], [1.0, 4.0], [4.0, 4.0]]), 0.1)
+    cut = guide_to_goal(guide, np.array([1.0, 4.0], np.float32), 0.5)
+    assert cut[-1].tolist() == [1.0, 4.0] and len(cut) < len(guide) and (cut[:, 0] <= 1.0 + 1e-6).all()
+    assert guide_to_goal(guide, np.array([4.0, 4.0], np.float32), 0.5) is guide         # ends there
+    assert guide_to_goal(guide, np.array([3.8, 4.3], np.float32), 0.5) is guide         # at its rim
+    off = guide_to_goal(guide, np.array([3.0, 1.0], np.float32), 0.5)                     # off the demo
+    assert off[-1].tolist() == [3.0, 1.0] and off[-2].tolist() == pytest.approx([1.0, 1.0], abs=1e-6)
+
+
+def test_the_planner_cuts_the_mask_of_a_demo_at_the_requests_goal(gc_artifacts):
+    from planner_server.methods.mstt.planner import load_planner
+
+    p = load_planner(gc_artifacts)
+    ctx = p.encode_demo(np.array([[1.0, 1.0], [1.0, 4.0], [4.0, 4.0]]))
+    short = p.encode_demo(np.array([[1.0, 1.0], [1.0, 4.0]]))
+    mask, guide = p.demo_to_goal(ctx.data.guide, np.array([1.0, 4.0], np.float32))
+    assert mask.sum() < ctx.mask.sum() and (mask & ~ctx.mask).sum() <= (mask & ctx.mask).sum()
+    assert (mask == short.mask).mean() > 0.95 and guide[-1].tolist() == [1.0, 4.0]
+    assert p.demo_to_goal(ctx.data.guide, np.array([4.0, 4.0], np.float32)) is None
+    s = np.array([1.0, 3.5, 0.0, 0.0], np.float32)          # the plan sees the cut mask
+    assert p.plan(s, ctx, seed=1, goal=[1.0, 4.0])["n_feasible"] == p.plan(s, short, seed=1, goal=[1.0, 4.0])["n_feasible"]

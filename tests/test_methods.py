@@ -125,8 +125,8 @@ def test_print_config_shows_the_resolved_configuration(maze_data_dir, method, ca
 @pytest.mark.parametrize("env", ["maze2d", "fetch"])
 def test_print_config_of_a_world_needs_no_dataset_and_matches_the_embedded_artifacts(env, capsys):
     """``mstt-train --env ENV --print-config`` (no --data): the world's preset, which is the embedded
-    artifacts' configuration (so the shipped recipe trains what ships). The embedded config is read as
-    the planner reads it: fields it predates (the goal-conditioned critic's) take their defaults."""
+    artifacts' configuration (so the shipped recipe trains what ships), read as the planner reads it
+    (fields a folder predates take their defaults). Both ship a goal-conditioned critic."""
     from planner_server import artifacts as art
     from planner_server.methods import embedded_artifacts
     from planner_server.methods.mstt.config import MSTTConfig
@@ -137,7 +137,7 @@ def test_print_config_of_a_world_needs_no_dataset_and_matches_the_embedded_artif
     (folder,) = [p for p in embedded_artifacts() if p.name == env]
     shipped = json.loads(json.dumps(MSTTConfig.from_dict(art.load_config(folder)["mstt"]).to_dict()))
     assert cfg == shipped
-    assert MSTTConfig.from_dict(art.load_config(folder)["mstt"]).critic.goal_conditioned is False
+    assert MSTTConfig.from_dict(art.load_config(folder)["mstt"]).critic.goal_conditioned is True
     assert main(["--env", env]) == 2
     assert "--data DIR is required" in capsys.readouterr().err
 

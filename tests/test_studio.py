@@ -290,6 +290,7 @@ def test_a_clicked_goal_reaches_a_planner_that_takes_one():
         for done in s.runs:
             assert done.wait(60)
         assert np.allclose(client.goals[-1], [2.0, 4.0]) and _last(out, "end")["decisions"] > 0
+        assert _last(out, "start")["goal"] == [2.0, 4.0]          # the episode's own goal, not the world's
     finally:
         s.close()
 
@@ -416,7 +417,7 @@ def goal_planner():
 def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planner, serve):
     from shared.protocol import ProtocolError
     from sim_client.planner_client import PlannerClient
-    from tests.fakes import demo_for
+    from tests.fakes import FakePlanner, demo_for
 
     gp = goal_planner()
     gp.goals = []
@@ -428,7 +429,9 @@ def test_a_goal_travels_in_plan_requests_to_a_planner_that_takes_one(maze_planne
         with pytest.raises(ProtocolError, match="goal"):
             pc.plan(np.array([1.0, 1.0, 0.0, 0.0]), mask_id=mask_id, seed=0, goal=[2.0, 4.0, 1.0])
     assert np.allclose(gp.goals[0][0], [2.0, 4.0]) and gp.goals[1] is None
-    ep2, prefix2 = serve([maze_planner], key_prefix=prefix + "m")          # MSTT takes no goal: refused
+    assert maze_planner.info().takes_goal                                 # the shipped MSTT takes one
+    fixed = FakePlanner("maze2d")                                          # a planner of the world's goal: refused
+    ep2, prefix2 = serve([fixed], key_prefix=prefix + "m")
     with PlannerClient("maze2d", [ep2], prefix=prefix2, wait_s=20) as pc:
         mask_id, _ = pc.infer_mask(demo_for(gp.spec))
         with pytest.raises(ProtocolError, match="fixed goal"):

@@ -227,10 +227,20 @@ def test_bad_inputs_get_a_visible_error_and_the_studio_keeps_serving(page, stack
     assert errors(page) == []
 
 
-def test_the_goal_is_fixed_for_a_planner_that_takes_none(page):
-    expect(page.locator("#goal-info")).to_contain_text("goal fixed")
-    assert page.get_attribute("#goal-info", "data-takes-goal") == "false"
-    assert page.locator('#tool option[value="goal"]').is_disabled()
+def test_a_goal_clicked_on_the_map_is_the_episodes(page):
+    """The shipped planner takes a goal: the goal tool is on, a click moves the goal, and the episode
+    (the demo drawn on to the far corner) counts its arrival at the clicked goal."""
+    expect(page.locator("#goal-info")).to_have_attribute("data-takes-goal", "true")
+    assert not page.locator('#tool option[value="goal"]').is_disabled()
+    draw(page, ROUTE_T1)
+    expect(page.locator("#demo-info")).to_contain_text("drawn")
+    page.select_option("#tool", "goal")
+    page.mouse.click(*to_px(page, "#map", 1.0, 4.0))
+    # (1, 4) to a pixel's rounding
+    expect(page.locator("#goal-info")).to_contain_text(re.compile(r"goal: (0\.9\d|1\.0\d), (3\.9\d|4\.0\d)"))
+    page.select_option("#speed", "0")
+    page.click("#run")
+    expect(page.locator("#status")).to_contain_text("goal reached", timeout=60000)
 
 
 def test_a_planner_that_dies_mid_episode_shows_an_error_and_the_next_run_fails_over(page, stack):

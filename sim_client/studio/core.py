@@ -581,7 +581,8 @@ class Session:
             self.send({"type": "start", "lane": lane, "planner": entry.key, "label": entry.label,
                        "method": info.get("method"), "world": env, "target": target, "seed": seed,
                        "n_feasible": int(n_feasible), "codebook_size": int(info.get("codebook_size", 0)),
-                       "episode_len": world.spec.episode_len})
+                       "episode_len": world.spec.episode_len,
+                       "goal": None if goal is None else [float(v) for v in goal]})
             frame_shape = world.spec.obs_shape if len(world.spec.obs_shape or ()) == 3 else None
 
             def on_decision(ev: dict) -> None:
@@ -611,7 +612,8 @@ class Session:
 
             rec = run_episode(env, target, plan_fn, seed=seed, execution=info.get("execution", "open_loop"),
                               replan_every=info.get("replan_every"), tracking=info.get("tracking"),
-                              on_decision=on_decision, world=self.lane(lane).world(env, target))
+                              on_decision=on_decision, world=self.lane(lane).world(env, target),
+                              goal=goal)          # the episode's goal: "goal reached" counts against it
             publish = getattr(planner, "publish", None)
             if callable(publish):
                 try:

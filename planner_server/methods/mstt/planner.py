@@ -23,7 +23,7 @@ from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import (compose_q, goal_option_features, goal_rewards, goal_state_input,
                                                        known_reward_terms, normalize_goal, option_features)
 from planner_server.components.tokenizer import code_distance, stay_codes
-from planner_server.methods.mstt.progress import demo_guide, progress_bonus
+from planner_server.methods.mstt.progress import demo_guide, guide_to_goal, progress_bonus
 from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -77,6 +77,7 @@ class Planner(BasePlanner):
         self.sample_steps = int(config.plan.sample_steps or diffuser.n_steps)
         self.takes_goal = bool(config.critic.goal_conditioned)
         self._goal_is_skill = tuple(spec.goal_dims) == tuple(spec.skill_slice)     # goals are demo points
+        self._demo_cut = {}                   # (demo guide, goal) -> its mask and guide up to the goal, bounded
         self._goal_stay = {}                  # a goal's stay tokens (bytes of the goal -> (L,) bool), bounded
         # what samples the candidates: the diffuser by its own sampler, or (plan.sampler=distilled) the
         # few-step student by the DDIM update over its distill.student_steps steps
@@ -184,6 +185,20 @@ class Planner(BasePlanner):
             out[i] = self.spec.check_goal(g) if g is not None else end if end is not None else self.spec.goal
         return out
 
+    def demo_to_goal(self, guide: np.ndarray, goal: np.ndarray):
+        """(mask, guide) of the demo polyline ``guide`` cut at ``goal`` (``progress.guide_to_goal``), or
+        None where the demo ends at the goal anyway; cached per (demo, goal), bounded."""
+        key = (np.asarray(guide, np.float32).tobytes(), np.asarray(goal, np.float32).tobytes())
+        if key not in self._demo_cut:
+            if len(self._demo_cut) >= 1024:
+                self._demo_cut.clear()
+            cut = guide_to_goal(guide, goal, self.spec.goal_radius)
+            if cut is guide or len(cut) < 2:
+                self._demo_cut[key] = None
+            else:
+                self._demo_cut[key] = (np.asarray(self.encode_demo(cut).mask, dtype=bool), cut)
+        return self._demo_cut[key]
+
     def goal_stay_mask(self, goal: np.ndarray) -> np.ndarray:
         """(L,) bool: the stay tokens of ``goal`` (``stay_tokens``), cached; a request's goal implies staying
         there as a demo's end does."""
@@ -266,14 +281,23 @@ class Planner(BasePlanner):
         contexts = check_contexts(contexts, bsz, self.codebook_size)
         goal_np = self.row_goals(contexts, goals)
         masks = np.stack([np.asarray(c.mask, dtype=bool) for c in contexts])
-        for i, g in enumerate(goals or []):       # a request's own goal: staying there is admitted too
-            if g is not None and self.config.plan.stay_tokens and self._goal_is_skill:
+        use_guide = self.config.plan.progress_weight > 0
+        guides = [c.data.guide if use_guide and isinstance(c.data, DemoData) else None for c in contexts]
+        for i, g in enumerate(goals or []):
+            if g is None or not self._goal_is_skill:
+                continue
+            # a request's own goal on the way of a demo that goes on past it: the demo up to the goal
+            # (its mask and its guide), else the driving past it stays feasible and the agent follows
+            if isinstance(contexts[i].data, DemoData) and contexts[i].data.guide is not None:
+                cut = self.demo_to_goal(contexts[i].data.guide, goal_np[i])
+                if cut is not None:
+                    masks[i] = cut[0]
+                    guides[i] = cut[1] if use_guide else None
+            if self.config.plan.stay_tokens:      # staying at the request's goal is admitted too
                 masks[i] |= self.goal_stay_mask(goal_np[i])
         masks_t = torch.as_tensor(masks).to(dev)
         n = int(n_candidates or self.config.plan.n_candidates)
         seeds = seed_list(seeds, bsz)
-        use_guide = self.config.plan.progress_weight > 0
-        guides = [c.data.guide if use_guide and isinstance(c.data, DemoData) else None for c in contexts]
         s_n = self.obs_norm(states)
         goal_raw = goal_n = None
         if goal_np is not None:     # Q(s, o, m, g): the critic's per-row input carries the goal

@@ -45,6 +45,25 @@ def demo_guide(demo: np.ndarray, spacing: float) -> np.ndarray:
     return g.astype(np.float32)
 
 
+def guide_to_goal(guide: np.ndarray, goal: np.ndarray, radius: float) -> np.ndarray:
+    """The demo polyline (P, d) for a request whose goal is ``goal`` (d,): up to where the demo first
+    comes within ``radius`` of the goal (else its nearest approach), then on to the goal itself, so
+    the progress term leads there and not on to a demo end past it. A demo that ends at the goal (its
+    last point within ``2 * radius`` of it) is returned as it is (the same object)."""
+    g = np.asarray(guide, dtype=np.float32)
+    q = np.asarray(goal, dtype=np.float32)
+    if len(g) < 2 or np.linalg.norm(g[-1] - q) <= 2 * radius:
+        return guide
+    a, ab = g[:-1], g[1:] - g[:-1]
+    t = np.clip(((q - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+    near = a + t[:, None] * ab                                       # each segment's point nearest q
+    dist = np.linalg.norm(near - q, axis=1)
+    inside = np.flatnonzero(dist <= radius)
+    k = int(inside[0]) if len(inside) else int(dist.argmin())
+    out = np.concatenate([g[:k + 1], near[k][None]] + ([q[None]] if dist[k] > 1e-6 else []))
+    return out.astype(np.float32)
+
+
 def _project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor],
              reach: float) -> Tuple[torch.Tensor, torch.Tensor]:
     a, b = guide[:-1], guide[1:]                                     # (M, d)

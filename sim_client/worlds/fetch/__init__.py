@@ -34,7 +34,10 @@ MSTT_PRESET = {
     # stay there.
     "critic.stretch_min": 16, "critic.stretch_max": 200, "critic.dead_end": "min_return",
     "critic.absorb_best_reward": True, "critic.mask_kind": "mixed", "critic.tau": 0.01,
-    "critic.steps": 12000, "critic.known_reward": True,
+    "critic.known_reward": True,
+    # Goal-conditioned, Q(s, o, m, g): one set of weights for every goal (docs/goals.md), with
+    # 6,000 updates (the fixed-goal critic took 12,000; docs/goals.md has what 6,000 measure).
+    "critic.goal_conditioned": True, "critic.steps": 6000,
     # FSQ tokens and a 384-wide diffuser (VQ measured no better here).
     "tokenizer.quantizer": "fsq", "diffuser.hidden": 384,
     # A decision every 3 steps, 320 candidates, tracking execution; a candidate must also lie within

@@ -49,9 +49,11 @@ WORLD = maze_world(
     # that ends in the goal may stay there, and Q counts the option's own rewards exactly; 48
     # candidates, the diffuser's network in bfloat16 where the CPU runs it fast
     # (plan.sample_dtype=auto), sampled in one step by the diffuser's distilled student of its 16-step
-    # DDIM chain (plan.sampler=distilled). What each setting measured: docs/method.md ("Demo
-    # robustness", "Speed of one decision", "Few-step student").
+    # DDIM chain (plan.sampler=distilled); the critic is goal-conditioned, Q(s, o, m, g): one set of
+    # weights for every goal (critic.goal_conditioned). What each setting measured: docs/method.md
+    # ("Demo robustness", "Speed of one decision", "Few-step student"), docs/goals.md.
     train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
+                            "critic.goal_conditioned": True,
                             "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "distilled",
                             "distill.student_steps": 1, "distill.pool": 131072, "distill.steps": 12000,
                             "distill.batch": 256},
