@@ -136,3 +136,48 @@ def test_collector_bumps_reach_the_walls():
     fwd = stream["actions"].argmax(1) == 2
     blocked = fwd & (np.linalg.norm(np.diff(pos, axis=0), axis=1) < 1e-4)
     assert blocked.sum() >= meta["bumps"]          # every bump ends pushing against something
+
+
+def test_envs_built_and_stepped_from_several_threads_share_one_gl_thread():
+    """pyglet's GL state is process-wide: MiniWorld calls from two threads at once (the studio's lane
+    and its page handler) used to raise "No GL context" or make an incomplete frame buffer. Every
+    call now runs on one GL thread; a world kept by one thread renders the same frames while another
+    thread builds, steps and closes envs."""
+    import threading
+
+    from sim_client.worlds.visualnav.env import VisualNavEnv
+
+    ref = VisualNavEnv("Target")
+    r0, r1 = ref.reset(seed=0)[0].copy(), ref.step(2)[0].copy()
+    ref.close()
+    errors, kept = [], {}
+    go = threading.Event()
+
+    def lane():
+        try:
+            a = VisualNavEnv("Target")
+            kept["reset"] = np.array_equal(a.reset(seed=0)[0], r0)
+            go.wait(60)
+            kept["step"] = np.array_equal(a.step(2)[0], r1)
+            a.close()
+        except Exception as e:                  # noqa: BLE001 - the test reports it
+            errors.append(repr(e))
+
+    def churn():
+        try:
+            for _ in range(3):
+                e = VisualNavEnv("Target")
+                e.reset(seed=1)
+                e.step(2)
+                e.close()
+        except Exception as e:                  # noqa: BLE001
+            errors.append(repr(e))
+
+    threads = [threading.Thread(target=lane), threading.Thread(target=churn), threading.Thread(target=churn)]
+    for t in threads:
+        t.start()
+    for t in threads[1:]:
+        t.join(120)
+    go.set()
+    threads[0].join(120)
+    assert errors == [] and kept == {"reset": True, "step": True}
