@@ -31,6 +31,7 @@ import numpy as np
 
 from shared import codec
 from shared.codec import CodecError, Limits as CodecLimits
+from shared.specs import within_bounds
 
 SCHEMA_VERSION = 3
 DEFAULT_PREFIX = "mstt"
@@ -384,9 +385,7 @@ def parse_goal(value: Any, dims: Dims) -> np.ndarray:
                                                   f"coordinates), got {len(value)}")
     goal = as_float_array(value, "goal", (width,), keep_float64=False)
     if dims.goal_low is not None and dims.goal_high is not None:
-        # in float32, the goal's own dtype: a goal on a bound (FetchReach's task goal y = 1.1) is inside
-        low, high = np.asarray(dims.goal_low, np.float32), np.asarray(dims.goal_high, np.float32)
-        if np.any(goal.astype(np.float32) < low) or np.any(goal.astype(np.float32) > high):
+        if not within_bounds(goal, dims.goal_low, dims.goal_high):
             raise ProtocolError(ErrorCode.GOAL_OUT_OF_BOUNDS,
                                 f"'goal' {np.round(goal.astype(np.float64), 4).tolist()} lies outside the world's "
                                 f"goal bounds {list(dims.goal_low)} .. {list(dims.goal_high)}")

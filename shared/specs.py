@@ -21,6 +21,15 @@ from dataclasses import dataclass, field, asdict
 from typing import Tuple
 
 
+def within_bounds(point, low, high) -> bool:
+    """``low <= point <= high`` element-wise, compared in float32, the wire's dtype: a goal on a bound
+    (FetchReach's task goal y = 1.1) that arrives as float32 (1.10000002) is on it, not outside."""
+    import numpy as np
+
+    p, lo, hi = (np.asarray(v, dtype=np.float64).astype(np.float32) for v in (point, low, high))
+    return bool(np.all(p >= lo) and np.all(p <= hi))
+
+
 @dataclass(frozen=True)
 class WorldSpec:
     name: str
@@ -99,11 +108,8 @@ class WorldSpec:
                              f"(state[{self.goal_dims[0]}:{self.goal_dims[1]}]), got shape {tuple(g.shape)}")
         if not np.isfinite(g).all():
             raise ValueError(f"the goal {g.tolist()} is not finite")
-        low, high = (np.asarray(v, dtype=np.float64) for v in self.goal_bounds)
-        # compared in float32, the wire's dtype: a goal on a bound (FetchReach's task goal y = 1.1) that
-        # arrives as float32 (1.10000002) is on it, not outside
-        g32, low32, high32 = (v.astype(np.float32) for v in (g, low, high))
-        if np.any(g32 < low32) or np.any(g32 > high32):
+        low, high = self.goal_bounds
+        if not within_bounds(g, low, high):
             raise ValueError(f"the goal {np.round(g, 4).tolist()} lies outside the {self.name} goal bounds "
                              f"{[float(v) for v in low]} .. {[float(v) for v in high]}")
         return g

@@ -193,10 +193,7 @@ class Planner(BasePlanner):
             if len(self._demo_cut) >= 1024:
                 self._demo_cut.clear()
             cut = guide_to_goal(guide, goal, self.spec.goal_radius)
-            if cut is guide or len(cut) < 2:
-                self._demo_cut[key] = None
-            else:
-                self._demo_cut[key] = (np.asarray(self.encode_demo(cut).mask, dtype=bool), cut)
+            self._demo_cut[key] = None if cut is guide else (np.asarray(self.encode_demo(cut).mask, bool), cut)
         return self._demo_cut[key]
 
     def goal_stay_mask(self, goal: np.ndarray) -> np.ndarray:

@@ -41,13 +41,13 @@ from sim_client.worlds.visualnav import layout as L  # noqa: E402
 
 IMG = 64
 OBS_SHAPE = (IMG, IMG, 3)
+OBS_DIM = IMG * IMG * 3
 # pyglet's GL state (its current context, its function table, the frame-buffer class patched below)
 # is process-global, not per thread ("XXX not per-thread" in pyglet's Context.set_current), and an EGL
 # context is current in one thread only: two threads building or rendering MiniWorld envs (the
 # studio's lanes and its page handler) made frame buffers incomplete and raised "No GL context". So
 # every MiniWorld call of this module runs on one thread per process, made on first use.
 _GL_THREAD = {"pool": None, "ident": None}
-_BUILDING = {"env": None}                     # the env whose frame buffers are being made (GL thread)
 _GL_START = threading.Lock()
 
 
@@ -63,7 +63,6 @@ def on_gl_thread(fn, *args, **kwargs):
             _GL_THREAD["ident"] = pool.submit(threading.get_ident).result()
             _GL_THREAD["pool"] = pool
     return _GL_THREAD["pool"].submit(fn, *args, **kwargs).result()
-OBS_DIM = IMG * IMG * 3
 
 
 def _gl_max_samples():
@@ -84,12 +83,6 @@ class _FittedFrameBuffer(_FrameBuffer):
     the same either way (MiniWorld then uses the limit too); only that print is gone."""
 
     def __init__(self, width, height, num_samples=1):
-        env = _BUILDING.get("env")
-        if getattr(env, "shadow_window", None) is not None:
-            # the env's own new context, current: after another env's close pyglet's global "current
-            # context" is stale, and the multisample check then failed (a non-multisampled buffer:
-            # other pixels)
-            env.shadow_window.switch_to()
         m = _gl_max_samples()
         super().__init__(width, height, num_samples if m is None else min(num_samples, m))
 
@@ -136,14 +129,12 @@ class VisualNavEnv(MiniWorldEnv):
 
     def _build(self, max_episode_steps, render_mode):
         _mw.FrameBuffer = _FittedFrameBuffer          # for the two buffers MiniWorld builds here
-        _BUILDING["env"] = self
         try:
             super().__init__(max_episode_steps=max_episode_steps, obs_width=IMG, obs_height=IMG,
                              window_width=256, window_height=256, params=make_params(),
                              domain_rand=False, render_mode=render_mode)
         finally:
             _mw.FrameBuffer = _FrameBuffer
-            _BUILDING["env"] = None
 
     # MiniWorld builds the world in reset() through this hook
     def _gen_world(self):
@@ -171,22 +162,12 @@ class VisualNavEnv(MiniWorldEnv):
         x, z, _ = self.pose()
         return math.hypot(x - L.GOAL[0], z - L.GOAL[1])
 
-    # MiniWorld's frames are views of a buffer that its next render overwrites: copied on the GL
-    # thread, so a caller on another thread gets its own frame
-    def _reset_gl(self, seed, options):
-        frame, info = super().reset(seed=seed, options=options)
-        return frame.copy(), info
-
-    def _step_gl(self, k):
-        frame, *rest = super().step(k)
-        return (frame.copy(), *rest)
-
     def reset(self, *, seed=None, options=None):
-        frame, _ = on_gl_thread(self._reset_gl, seed, options)
+        frame, _ = on_gl_thread(super().reset, seed=seed, options=options)
         return frame, self._info(self._goal_dist() <= L.GOAL_RADIUS)
 
     def step(self, action):
-        frame, _, _, trunc, _ = on_gl_thread(self._step_gl, action_id(action))
+        frame, _, _, trunc, _ = on_gl_thread(super().step, action_id(action))
         success = self._goal_dist() <= L.GOAL_RADIUS
         return frame, float(success), bool(success), bool(trunc and not success), self._info(success)
 
@@ -195,5 +176,5 @@ class VisualNavEnv(MiniWorldEnv):
 
     def frame(self) -> np.ndarray:
         """The current (64, 64, 3) uint8 view."""
-        return on_gl_thread(lambda: self.render_obs().copy())
+        return on_gl_thread(self.render_obs)
 

@@ -105,13 +105,14 @@ def train(args, spec, data, world_preset=None) -> dict:
     # --- distill beside the critic (--jobs 2): the student needs only the diffuser stage ------
     from planner_server.methods.mstt.train.distill import student_mismatch
 
-    def distill_wanted():
-        return "distill" in stages or (cfg.plan.sampler == "distilled"
-                                       and (not done("distill") or student_mismatch(cfg, work)))
-
+    why_not = student_mismatch(cfg, work) if done("distill") else "there is none"
+    train_student = "distill" in stages or (cfg.plan.sampler == "distilled" and bool(why_not))
+    if args.assemble and train_student:
+        raise ValueError(f"--assemble: plan.sampler=distilled, but {work} holds no student of its diffuser "
+                         f"stage for this config ({why_not}): run 'mstt-train --only distill' first")
     child, t_par = None, time.perf_counter()
-    if (getattr(args, "jobs", 1) >= 2 and not args.assemble and distill_wanted()
-            and ("critic" in stages or not done("critic")) and getattr(args, "data", None)):
+    if (train_student and getattr(args, "jobs", 1) >= 2 and ("critic" in stages or not done("critic"))
+            and getattr(args, "data", None)):
         child = start_distill_process(args, spec, cfg, work, device)
         if show:
             print(f"mstt-train: the distill stage runs in a second process (--jobs {args.jobs}), "
@@ -154,15 +155,11 @@ def train(args, spec, data, world_preset=None) -> dict:
         if child.exitcode != 0:
             raise ValueError(f"the distill stage's process failed (exit code {child.exitcode}; its error is "
                              f"printed above): rerun with --jobs 1, or 'mstt-train --only distill'")
-        timings["distill_s"] = json.loads((work / "stage_distill.json").read_text())["seconds"]
-        timings["distill_cpu_s"] = json.loads((work / "stage_distill.json").read_text()).get("cpu_seconds")
+        st = json.loads((work / "stage_distill.json").read_text())
         timings["critic_and_distill_s"] = round(time.perf_counter() - t_par, 1)
-    why_not = student_mismatch(cfg, work) if done("distill") else "there is none"
-    if child is None and ("distill" in stages or (cfg.plan.sampler == "distilled" and why_not)):
-        if args.assemble:
-            raise ValueError(f"--assemble: plan.sampler=distilled, but {work} holds no student of its diffuser "
-                             f"stage for this config ({why_not}): run 'mstt-train --only distill' first")
+    elif train_student:
         st = distill_stage(cfg, spec, win, dt, obs_norm, work, args.resume, show, device)
+    if train_student:
         timings["distill_s"], timings["distill_cpu_s"] = st["seconds"], st["cpu_seconds"]
         why_not = None
     tensors = {"tokenizer": tt, "diffuser": dt, "critic": ct}
