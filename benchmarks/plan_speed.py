@@ -8,7 +8,7 @@ call so that a shared host's load hits every planner alike (compare the ratios, 
 Each planner decides at the points of its world's built-in demo of the first target (every 16th
 point, at rest), seeds 0..N-1, one torch thread, after 10 warm-up decisions. Printed per planner:
 wall p50 / p90, the median ratio to the first planner, and the process-CPU p50 of one decision.
-``--variant`` adds the same artifacts with one plan override (repeatable); ``--reference`` adds a
+``--variant`` adds the same artifacts with plan overrides (comma-separated; repeatable); ``--reference`` adds a
 world's embedded artifacts ('' for none).
 """
 from __future__ import annotations
@@ -40,7 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--artifacts", required=True, help="MSTT artifact folder")
     ap.add_argument("--calls", type=int, default=200, help="decisions per planner (default 200)")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=plan.FIELD=VALUE",
-                    help="the same artifacts with one plan override (repeatable)")
+                    help="the same artifacts with plan overrides, comma-separated "
+                         "(NAME=plan.A=1,plan.B=2; repeatable)")
     ap.add_argument("--reference", default="maze2d", help="a world whose embedded artifacts run alongside "
                     "(default maze2d; '' for none)")
     args = ap.parse_args(argv)
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
         name, _, item = v.partition("=")
         if not item:
             ap.error(f"--variant {v!r}: expected NAME=plan.FIELD=VALUE")
-        cases[f"{args.env} {name}"] = (args.env, args.artifacts, plan_overrides([item]))
+        cases[f"{args.env} {name}"] = (args.env, args.artifacts, plan_overrides(item.split(",")))
     if args.reference:
         found = [q for q in embedded_artifacts() if q.name == args.reference]
         if not found:

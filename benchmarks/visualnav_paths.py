@@ -130,7 +130,7 @@ def add_frames(args) -> int:
     if not args.keep_plan:     # the plan settings measured with pixel retrieval (PlanConfig's defaults)
         new = PlanConfig().to_dict()
         cfg["config"]["plan"] = {**cfg["config"]["plan"], **{k: new[k] for k in (
-            "select", "k_feasible", "temperature", "ties", "pool_ties", "retrieval", "pixel_grid")}}
+            "select", "k_feasible", "reach", "temperature", "ties", "pool_ties", "retrieval", "pixel_grid")}}
     keep = {k: man[k] for k in ("dataset_id", "dataset_sha256", "seed", "method") if k in man}
     art.write_artifacts(Path(args.out), cfg, tensors, manifest_extra=keep)
     print(f"wrote {args.out}: frames {tuple(tensors['frames']['pix'].shape)}, the other files' weights unchanged")

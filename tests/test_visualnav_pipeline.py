@@ -199,6 +199,42 @@ def test_nearest_feasible_selection_and_unknown_select(tiny_visual):
         get_method("mstt_visual").load(path, plan_overrides={"select": "best"})
 
 
+def test_reach_keeps_the_choice_where_the_agent_is(tiny_visual):
+    """plan.reach: only options starting within reach steps of driving of the nearest one compete; when
+    none of them is admitted, the one of them with the best masked Q runs (reported), not an admitted
+    option that starts across the map (whose actions mean nothing here)."""
+    from planner_server.methods import get_method
+    from sim_client.worlds.visualnav.demo import record_demo
+
+    _, path = tiny_visual
+    frames, _ = record_demo("Target")
+    frame = frames[30].reshape(-1)
+    chosen = {}
+    for reach in (0.0, 1.0):
+        planner = get_method("mstt_visual").load(path, plan_overrides={
+            "select": "nearest", "k_feasible": 1, "retrieval": "latent", "reach": reach})
+        z = planner.latents(frame[None])[0]
+        dist = np.sqrt(((planner.z_start - z) ** 2).sum(1))
+        order = np.argsort(dist, kind="stable")
+        bound = dist[order[0]] + 1.0 * planner.step_scale
+        near, far = order[dist[order] <= bound], order[dist[order] > bound]
+        assert len(far) > 0
+        # only the far option is admitted (token 0); a near one leads into admitted options (Q > 0)
+        planner.tokens = np.ones_like(planner.tokens)
+        planner.tokens[far[0]] = 0
+        mask = np.zeros(planner.codebook_size, bool)
+        mask[0] = True
+        q = np.zeros(len(planner.starts))
+        q[near[-1]], q[far[0]] = 0.5, 1.0
+        planner.values = lambda m: q
+        o = planner.plan(frame, DemoContext(mask=mask), seed=0)
+        chosen[reach] = (o["diagnostics"]["option_index"], o["fallback"])
+    assert chosen[0.0] == (far[0], None)                      # no bound: the admitted option, wherever it starts
+    assert chosen[1.0] == (near[-1], "near_infeasible")       # bounded: the best valued option here
+    with pytest.raises(ValueError, match="plan.reach"):
+        get_method("mstt_visual").load(path, plan_overrides={"reach": -1.0})
+
+
 def test_ranked_ties_and_pool_groups():
     from planner_server.methods.mstt_visual.model import coarser, pooled_frames, ranked
     from planner_server.methods.mstt_visual.planner import VisualPlanner

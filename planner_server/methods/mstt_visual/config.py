@@ -40,6 +40,12 @@ class PlanConfig(Config):
     select: str = "nearest"       # "sampled": n_candidates drawn from the pool, argmax Q among the feasible;
                                   # "nearest": the k_feasible nearest feasible options, argmax Q among them
     k_feasible: int = 4           # (select = nearest) how many of the nearest feasible options compete
+    # measured (docs/visualnav.md, "Where the agent is"): an admitted option that starts across the map is no
+    # option here (its actions drive the agent elsewhere); with reach 1 a tokenizer retrained from seed 1
+    # went from 0 % to 100 % goal, the shipped weights unchanged (100 %)
+    reach: float = 1.0            # (select = nearest) > 0: only options starting within this many steps of driving
+                                  # farther than the nearest one compete; where none of them is feasible, the one
+                                  # of them with the highest masked Q runs ("near_infeasible"); 0: no bound
     # measured (docs/visualnav.md, issue 22): 22 % of the options start on a frame another option also
     # starts on (bit-identical latents, exactly equal distances); numpy's argsort orders such ties
     # differently on AVX2 / AVX-512 / baseline CPUs, which alone moved the goal rate from 92 % to 33 %
@@ -60,6 +66,7 @@ class PlanConfig(Config):
               "plan.n_candidates, plan.pool, plan.min_pool and plan.k_feasible must be >= 1")
         check(self.replan_every >= 1 and self.max_rounds >= 0, "plan.replan_every >= 1, plan.max_rounds >= 0")
         check(self.temperature >= 0, "plan.temperature must be >= 0")
+        check(self.reach >= 0, "plan.reach must be >= 0")
         check(self.retrieval in RETRIEVALS, f"plan.retrieval must be 'auto', 'latent' or 'pixels', got {self.retrieval!r}")
         check(self.ties in TIES, f"plan.ties must be 'sort', 'index' or 'random', got {self.ties!r}")
         check(self.pixel_grid >= 1 and PIXEL_GRID % self.pixel_grid == 0, f"plan.pixel_grid must divide {PIXEL_GRID}")

@@ -147,12 +147,18 @@ class VisualPlanner(BasePlanner):
                 # feasible compete (looking farther only until k are found, at most 4^max_rounds pools)
                 lim = min(N, max(p.pool, n) * 4 ** p.max_rounds)
                 near = order[:lim]
+                if p.reach > 0:       # only options that start about where the agent is
+                    near = near[np.sqrt(db[near]) <= np.sqrt(db[near[0]]) + p.reach * scale]
                 fe = near[feas_all[near]]
                 k = self._with_ties(db, fe, max(1, p.k_feasible)) if p.pool_ties else max(1, p.k_feasible)
                 feas = fe[:k]
                 cand, n_feas = near, len(feas)
                 if n_feas:
                     chosen = self._select(feas, q_all[feas], db, rng, p.temperature, None if p.ties == "sort" else rank)
+                elif p.reach > 0 and q_all[near].max() > 0:
+                    # none of them is admitted: the one whose masked Q (its admitted continuation) is best
+                    chosen, fallback = self._select(near, q_all[near], db, rng, 0.0,
+                                                    None if p.ties == "sort" else rank), "near_infeasible"
             for _ in range(0 if p.select == "nearest" else 1 + p.max_rounds):
                 m = self._with_ties(db, order, pool) if p.pool_ties else min(pool, N)
                 near = order[:m]
