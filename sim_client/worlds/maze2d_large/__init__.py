@@ -35,6 +35,11 @@ ENV_IDS = {v: f"mstt/Maze2DLarge-{v}-v0" for v in LAYOUT.variants}
 DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": false}',
                    "diffuser.velocity_dims": [2, 3], "diffuser.horizon": 384, "diffuser.stride": 8,
                    "diffuser.dim_mults": [1, 2, 2], "diffuser.steps": 12000, "diffuser.fused_adam": True}
+# MSTT: the maze preset sampled by a two-step student of its 48 x 16 DDIM chain (docs/mazes.md, "A
+# two-step student": the one-step student lost 5 % of T1's return and the D4RL score fell below 160,
+# the DDIM chain itself plans slower than 10 ms on an AVX2 CPU)
+LARGE_MSTT_PRESET = {**MSTT_PRESET, "plan.sampler": "distilled", "distill.student_steps": 2,
+                     "distill.pool": 131072, "distill.steps": 12000, "distill.batch": 256}
 # D4RL maze2d-large's references of the normalized score (random and expert returns)
 D4RL_REF = (6.7, 273.99)
 
@@ -44,5 +49,5 @@ WORLD = maze_world(
     metrics=partial(d4rl_score, *D4RL_REF),
     columns=(Column("Return", "return"), Column("Steps", "steps"), Column("Goal", "goal_rate", "percent"),
              Column("D4RL score", "d4rl_score")),
-    train_presets={"mstt": dict(MSTT_PRESET), "diffuser": DIFFUSER_PRESET},
+    train_presets={"mstt": dict(LARGE_MSTT_PRESET), "diffuser": DIFFUSER_PRESET},
 )
