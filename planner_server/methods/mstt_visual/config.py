@@ -41,8 +41,7 @@ class PlanConfig(Config):
                                   # "nearest": the k_feasible nearest feasible options, argmax Q among them
     k_feasible: int = 4           # (select = nearest) how many of the nearest feasible options compete
     # measured (docs/visualnav.md, "Where the agent is"): an admitted option that starts across the map is no
-    # option here (its actions drive the agent elsewhere); with reach 1 a tokenizer retrained from seed 1
-    # went from 0 % to 100 % goal, the shipped weights unchanged (100 %)
+    # option here (its actions, run from where the agent is, drive it elsewhere)
     reach: float = 1.0            # (select = nearest) > 0: only options starting within this many steps of driving
                                   # farther than the nearest one compete; where none of them is feasible, the one
                                   # of them with the highest masked Q runs ("near_infeasible"); 0: no bound
