@@ -22,6 +22,9 @@ ENTRY_POINT = "sim_client.worlds.maze.env:MazeEnv"
 # MSTT's settings for the maze worlds (the three-path Maze2D's measurements: docs/method.md).
 MSTT_PRESET = {"critic.known_reward": True, "critic.absorb_best_reward": True,
                "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "ddim"}
+# how a maze world's few-step student is trained (the three-path Maze2D's measurement, docs/method.md
+# "Few-step student"); a preset adds plan.sampler=distilled and its distill.student_steps
+STUDENT_TRAINING = {"distill.pool": 131072, "distill.steps": 12000, "distill.batch": 256}
 
 
 def layout_of(name: str) -> MazeLayout:

@@ -4,7 +4,7 @@ worlds' shared code (``sim_client/worlds/maze/``)."""
 from __future__ import annotations
 
 from sim_client.worlds.base import lazy
-from sim_client.worlds.maze.world import maze_world
+from sim_client.worlds.maze.world import STUDENT_TRAINING, maze_world
 from sim_client.worlds.maze2d.spec import LAYOUT, OPEN_ROUTE, SPEC
 
 ENV_IDS = {v: f"mstt/Maze2D-{v}-v0" for v in ("Source",) + SPEC.targets}
@@ -55,8 +55,7 @@ WORLD = maze_world(
     train_presets={"mstt": {"critic.known_reward": True, "critic.absorb_best_reward": True,
                             "critic.goal_conditioned": True,
                             "plan.n_candidates": 48, "plan.sample_dtype": "auto", "plan.sampler": "distilled",
-                            "distill.student_steps": 1, "distill.pool": 131072, "distill.steps": 12000,
-                            "distill.batch": 256},
+                            "distill.student_steps": 1, **STUDENT_TRAINING},
                    "diffuser": DIFFUSER_PRESET},
     route_names=OPEN_ROUTE,
     demo_suite=lazy("sim_client.worlds.maze2d.suite:suite_demos"),

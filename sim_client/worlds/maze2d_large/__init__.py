@@ -10,7 +10,7 @@ from functools import partial
 
 from sim_client.worlds.base import Column
 from sim_client.worlds.maze.layout import layout_from_rows
-from sim_client.worlds.maze.world import MSTT_PRESET, d4rl_score, maze_world
+from sim_client.worlds.maze.world import MSTT_PRESET, STUDENT_TRAINING, d4rl_score, maze_world
 
 GRID = [[1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
         [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 1],
@@ -38,8 +38,7 @@ DIFFUSER_PRESET = {"diffuser.tracking": '{"kp": 1.0, "kd": 10.0, "feedforward": 
 # MSTT: the maze preset sampled by a two-step student of its 48 x 16 DDIM chain (docs/mazes.md, "A
 # two-step student": the one-step student lost 5 % of T1's return and the D4RL score fell below 160,
 # the DDIM chain itself plans slower than 10 ms on an AVX2 CPU)
-LARGE_MSTT_PRESET = {**MSTT_PRESET, "plan.sampler": "distilled", "distill.student_steps": 2,
-                     "distill.pool": 131072, "distill.steps": 12000, "distill.batch": 256}
+LARGE_MSTT_PRESET = {**MSTT_PRESET, "plan.sampler": "distilled", "distill.student_steps": 2, **STUDENT_TRAINING}
 # D4RL maze2d-large's references of the normalized score (random and expert returns)
 D4RL_REF = (6.7, 273.99)
 
