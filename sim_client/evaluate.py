@@ -132,6 +132,9 @@ def summarize(env: str, episodes: List[dict]) -> dict:
                     "fallback_rate_before_goal": sum(f is not None for f in fb_pre) / max(1, len(fb_pre)),
                     "rejection_rate": _rejection(episodes),
                     "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))})
+    if "loop_breaks" in episodes[0]:     # the runner's loop breaking (worlds with deterministic dynamics)
+        lb = np.array([len(e["loop_breaks"]) for e in episodes])
+        out.update({"loop_breaks": int(lb.sum()), "loop_break_episodes": int((lb > 0).sum())})
     world = get_world(env)
     if world.metrics is not None:
         out.update(world.metrics(episodes))
@@ -208,13 +211,14 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
              publish: bool = False, replan_every: Optional[int] = None, workers: int = 1,
              worker_spec: Optional[dict] = None, tracking: Optional[dict] = None, ray: Optional[str] = None,
              ray_cpus: float = 1.0, ray_gpus: float = 0.0, video_dir: Optional[Path] = None,
-             send_goal: bool = True) -> Dict[str, dict]:
+             send_goal: bool = True, loop_break: Optional[bool] = None) -> Dict[str, dict]:
     """Episodes ``seed .. seed + episodes - 1`` per target. They run here (``workers`` 1), in
     ``workers`` local processes, or as Ray tasks (``ray``: ``"local"``, ``"auto"``, ``HOST:PORT``;
     ``ray_cpus``/``ray_gpus`` per task), built from ``worker_spec`` (``sim_client.parallel``): the
     same records, and the same table, wherever they run. ``video_dir``: one GIF per episode. A planner
     whose info says ``takes_goal`` is sent the task's goal (the world's ``desired_goal``) unless
-    ``send_goal`` is off; it then plans for its demo's last point."""
+    ``send_goal`` is off; it then plans for its demo's last point. ``loop_break``: the runner's rule
+    for repeated observations (``sim_client.runner``; None: the world's default)."""
     from tqdm import tqdm
 
     from shared.protocol import demo_digest
@@ -241,7 +245,7 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
         from sim_client.parallel import EpisodePool
 
         jobs = [{"env": env, "target": t, "seed": seed + i, "demo": demos[t], "execution": execution,
-                 "replan_every": replan_every, "tracking": tracking, "plan_goal": goal}
+                 "replan_every": replan_every, "tracking": tracking, "plan_goal": goal, "loop_break": loop_break}
                 for t in remote for i in range(episodes)]
         with EpisodePool(worker_spec, workers, ray=ray, cpus=ray_cpus, gpus=ray_gpus) as pool, \
                 tqdm(total=len(jobs), desc=f"{env} {','.join(remote)}", disable=not progress, mininterval=1.0) as bar:
@@ -261,7 +265,7 @@ def evaluate(env: str, targets: List[str], episodes: int, planner, seed: int = 0
             for i in tqdm(range(episodes), desc=f"{env} {target}", disable=not progress, mininterval=1.0):
                 pub = (lambda rec, i=i: planner.publish(rec, f"{target}-{i:04d}")) if publish else None
                 eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution, publish=pub,
-                                       replan_every=replan_every, tracking=tracking))
+                                       replan_every=replan_every, tracking=tracking, loop_break=loop_break))
         res = summarize(env, eps)
         res["feasible_tokens"] = n_feasible_tokens
         res["demo_points"] = int(len(demo)) if demo is not None else 0
@@ -322,7 +326,7 @@ def evaluate_goals(env: str, targets: List[str], episodes: int, planner, goals: 
                    execution: str = "open_loop", progress: bool = True, replan_every: Optional[int] = None,
                    workers: int = 1, worker_spec: Optional[dict] = None, tracking: Optional[dict] = None,
                    send_goal: bool = True, ray: Optional[str] = None, ray_cpus: float = 1.0,
-                   ray_gpus: float = 0.0) -> Dict[str, dict]:
+                   ray_gpus: float = 0.0, loop_break: Optional[bool] = None) -> Dict[str, dict]:
     """Many goals: per target, ``goals`` (given) or ``n_goals`` seeded goals of the world's sampler
     (``World.sample_goals``). Each goal gets a demo the world's controller drives there through the
     target's open route (``World.goal_demo``; ``demo_file`` instead, for one given goal), ``episodes``
@@ -367,14 +371,16 @@ def evaluate_goals(env: str, targets: List[str], episodes: int, planner, goals: 
                     if pool is not None:
                         eps = pool.run([{"env": env, "target": target, "seed": seed + i, "demo": demo,
                                          "execution": execution, "replan_every": replan_every, "tracking": tracking,
-                                         "goal": goal, "plan_goal": goal if takes else None}
+                                         "goal": goal, "plan_goal": goal if takes else None,
+                                         "loop_break": loop_break}
                                         for i in range(episodes)], progress=bar.update)
                     else:
                         plan_fn = planner.plan_fn(handle, goal=goal) if takes else planner.plan_fn(handle)
                         eps = []
                         for i in range(episodes):
                             eps.append(run_episode(env, target, plan_fn, seed=seed + i, execution=execution,
-                                                   replan_every=replan_every, tracking=tracking, goal=goal, world=sim))
+                                                   replan_every=replan_every, tracking=tracking, goal=goal, world=sim,
+                                                   loop_break=loop_break))
                             bar.update(1)
                     expert = [run_policy(env, target, world.goal_policy(target, g), seed=seed + i, goal=goal, world=sim)
                               for i in range(episodes)]
@@ -464,6 +470,10 @@ def add_parser(sub) -> None:
                    help="how an option is executed (default: the artifact's plan.execution)")
     e.add_argument("--replan-every", type=int, default=None,
                    help="steps of each option executed before the next decision (default: the artifact's plan.replan_every)")
+    e.add_argument("--no-loop-break", action="store_true",
+                   help="worlds with deterministic dynamics (visualnav): do not break loops (by default, at a "
+                        "decision whose observation repeats an earlier one exactly, the runner takes one random "
+                        "action first; see sim_client/runner.py)")
     e.add_argument("--set", action="append", metavar="plan.FIELD=VALUE", default=[], dest="overrides",
                    help="override a test-time setting, e.g. --set plan.max_rounds=2 (repeatable). In-process any "
                         "plan field; over Zenoh the fields a request carries (plan.n_candidates), the others with "
@@ -568,7 +578,8 @@ def _compare_cmd(args) -> int:
                     png_dir=Path(args.png_dir) / m if args.png_dir else None, progress=not args.quiet,
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
                     workers=args.workers, worker_spec=spec, ray=args.ray, ray_cpus=args.ray_cpus,
-                    ray_gpus=args.ray_gpus, video_dir=Path(args.video) / m if args.video else None))
+                    ray_gpus=args.ray_gpus, video_dir=Path(args.video) / m if args.video else None,
+                    loop_break=False if args.no_loop_break else None))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -631,7 +642,7 @@ def eval_config(args) -> dict:
            "replan_every": args.replan_every or "the artifact's plan.replan_every",
            "workers": args.workers, "run": args.run, "json": args.json, "png_dir": args.png_dir or None,
            "methods": args.methods, "goal": args.goal, "goals": args.goals, "goal_seed": args.goal_seed,
-           "send_goal": not args.no_goal}
+           "send_goal": not args.no_goal, "loop_break": not args.no_loop_break}
     if args.in_process:
         out["plan_overrides"] = over
         if args.methods:
@@ -710,7 +721,7 @@ def _eval_cmd(args) -> int:
                                      execution=execution, progress=not args.quiet, replan_every=replan_every,
                                      workers=args.workers, worker_spec=spec, tracking=info.get("tracking"),
                                      send_goal=not args.no_goal, ray=args.ray, ray_cpus=args.ray_cpus,
-                                     ray_gpus=args.ray_gpus)
+                                     ray_gpus=args.ray_gpus, loop_break=False if args.no_loop_break else None)
         else:
             results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                                execution=execution, png_dir=Path(png_dir) if png_dir else None,
@@ -718,7 +729,7 @@ def _eval_cmd(args) -> int:
                                replan_every=replan_every, workers=args.workers, worker_spec=spec,
                                tracking=info.get("tracking"), ray=args.ray, ray_cpus=args.ray_cpus,
                                ray_gpus=args.ray_gpus, video_dir=Path(args.video) if args.video else None,
-                               send_goal=not args.no_goal)
+                               send_goal=not args.no_goal, loop_break=False if args.no_loop_break else None)
         wall = time.perf_counter() - t0
     finally:
         planner.close()
@@ -745,6 +756,11 @@ def _eval_cmd(args) -> int:
         return 0
     print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"(planner on {describe(host)})")
+    lb = {t: r for t, r in results.items() if "loop_breaks" in r}
+    if lb and world.repeat_action is not None:
+        print("(loop breaks, random first actions at repeated observations: " + ", ".join(
+            f"{t} {r['loop_breaks']} in {r['loop_break_episodes']} of {r['episodes']} episodes" for t, r in lb.items())
+            + ("; off" if args.no_loop_break else "") + ")")
     print(f"({args.episodes} episodes per target, seed {args.seed}, execution {execution}, "
           f"replan every {replan_every or 'H'} steps, "
           f"{'in-process' if args.in_process else 'over Zenoh ' + _where(zs)}, {wall:.1f} s; "

@@ -161,8 +161,8 @@ def _planner(spec: dict) -> dict:
 
 def episode_task(job_bytes: bytes) -> bytes:
     """One episode: ``{"spec": worker_spec, "env", "target", "seed", "demo", "execution",
-    "replan_every", "tracking"}`` and optionally ``"goal"`` (the episode's) and ``"plan_goal"`` (the one
-    sent to the planner) -> its record (msgpack)."""
+    "replan_every", "tracking"}`` and optionally ``"goal"`` (the episode's), ``"plan_goal"`` (the one
+    sent to the planner) and ``"loop_break"`` (``run_episode``'s) -> its record (msgpack)."""
     from shared.protocol import demo_digest
     from sim_client.runner import run_episode
 
@@ -174,7 +174,8 @@ def episode_task(job_bytes: bytes) -> bytes:
     plan_goal = job.get("plan_goal")
     plan_fn = w["plan_fn"](w["masks"][key], goal=plan_goal) if plan_goal is not None else w["plan_fn"](w["masks"][key])
     rec = run_episode(job["env"], job["target"], plan_fn, seed=job["seed"], execution=job["execution"],
-                      replan_every=job.get("replan_every"), tracking=job.get("tracking"), goal=job.get("goal"))
+                      replan_every=job.get("replan_every"), tracking=job.get("tracking"), goal=job.get("goal"),
+                      loop_break=job.get("loop_break"))
     return codec.encode(rec)
 
 

@@ -8,9 +8,18 @@ the episode, or raise to stop it): ``event`` holds ``k`` (decision index), ``t``
 taken at), ``plan``, ``states`` (the states from the decision on, first included), ``rewards`` of its
 steps, ``info`` (per ``info_keys`` entry, as ``states``), ``return``, ``cost``, ``failed``,
 ``goal_step`` (first step in the goal, or None), ``done`` and ``plan_ms``.
+
+Loop breaking (worlds with ``World.repeat_action``, deterministic dynamics): when a decision's
+observation is byte for byte that of an earlier decision of the episode, a deterministic planner
+answers as before and the episode goes round the same cycle until it times out (a pixel agent
+pressed against a door jamb: its frame, and so its option, never change). There the runner takes
+one action drawn by ``repeat_action`` (seeded by the episode's seed and the decision index) in
+place of the plan's first, then the rest of the plan; ``rec["loop_breaks"]`` lists those decisions.
+An episode that never repeats an observation is untouched.
 """
 from __future__ import annotations
 
+import hashlib
 import time
 from typing import Callable, Optional
 
@@ -36,15 +45,21 @@ def reset_options(goal) -> Optional[dict]:
 def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: str = "open_loop",
                 publish: Optional[Callable[[dict], None]] = None, world: Optional[gym.Env] = None,
                 replan_every: Optional[int] = None, tracking: Optional[dict] = None,
-                on_decision: Optional[Callable[[dict], None]] = None, goal=None) -> dict:
+                on_decision: Optional[Callable[[dict], None]] = None, goal=None,
+                loop_break: Optional[bool] = None) -> dict:
     """Run one episode; each plan is executed for ``replan_every`` steps (default: all of it).
 
     A plan's length is the planner's own horizon (``len(plan["actions"])``: H for MSTT, 1 for a
     reactive policy, the episode for Diffuser's open-loop plan). ``tracking``: keyword arguments of
     the world's tracker (a planner's ``info()["tracking"]``, e.g. Diffuser's gains). ``goal``: the
     episode's goal (the world's reset option; None = the task's); success, return and first arrival
-    count against it (the planner learns of it through ``plan_fn``)."""
+    count against it (the planner learns of it through ``plan_fn``). ``loop_break``: the rule of the
+    module docstring (None: where the world has ``repeat_action``)."""
     entry = get_world(env)
+    if loop_break is None:
+        loop_break = entry.repeat_action is not None
+    elif loop_break and entry.repeat_action is None:
+        raise ValueError(f"{env} has no repeat_action: loop breaking is only for worlds with deterministic dynamics")
     own = world is None
     world = world or make_world(env, target)
     if execution == "track":
@@ -60,6 +75,8 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         options, tokens, fallbacks, plan_ms, n_feas, plan_t, n_samp = [], [], [], [], [], [], []
         cands = []                                      # per decision, where the planner sent its candidates
         cost, failed, first = 0.0, False, None
+        seen: set = set()                               # the observations decisions were taken at
+        breaks: list = []                               # the decisions whose first action was drawn
         t, k = 0, 0
         done = False
         while not done:
@@ -75,12 +92,23 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
             n_feas.append(int(plan.get("n_feasible", 0)))
             n_samp.append(int((plan.get("diagnostics") or {}).get("n_sampled", 0)))
             cands.append(plan.get("candidates"))
+            first_action = None
+            if loop_break:
+                key = hashlib.blake2b(np.ascontiguousarray(state).tobytes(), digest_size=16).digest()
+                if key in seen:
+                    first_action = np.asarray(entry.repeat_action(np.random.default_rng((seed, k - 1))),
+                                              dtype=np.float64)
+                    breaks.append(k - 1)
+                seen.add(key)
             acts = np.asarray(plan["actions"], dtype=np.float64)
             steps_per_option = min(len(acts), replan_every or len(acts))
             seg = len(states) - 1
             for h in range(steps_per_option):
                 s = state_of(obs)
-                a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
+                if h == 0 and first_action is not None:
+                    a = np.clip(first_action, -1, 1)
+                else:
+                    a = track(s, plan, h, **(tracking or {})) if track else np.clip(acts[h], -1, 1)
                 obs, r, term, trunc, info = world.step(a)
                 t += 1
                 states.append(np.array(state_of(obs)))
@@ -111,6 +139,7 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
         "rewards": np.asarray(rewards, dtype=np.float32), "options": options, "tokens": tokens,
         "fallbacks": fallbacks, "plan_ms": plan_ms, "n_feasible": n_feas, "plan_t": plan_t,
         "n_sampled": n_samp, "info": {k: np.asarray(v) for k, v in infos.items()},
+        "loop_breaks": breaks,
     }
     if any(c is not None for c in cands):
         rec["candidates"] = cands

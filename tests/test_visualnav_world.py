@@ -137,3 +137,34 @@ def test_collector_bumps_reach_the_walls():
     blocked = fwd & (np.linalg.norm(np.diff(pos, axis=0), axis=1) < 1e-4)
     assert blocked.sum() >= meta["bumps"]          # every bump ends pushing against something
 
+
+
+def test_runner_breaks_a_cycle_of_repeated_frames():
+    """A planner that turns left, then right, forever: from its second decision on, every decision
+    sees the frame of the one before. Without loop breaking the agent never leaves its start; with
+    it (the world's default) the runner draws the first action where a frame repeats, seeded, so the
+    agent gets off the cycle, and everything before the first repeat is the plan's own."""
+    from sim_client.runner import run_episode
+
+    def plan_fn(state, seed):
+        return {"observations": np.zeros((2, 1), np.float32), "token": 0, "q": 0.0, "n_feasible": 1,
+                "fallback": None, "actions": np.array([[1, 0, 0], [0, 1, 0]], np.float32)}
+
+    off = run_episode("visualnav", "Target", plan_fn, seed=3, loop_break=False)
+    assert off["loop_breaks"] == []
+    assert np.ptp(off["info"]["pos"], axis=0).max() == 0.0          # the same spot all episode
+    assert len({s.tobytes() for s in off["states"]}) == 2            # two frames, over and over
+    on = run_episode("visualnav", "Target", plan_fn, seed=3)
+    again = run_episode("visualnav", "Target", plan_fn, seed=3)
+    assert on["loop_breaks"] and on["loop_breaks"][0] == 1          # the first repeat: decision 1
+    assert on["loop_breaks"] == again["loop_breaks"] and np.array_equal(on["actions"], again["actions"])
+    assert np.array_equal(on["actions"][:2], off["actions"][:2])     # the plan's own before it
+    assert len({s.tobytes() for s in on["states"]}) > 10             # the agent went somewhere else
+    assert np.ptp(on["info"]["pos"], axis=0).max() > 0.5
+
+
+def test_loop_breaking_is_only_for_worlds_that_have_it():
+    from sim_client.runner import run_episode
+
+    with pytest.raises(ValueError, match="repeat_action"):
+        run_episode("maze2d", "T1", lambda s, k: None, seed=0, loop_break=True)

@@ -71,6 +71,11 @@ class World:
     load_demo: Optional[Callable[[Any], Any]] = None     # load_demo(path) -> (T, skill_dim) demo
     save_demo: Optional[Callable[[Any, Any], Any]] = None  # save_demo(path, demo) -> path written
     info_keys: Tuple[str, ...] = ()                # ``info`` entries the runner records per step (rec["info"][k])
+    # worlds whose dynamics are deterministic: repeat_action(rng) -> an action. At a decision whose
+    # observation is exactly that of an earlier decision of the episode (a deterministic planner would
+    # go round the same cycle again), the runner takes this action first, then the rest of the plan
+    # (``run_episode(loop_break=...)``; None: no such rule)
+    repeat_action: Optional[Callable] = None
     expert: Optional[Callable] = None              # expert(target, episodes, seed, progress) -> [episode streams]
                                                    # (action-labelled target data: sim-client collect --expert)
     demo_suite: Optional[Callable] = None          # demo_suite(seed) -> [sim_client.demos.SuiteDemo] (benchmarks/demo_suite.py)

@@ -118,6 +118,14 @@ def _plot_target(target, demo, episodes, out_png, n_paths: int = 20):
     return plot_target(target, _demo_route(target), episodes, out_png, n_paths=n_paths)
 
 
+def _repeat_action(rng):
+    """One of the three actions, uniformly (the runner's loop breaking: MiniWorld runs without
+    randomness here, so an agent pressed against a door jamb sees the same frame again and again)."""
+    a = [0.0] * SPEC.action_dim
+    a[int(rng.integers(SPEC.action_dim))] = 1.0
+    return a
+
+
 def _show_data(observations, out_png):
     from sim_client.worlds.visualnav.demo import filmstrip
 
@@ -145,6 +153,7 @@ WORLD = World(
     load_demo=_load_demo,
     save_demo=_save_demo,
     info_keys=("pos",),
+    repeat_action=_repeat_action,
     geometry=lazy("sim_client.worlds.visualnav.geometry:geometry"),
     demo_from_path=lazy("sim_client.worlds.visualnav.demo:demo_from_path"),
 )
