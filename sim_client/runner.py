@@ -7,7 +7,8 @@ given, is called after each option has been executed (the studio streams it; it 
 the episode, or raise to stop it): ``event`` holds ``k`` (decision index), ``t`` (the step it was
 taken at), ``plan``, ``states`` (the states from the decision on, first included), ``rewards`` of its
 steps, ``info`` (per ``info_keys`` entry, as ``states``), ``return``, ``cost``, ``failed``,
-``goal_step`` (first step in the goal, or None), ``done`` and ``plan_ms``.
+``goal_step`` (first step in the goal, or None), ``done``, ``plan_ms`` and ``loop_break`` (whether
+the option's first action was the runner's, below).
 
 Loop breaking (worlds with ``World.repeat_action``, deterministic dynamics): when a decision's
 observation is byte for byte that of an earlier decision of the episode, a deterministic planner
@@ -126,7 +127,8 @@ def run_episode(env: str, target: str, plan_fn: Callable, seed: int, execution: 
             if on_decision is not None:
                 on_decision({"k": k - 1, "t": plan_t[-1], "plan": plan, "states": states[seg:], "rewards": rewards[seg:],
                              "info": {key: v[seg:] for key, v in infos.items()}, "return": float(np.sum(rewards)),
-                             "cost": cost, "failed": failed, "goal_step": first, "done": done, "plan_ms": plan_ms[-1]})
+                             "cost": cost, "failed": failed, "goal_step": first, "done": done, "plan_ms": plan_ms[-1],
+                             "loop_break": first_action is not None})
     finally:
         if own:
             world.close()

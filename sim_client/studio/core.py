@@ -598,7 +598,8 @@ class Session:
                        "candidates": candidates_of(plan, g),
                        "q": None if q is None or not math.isfinite(float(q)) else round(float(q), 4),
                        "token": int(plan.get("token", -1)), "n_feasible": int(plan.get("n_feasible", 0)),
-                       "fallback": plan.get("fallback"), "return": round(ev["return"], 4),
+                       "fallback": plan.get("fallback"), "loop_break": bool(ev.get("loop_break")),
+                       "return": round(ev["return"], 4),
                        "cost": ev["cost"], "failed": bool(ev["failed"]),
                        "goal_reached": ev["goal_step"] is not None, "goal_step": ev["goal_step"],
                        "step": ev["t"] + len(ev["states"]) - 1, "done": bool(ev["done"]),
@@ -622,6 +623,7 @@ class Session:
                     log.warning("publishing the studio run failed: %s", e)
             self.send({"type": "end", "lane": lane, "goal": bool(rec["goal"]), "return": round(rec["return"], 4),
                        "steps": int(rec["steps"]), "decisions": len(rec["tokens"]), "cost": rec["cost"],
+                       "loop_breaks": len(rec.get("loop_breaks", ())),
                        "failed": bool(rec["failed"]),
                        "plan_ms_p50": round(float(np.median(rec["plan_ms"])), 2) if rec["plan_ms"] else None,
                        "seconds": round(time.perf_counter() - t_run, 3)})
