@@ -768,6 +768,7 @@ def _eval_cmd(args) -> int:
     doc = {args.env: results, "meta": {
         "run": run, "episodes": args.episodes, "seed": args.seed, "execution": execution,
         "replan_every": replan_every, "n_candidates": args.n_candidates, "demo": _demo_label(args.demo, args.env),
+        "loop_break": world.repeat_action is not None and not args.no_loop_break,
         "transport": "in-process" if args.in_process else "zenoh", "planner": info,
         "workers": args.workers, "ray": args.ray, "wall_s": round(wall, 3), "host": host}}
     from sim_client.results import merge_into, write_json_atomic
