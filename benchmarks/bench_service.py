@@ -9,8 +9,9 @@ without batching.
 
 1. latency: the same plan query answered in-process (``planner.plan``) and over Zenoh
    (``RemotePlanner.plan`` -> ``planner-server`` in another process, which is its own router), one
-   query at a time, in one run (in-process phase first, then Zenoh): p50 / p99 and the Zenoh
-   overhead (difference of the medians). ``OMP_WAIT_POLICY=PASSIVE`` unless set.
+   query at a time, in one run, alternating in blocks of ``--block`` queries (``--block 0``: the
+   in-process phase first, then Zenoh): p50 / p99 and the Zenoh overhead (difference of the
+   medians). ``OMP_WAIT_POLICY=PASSIVE`` unless set.
 2. throughput: 1, 4 and 16 concurrent clients (threads, one zenoh session each) for ``--duration``
    seconds against a server with batching (``--max-batch 16``) and without (``--max-batch 1``):
    completed plans per second, p50 / p99 latency and the mean batch size the server saw.
@@ -107,21 +108,41 @@ def bench_latency(args, ep, spec, demo):
     info = rp.info()
     local, remote, server = [], [], []
     n, w = args.queries, args.warmup
-    # two phases, not interleaved: with torch, one process's OpenMP threads still spin right after
-    # its forward pass and would slow the other process's call down
+    # in blocks of --block queries, alternately in process and over Zenoh (the first 3 of a block
+    # not counted), so that both see the same phases of a shared host's speed, which moves by up to
+    # 2x within minutes; --block 0: one phase after the other. Idle OpenMP threads sleep
+    # (OMP_WAIT_POLICY=PASSIVE, above), so one process's threads do not spin into the other's turn.
+    blk = args.block if args.block > 0 else n
+    skip = 3 if args.block > 0 else 0
+
+    def local_call(i):
+        t0 = time.perf_counter()
+        planner.plan(state, ctx, seed=i)
+        return (time.perf_counter() - t0) * 1e3
+
+    def remote_call(i):
+        t1 = time.perf_counter()
+        out = rp.plan(state, mask_id=mid, seed=i)
+        return (time.perf_counter() - t1) * 1e3, out["timing"]["server_ms"]
+
     try:
-        for i in range(n + w):
-            t0 = time.perf_counter()
-            planner.plan(state, ctx, seed=i)
-            if i >= w:
-                local.append((time.perf_counter() - t0) * 1e3)
-        time.sleep(0.5)
-        for i in range(n + w):
-            t1 = time.perf_counter()
-            out = rp.plan(state, mask_id=mid, seed=i)
-            if i >= w:
-                remote.append((time.perf_counter() - t1) * 1e3)
-                server.append(out["timing"]["server_ms"])
+        for i in range(w):
+            local_call(i)
+            remote_call(i)
+        i = w
+        while len(local) < n or len(remote) < n:
+            for j in range(blk + skip):
+                ms = local_call(i + j)
+                if j >= skip and len(local) < n:
+                    local.append(ms)
+            time.sleep(0.005)
+            for j in range(blk + skip):
+                ms, srv_ms = remote_call(i + j)
+                if j >= skip and len(remote) < n:
+                    remote.append(ms)
+                    server.append(srv_ms)
+            time.sleep(0.005)
+            i += blk + skip
         st = rp.stats()["latency_ms"]
     finally:
         rp.close(flush=False)
@@ -198,6 +219,8 @@ def main(argv=None) -> int:
     p.add_argument("--fake-per-row-ms", type=float, default=0.0, help="FakePlanner cost per row")
     p.add_argument("--queries", type=int, default=500, help="latency: measured queries")
     p.add_argument("--warmup", type=int, default=50)
+    p.add_argument("--block", type=int, default=25,
+                   help="latency: queries per block, alternately in process and over Zenoh (0: two phases)")
     p.add_argument("--duration", type=float, default=3.0, help="throughput: seconds per configuration")
     p.add_argument("--clients", default="1,4,16")
     p.add_argument("--max-wait-ms", type=float, default=2.0)
