@@ -242,7 +242,8 @@ function readout(lane) {
   $("ro-ret-" + lane).textContent = fmt(m.return, 2);
   $("ro-q-" + lane).textContent = fmt(m.q, 3);
   $("ro-nf-" + lane).textContent = fmt(m.n_feasible, 0);
-  $("ro-fb-" + lane).textContent = m.fallback || "none";
+  // a loop break: the runner drew this option's first action (its frame repeated an earlier one)
+  $("ro-fb-" + lane).textContent = (m.fallback || "none") + (m.loop_break ? " · loop break" : "");
   $("ro-cost-" + lane).textContent = fmt(m.cost, 1) + (m.failed ? " / failed" : "");
   $("ro-ms-" + lane).textContent = fmt(m.plan_ms, 1);
   $("ro-goal-" + lane).textContent = m.goal_reached ? "goal reached at step " + m.goal_step : "not yet";
