@@ -381,8 +381,16 @@ def run_sweep(args, jobs: List[Job], progress: bool = True) -> dict:
                                file=sys.stderr)
                 bar.update(1)
     except BaseException:
-        for ref in running:
-            ray.cancel(ref, force=True)
+        # Our own local instance: its shutdown (below) ends every worker, and a job's processes die
+        # with their worker (PR_SET_PDEATHSIG). Force-cancelling there raced with tasks finishing at
+        # that moment, and Ray 2.60's driver then aborted on a failed internal check ("Tried to
+        # complete task that was not pending") instead of exiting 130. A cluster we only joined keeps
+        # its tasks unless cancelled: those not finished by now are.
+        if not owned and running:
+            ready, _ = ray.wait(list(running), num_returns=len(running), timeout=0)
+            for ref in running:
+                if ref not in ready:
+                    ray.cancel(ref, force=True)
         raise
     finally:
         bar.close()
