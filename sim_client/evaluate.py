@@ -132,10 +132,10 @@ def summarize(env: str, episodes: List[dict]) -> dict:
                     "fallback_rate_before_goal": sum(f is not None for f in fb_pre) / max(1, len(fb_pre)),
                     "rejection_rate": _rejection(episodes),
                     "plan_ms_p50": float(np.median([m for e in episodes for m in e["plan_ms"]]))})
-    if "loop_breaks" in episodes[0]:     # the runner's loop breaking (worlds with deterministic dynamics)
+    world = get_world(env)
+    if "loop_breaks" in episodes[0] and world.repeat_action is not None:   # the runner's loop breaking
         lb = np.array([len(e["loop_breaks"]) for e in episodes])
         out.update({"loop_breaks": int(lb.sum()), "loop_break_episodes": int((lb > 0).sum())})
-    world = get_world(env)
     if world.metrics is not None:
         out.update(world.metrics(episodes))
     return out
