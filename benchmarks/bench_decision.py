@@ -14,7 +14,9 @@
    loop), the Python loop on prepacked weights, the TorchScript loop (what the planner runs) and,
    for comparison, the same with the other sampler (with ``plan.sampler=distilled``: the teacher's
    DDIM chain that the student learnt). The first three give the same numbers (checked here with
-   ``torch.equal``). The prepacked variants need bfloat16 sampling on a CPU that runs it natively;
+   ``torch.equal``). With ``--set plan.sample_dtype=int8`` the planner's loop is the int8 one and
+   the float32 loop beside it gives other numbers (as it should). The prepacked variants need
+   bfloat16 sampling on a CPU that runs it natively;
    elsewhere they are skipped.
 
 The first line says where it ran: the CPU model, its ISA path (AMX / AVX-512 / AVX2, from
@@ -88,6 +90,9 @@ def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
 
     d, k, n = p.sampling_model, p.sample_steps, p.config.plan.n_candidates
     low = p._net_dtype
+    int8 = low == torch.qint8           # plan.sample_dtype=int8: the planner's loop against float32's
+    if int8:
+        low = None
     cond = p.obs_norm(torch.as_tensor(state)[None].repeat(n, 1))
     sampler = p.chain_sampler
     other = "ddpm" if sampler == "ddim" else "ddim"
@@ -105,8 +110,8 @@ def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
     if packed:
         fs["python loop, prepacked"] = lambda: dm._chain_impl(noise[-1], cond, noise, tembs, coefs, ws, bs,
                                                              True, True, x0)
-    fs[f"TorchScript loop{', prepacked' if packed else ''} (planner)"] = (
-        lambda: d.sample(cond, noise=noise, net_dtype=low, steps=k, sampler=sampler))
+    fs["int8 loop (planner)" if int8 else f"TorchScript loop{', prepacked' if packed else ''} (planner)"] = (
+        lambda: d.sample(cond, noise=noise, net_dtype=torch.qint8 if int8 else low, steps=k, sampler=sampler))
     if d is p.diffuser:
         fs[f"the same, sampler={other}"] = lambda: d.sample(cond, noise=noise_other, net_dtype=low, steps=k,
                                                            sampler=other)
@@ -114,7 +119,7 @@ def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
         tk = teacher_steps or p.config.distill.teacher_steps or p.diffuser.n_steps
         fs[f"the teacher, {tk} ddim steps"] = lambda: p.diffuser.sample(cond, noise=noise[-1:], net_dtype=low,
                                                                        steps=tk, sampler="ddim")
-    ref = d.sample(cond, noise=noise, net_dtype=low, steps=k, sampler=sampler)
+    ref = d.sample(cond, noise=noise, net_dtype=torch.qint8 if int8 else low, steps=k, sampler=sampler)
     same = {name: bool(torch.equal(f(), ref)) for name, f in list(fs.items())[:-1]}
     for f in fs.values():
         for _ in range(10):

@@ -257,3 +257,41 @@ def test_sample_steps_setting_is_validated():
     cfg.plan.sample_steps = cfg.diffuser.n_steps + 1
     with pytest.raises(ValueError, match="must not exceed the trained diffuser.n_steps"):
         cfg.validate()
+
+
+def test_int8_sampling_is_close_to_float32_and_follows_the_weights():
+    """``plan.sample_dtype=int8``: the same chain with the network's linears dynamically quantized.
+    Not the same numbers, but close to float32's (a few per cent of the samples' spread), for both
+    samplers; its quantized copy is rebuilt when the weights change."""
+    torch.manual_seed(0)
+    d = OptionDiffuser(horizon=8, obs_dim=4, act_dim=2, hidden=64, n_layers=3, n_steps=6).eval()
+    cond = torch.randn(256, 4)
+    for sampler in ("ddim", "ddpm"):
+        noise = torch.randn(d.noise_slices(3, sampler), 256, d.x_dim)
+        f = d.sample(cond, noise=noise, steps=3, sampler=sampler)
+        q = d.sample(cond, noise=noise, steps=3, sampler=sampler, net_dtype=torch.qint8)
+        assert q.shape == f.shape and torch.isfinite(q).all() and not torch.equal(q, f)
+        assert (q - f).abs().mean() < 0.05 * f.std()
+    with torch.no_grad():
+        for p_ in d.net.parameters():
+            p_.mul_(0.5)
+    noise = torch.randn(1, 256, d.x_dim)
+    f2 = d.sample(cond, noise=noise, steps=1, sampler="ddim")
+    q2 = d.sample(cond, noise=noise, steps=1, sampler="ddim", net_dtype=torch.qint8)
+    assert (q2 - f2).abs().mean() < 0.05 * f2.std()
+
+
+def test_int8_is_a_plan_setting_of_the_shipped_fetch_planner():
+    from planner_server.methods import embedded_artifacts, load_planner
+    from sim_client.demos import builtin_demo
+
+    folder = next(p for p in embedded_artifacts() if p.name == "fetch")
+    pl = load_planner(folder, {"sample_dtype": "int8"})
+    assert pl.info().to_dict()["sample_dtype"] == "int8"
+    ctx = pl.encode_demo(builtin_demo("fetch", "Target"))
+    state = pl.obs_norm.mean.cpu().numpy()
+    out = pl.plan(state, ctx, seed=3)
+    assert out["observations"].shape == (pl.spec.horizon, pl.spec.state_dim) and out["n_feasible"] > 0
+    assert load_planner(folder).info().to_dict()["sample_dtype"] in ("float32", "bfloat16")   # auto
+    with pytest.raises(Exception, match="sample_dtype"):
+        load_planner(folder, {"sample_dtype": "int4"})

@@ -166,8 +166,9 @@ class PlanConfig(Config):
     progress_tube: float = 0.0
     # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
     # (the update arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
-    # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere. Measured per world
-    # (docs/method.md, "Speed of one decision").
+    # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere; "int8" (CPU only):
+    # its linear layers dynamically quantized to int8 (torch.ao, the update arithmetic in float32).
+    # Measured per world (docs/method.md, "Speed of one decision").
     sample_dtype: str = "float32"
     # Denoising steps per candidate at test time: 0 = the diffuser's trained schedule (diffuser.n_steps,
     # 16 in the paper); fewer visit that many of its timesteps, evenly spread, by ``sampler``'s update
@@ -192,8 +193,8 @@ class PlanConfig(Config):
         _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
         _check(self.progress_weight >= 0 and self.progress_off_weight >= 0 and self.progress_tube >= 0,
                "plan.progress_weight, plan.progress_off_weight and plan.progress_tube must be >= 0")
-        _check(self.sample_dtype in ("float32", "bfloat16", "auto"),
-               "plan.sample_dtype must be 'float32', 'bfloat16' or 'auto'")
+        _check(self.sample_dtype in ("float32", "bfloat16", "auto", "int8"),
+               "plan.sample_dtype must be 'float32', 'bfloat16', 'auto' or 'int8'")
         _check(self.sample_steps >= 0, "plan.sample_steps must be >= 0 (0 = the trained diffuser.n_steps)")
         _check(self.sampler in SAMPLERS, f"plan.sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
 

@@ -73,7 +73,13 @@ class Planner(BasePlanner):
         self.max_code_error = self._code_error_threshold(config.plan.code_error_quantile)
         from planner_server.devices import resolve_dtype
 
-        self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
+        if config.plan.sample_dtype == "int8":      # dynamic int8 linears (OptionDiffuser.sample)
+            if self.device.type != "cpu":
+                raise art.ArtifactError("plan.sample_dtype=int8 runs on a CPU only; use bfloat16 or auto on "
+                                        f"{self.device}")
+            self._net_dtype = torch.qint8
+        else:
+            self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
         self.sample_steps = int(config.plan.sample_steps or diffuser.n_steps)
         self.takes_goal = bool(config.critic.goal_conditioned)
         self._goal_is_skill = tuple(spec.goal_dims) == tuple(spec.skill_slice)     # goals are demo points
@@ -109,7 +115,7 @@ class Planner(BasePlanner):
             extra={"n_candidates": p.n_candidates, "max_rounds": p.max_rounds, "data_speed": self.data_speed,
                    "code_error_quantile": p.code_error_quantile, "dataset_id": self.manifest.get("dataset_id"),
                    "code_version": self.manifest.get("code_version"), "device": str(self.device),
-                   "sample_dtype": "bfloat16" if self._net_dtype is not None else "float32",
+                   "sample_dtype": {None: "float32", torch.qint8: "int8"}.get(self._net_dtype, "bfloat16"),
                    "sample_steps": self.sample_steps, "sampler": p.sampler})
 
     # ------------------------------------------------------------------ mask inference (section 4.3)

@@ -92,9 +92,42 @@ class OptionDiffuser(nn.Module):
             raise ValueError(f"noise has shape {tuple(noise.shape)}; {sampler} with {k} steps for {b} rows "
                              f"needs ({need}, {b}, {self.x_dim})")
         sched = self._schedule(cond.device, k, sampler)
+        if net_dtype == torch.qint8:
+            return self._chain_int8(noise[-1], cond, noise, sched[0], sched[1])
         weights, biases, packed = self._layers(net_dtype, rows=b)
         return _chain(noise[-1], cond, noise, sched[0], sched[1], weights, biases,
                       net_dtype is not None, packed, self.predict == "x0")
+
+    def _chain_int8(self, x, cond, noise, tembs, coefs) -> torch.Tensor:
+        """:func:`_chain_impl`'s loop with the network's linear layers dynamically quantized to int8
+        (``torch.ao.quantization.quantize_dynamic``: int8 weights, activations quantized per call, the
+        products by the CPU's quantized engine) and everything else in float32. A cached quantized
+        copy of the network, rebuilt whenever the parameters change. Not bit-identical to float32:
+        docs/method.md says what it costs and gives."""
+        key = tuple((p.data_ptr(), p._version) for p in self.net.parameters())
+        cache = self.__dict__.get("_int8_cache")
+        if cache is None or cache[0] != key:
+            import copy
+            import warnings
+
+            from torch.ao.quantization import quantize_dynamic
+
+            with warnings.catch_warnings():         # torch 2.13 marks torch.ao.quantization deprecated
+                warnings.simplefilter("ignore")
+                qnet = quantize_dynamic(copy.deepcopy(self.net).eval(), {nn.Linear}, dtype=torch.qint8)
+            cache = (key, qnet)
+            self.__dict__["_int8_cache"] = cache
+        qnet = cache[1]
+        b = cond.shape[0]
+        for jj in range(len(tembs)):
+            i = len(tembs) - 1 - jj
+            sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = coefs[i]
+            h = qnet(torch.cat([x, cond, tembs[i].expand(b, -1)], -1)).float()
+            x0 = h if self.predict == "x0" else (x - sqrt_1m_ab * h) / sqrt_ab
+            x0 = x0.clamp(-6.0, 6.0)
+            mean = c_x0 * x0 + c_x * x
+            x = mean + sigma * noise[i] if i > 0 and noise.shape[0] > 1 else mean
+        return x
 
     @staticmethod
     def noise_slices(steps: int, sampler: str = "ddpm") -> int:
