@@ -89,10 +89,9 @@ def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
     from planner_server.methods.mstt.models import diffuser as dm
 
     d, k, n = p.sampling_model, p.sample_steps, p.config.plan.n_candidates
-    low = p._net_dtype
-    int8 = low == torch.qint8           # plan.sample_dtype=int8: the planner's loop against float32's
-    if int8:
-        low = None
+    own = p._net_dtype                  # what the planner samples in
+    int8 = own == torch.qint8           # plan.sample_dtype=int8: the planner's loop against float32's
+    low = None if int8 else own
     cond = p.obs_norm(torch.as_tensor(state)[None].repeat(n, 1))
     sampler = p.chain_sampler
     other = "ddpm" if sampler == "ddim" else "ddim"
@@ -111,7 +110,7 @@ def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
         fs["python loop, prepacked"] = lambda: dm._chain_impl(noise[-1], cond, noise, tembs, coefs, ws, bs,
                                                              True, True, x0)
     fs["int8 loop (planner)" if int8 else f"TorchScript loop{', prepacked' if packed else ''} (planner)"] = (
-        lambda: d.sample(cond, noise=noise, net_dtype=torch.qint8 if int8 else low, steps=k, sampler=sampler))
+        lambda: d.sample(cond, noise=noise, net_dtype=own, steps=k, sampler=sampler))
     if d is p.diffuser:
         fs[f"the same, sampler={other}"] = lambda: d.sample(cond, noise=noise_other, net_dtype=low, steps=k,
                                                            sampler=other)
@@ -119,7 +118,7 @@ def sampler_variants(p, state, calls: int, teacher_steps: int = 0) -> dict:
         tk = teacher_steps or p.config.distill.teacher_steps or p.diffuser.n_steps
         fs[f"the teacher, {tk} ddim steps"] = lambda: p.diffuser.sample(cond, noise=noise[-1:], net_dtype=low,
                                                                        steps=tk, sampler="ddim")
-    ref = d.sample(cond, noise=noise, net_dtype=torch.qint8 if int8 else low, steps=k, sampler=sampler)
+    ref = d.sample(cond, noise=noise, net_dtype=own, steps=k, sampler=sampler)
     same = {name: bool(torch.equal(f(), ref)) for name, f in list(fs.items())[:-1]}
     for f in fs.values():
         for _ in range(10):

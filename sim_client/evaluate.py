@@ -579,7 +579,7 @@ def _compare_cmd(args) -> int:
                     replan_every=args.replan_every or info.get("replan_every"), tracking=info.get("tracking"),
                     workers=args.workers, worker_spec=spec, ray=args.ray, ray_cpus=args.ray_cpus,
                     ray_gpus=args.ray_gpus, video_dir=Path(args.video) / m if args.video else None,
-                    loop_break=False if args.no_loop_break else None))
+                    loop_break=_loop_break(args)))
             finally:
                 planner.close()
     for m, p in missing.items():
@@ -623,6 +623,11 @@ def zenoh_plan_settings(over: dict, n_candidates: Optional[int]) -> Optional[int
             raise ValueError(f"--n-candidates {n_candidates} and --set plan.n_candidates={v} disagree")
         n_candidates = v
     return n_candidates
+
+
+def _loop_break(args) -> Optional[bool]:
+    """``run_episode(loop_break=...)`` for ``--no-loop-break``: off, or the world's default."""
+    return False if args.no_loop_break else None
 
 
 def eval_config(args) -> dict:
@@ -721,7 +726,7 @@ def _eval_cmd(args) -> int:
                                      execution=execution, progress=not args.quiet, replan_every=replan_every,
                                      workers=args.workers, worker_spec=spec, tracking=info.get("tracking"),
                                      send_goal=not args.no_goal, ray=args.ray, ray_cpus=args.ray_cpus,
-                                     ray_gpus=args.ray_gpus, loop_break=False if args.no_loop_break else None)
+                                     ray_gpus=args.ray_gpus, loop_break=_loop_break(args))
         else:
             results = evaluate(args.env, targets, args.episodes, planner, seed=args.seed, demo_file=args.demo,
                                execution=execution, png_dir=Path(png_dir) if png_dir else None,
@@ -729,7 +734,7 @@ def _eval_cmd(args) -> int:
                                replan_every=replan_every, workers=args.workers, worker_spec=spec,
                                tracking=info.get("tracking"), ray=args.ray, ray_cpus=args.ray_cpus,
                                ray_gpus=args.ray_gpus, video_dir=Path(args.video) if args.video else None,
-                               send_goal=not args.no_goal, loop_break=False if args.no_loop_break else None)
+                               send_goal=not args.no_goal, loop_break=_loop_break(args))
         wall = time.perf_counter() - t0
     finally:
         planner.close()
@@ -756,8 +761,8 @@ def _eval_cmd(args) -> int:
         return 0
     print(format_table(args.env, results, method=info.get("method", "mstt")))
     print(f"(planner on {describe(host)})")
-    lb = {t: r for t, r in results.items() if "loop_breaks" in r}
-    if lb and world.repeat_action is not None:
+    lb = {t: r for t, r in results.items() if "loop_breaks" in r}      # worlds with the rule (summarize)
+    if lb:
         print("(loop breaks, random first actions at repeated observations: " + ", ".join(
             f"{t} {r['loop_breaks']} in {r['loop_break_episodes']} of {r['episodes']} episodes" for t, r in lb.items())
             + ("; off" if args.no_loop_break else "") + ")")

@@ -623,7 +623,7 @@ class Session:
                     log.warning("publishing the studio run failed: %s", e)
             self.send({"type": "end", "lane": lane, "goal": bool(rec["goal"]), "return": round(rec["return"], 4),
                        "steps": int(rec["steps"]), "decisions": len(rec["tokens"]), "cost": rec["cost"],
-                       "loop_breaks": len(rec.get("loop_breaks", ())),
+                       "loop_breaks": len(rec["loop_breaks"]),
                        "failed": bool(rec["failed"]),
                        "plan_ms_p50": round(float(np.median(rec["plan_ms"])), 2) if rec["plan_ms"] else None,
                        "seconds": round(time.perf_counter() - t_run, 3)})

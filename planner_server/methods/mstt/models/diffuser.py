@@ -99,9 +99,10 @@ class OptionDiffuser(nn.Module):
                       net_dtype is not None, packed, self.predict == "x0")
 
     def _chain_int8(self, x, cond, noise, tembs, coefs) -> torch.Tensor:
-        """:func:`_chain_impl`'s loop with the network's linear layers dynamically quantized to int8
-        (``torch.ao.quantization.quantize_dynamic``: int8 weights, activations quantized per call, the
-        products by the CPU's quantized engine) and everything else in float32. A cached quantized
+        """:func:`_chain_impl`'s loop (the same :func:`_update`) with the network's linear layers
+        dynamically quantized to int8 (``torch.ao.quantization.quantize_dynamic``: int8 weights,
+        activations quantized per call, the products by the CPU's quantized engine) and everything
+        else in float32. A cached quantized
         copy of the network, rebuilt whenever the parameters change. Not bit-identical to float32:
         docs/method.md says what it costs and gives."""
         key = tuple((p.data_ptr(), p._version) for p in self.net.parameters())
@@ -119,14 +120,9 @@ class OptionDiffuser(nn.Module):
             self.__dict__["_int8_cache"] = cache
         qnet = cache[1]
         b = cond.shape[0]
-        for jj in range(len(tembs)):
-            i = len(tembs) - 1 - jj
-            sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = coefs[i]
+        for i in reversed(range(len(tembs))):
             h = qnet(torch.cat([x, cond, tembs[i].expand(b, -1)], -1)).float()
-            x0 = h if self.predict == "x0" else (x - sqrt_1m_ab * h) / sqrt_ab
-            x0 = x0.clamp(-6.0, 6.0)
-            mean = c_x0 * x0 + c_x * x
-            x = mean + sigma * noise[i] if i > 0 and noise.shape[0] > 1 else mean
+            x = _update(x, h, coefs[i], noise, i, self.predict == "x0")
         return x
 
     @staticmethod
@@ -235,7 +231,6 @@ def _chain_impl(x: torch.Tensor, cond: torch.Tensor, noise: torch.Tensor, tembs:
     no_scalars: List[Optional[Union[int, float, complex]]] = []
     for jj in range(len(tembs)):
         i = len(tembs) - 1 - jj
-        sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = coefs[i][0], coefs[i][1], coefs[i][2], coefs[i][3], coefs[i][4]
         h = torch.cat([x, cond, tembs[i].expand(b, -1)], -1)
         if low_precision:
             h = h.to(weights[0].dtype)
@@ -246,18 +241,26 @@ def _chain_impl(x: torch.Tensor, cond: torch.Tensor, noise: torch.Tensor, tembs:
                 h = F.linear(h, weights[j], biases[j])
             if j < n_layers - 1:
                 h = F.silu(h)
-        h = h.float()
-        if predict_x0:
-            x0 = h
-        else:
-            x0 = (x - sqrt_1m_ab * h) / sqrt_ab
-        x0 = x0.clamp(-6.0, 6.0)
-        mean = c_x0 * x0 + c_x * x
-        if i > 0 and noise.shape[0] > 1:
-            x = mean + sigma * noise[i]
-        else:
-            x = mean
+        x = _update(x, h.float(), coefs[i], noise, i, predict_x0)
     return x
+
+
+def _update(x: torch.Tensor, h: torch.Tensor, coef: List[torch.Tensor], noise: torch.Tensor, i: int,
+            predict_x0: bool) -> torch.Tensor:
+    """One denoising step from x_t (B, x_dim) and the network's float32 output ``h`` to the next
+    x: x0_hat (``h`` itself, or recovered from the predicted noise), clamped, then c_x0 * x0_hat +
+    c_x * x_t (+ sigma * noise[i] for i > 0 where the sampler draws); ``coef`` is :meth:`_schedule`'s
+    [sqrt(abar_t), sqrt(1 - abar_t), c_x0, c_x, sigma] for step i."""
+    sqrt_ab, sqrt_1m_ab, c_x0, c_x, sigma = coef[0], coef[1], coef[2], coef[3], coef[4]
+    if predict_x0:
+        x0 = h
+    else:
+        x0 = (x - sqrt_1m_ab * h) / sqrt_ab
+    x0 = x0.clamp(-6.0, 6.0)
+    mean = c_x0 * x0 + c_x * x
+    if i > 0 and noise.shape[0] > 1:
+        return mean + sigma * noise[i]
+    return mean
 
 
 _chain = Scripted(_chain_impl)
