@@ -34,13 +34,22 @@ def fast_bfloat16(device: str) -> bool:
 
 
 def resolve_dtype(name: str, device: str):
-    """``float32`` | ``bfloat16`` | ``auto`` -> None (float32, as stored) or ``torch.bfloat16``."""
+    """The sampling network's precision: ``float32`` | ``bfloat16`` | ``auto`` | ``int8`` |
+    ``auto_int8`` -> None (float32, as stored), ``torch.bfloat16`` or ``torch.qint8`` (dynamic int8
+    linears, CPU only). ``auto``: bfloat16 where it runs fast (:func:`fast_bfloat16`), else float32;
+    ``auto_int8``: the same, but int8 instead of float32 on a CPU."""
     import torch
 
     if name == "float32":
         return None
-    if name == "bfloat16" or (name == "auto" and fast_bfloat16(device)):
+    if name == "int8":
+        if not str(device).startswith("cpu"):
+            raise DeviceError(f"sample dtype int8 runs on a CPU only; use bfloat16 or auto on {device}")
+        return torch.qint8
+    if name == "bfloat16" or (name in ("auto", "auto_int8") and fast_bfloat16(device)):
         return torch.bfloat16
     if name == "auto":
         return None
-    raise DeviceError(f"unknown dtype {name!r}: float32, bfloat16 or auto")
+    if name == "auto_int8":
+        return torch.qint8 if str(device).startswith("cpu") else None
+    raise DeviceError(f"unknown dtype {name!r}: float32, bfloat16, auto, int8 or auto_int8")

@@ -142,6 +142,24 @@ def test_sample_dtype_setting_is_validated_and_resolved():
     assert resolve_dtype("bfloat16", "cpu") is torch.bfloat16
     assert resolve_dtype("auto", "cuda") is torch.bfloat16
     assert resolve_dtype("auto", "cpu") in (None, torch.bfloat16)
+    assert resolve_dtype("int8", "cpu") is torch.qint8
+    with pytest.raises(ValueError, match="CPU only"):
+        resolve_dtype("int8", "cuda")
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_auto_int8_is_bfloat16_where_fast_and_int8_on_other_cpus(monkeypatch, fast):
+    """``plan.sample_dtype=auto_int8``: bfloat16 where the hardware runs it fast (as ``auto``), else
+    int8 on a CPU and float32 on other devices; training dtypes do not take either int8 value."""
+    import planner_server.devices as devices
+    from planner_server.components.training import train_dtype
+
+    monkeypatch.setattr(devices, "fast_bfloat16", lambda device: fast)
+    assert devices.resolve_dtype("auto_int8", "cpu") is (torch.bfloat16 if fast else torch.qint8)
+    assert devices.resolve_dtype("auto", "cpu") is (torch.bfloat16 if fast else None)
+    for name in ("int8", "auto_int8"):
+        with pytest.raises(ValueError, match="float32, bfloat16 or auto"):
+            train_dtype(name, "diffuser.train_dtype")
 
 
 def test_strided_sampling_schedule():
@@ -292,6 +310,9 @@ def test_int8_is_a_plan_setting_of_the_shipped_fetch_planner():
     state = pl.obs_norm.mean.cpu().numpy()
     out = pl.plan(state, ctx, seed=3)
     assert out["observations"].shape == (pl.spec.horizon, pl.spec.state_dim) and out["n_feasible"] > 0
-    assert load_planner(folder).info().to_dict()["sample_dtype"] in ("float32", "bfloat16")   # auto
+    # the shipped setting, auto_int8: bfloat16 where it is native, int8 on other CPUs
+    from planner_server.devices import fast_bfloat16
+
+    assert load_planner(folder).info().to_dict()["sample_dtype"] == ("bfloat16" if fast_bfloat16("cpu") else "int8")
     with pytest.raises(Exception, match="sample_dtype"):
         load_planner(folder, {"sample_dtype": "int4"})

@@ -25,6 +25,8 @@ def train_dtype(name: str, field: str):
     from planner_server.devices import DeviceError, resolve_dtype
 
     try:
+        if str(name) not in ("float32", "bfloat16", "auto"):
+            raise DeviceError(name)
         return resolve_dtype(str(name), "cpu")
     except DeviceError:
         raise ValueError(f"{field} must be float32, bfloat16 or auto, got {name!r}") from None

@@ -133,6 +133,7 @@ class CriticConfig(Config):
 
 
 SAMPLERS = ("ddpm", "ddim", "distilled")
+SAMPLE_DTYPES = ("float32", "bfloat16", "auto", "int8", "auto_int8")
 
 
 @dataclass
@@ -167,7 +168,8 @@ class PlanConfig(Config):
     # Precision of the option diffuser's network while sampling candidates: "float32", "bfloat16"
     # (the update arithmetic stays float32), or "auto" = bfloat16 where the hardware runs it fast
     # (a CUDA device, or a CPU with AMX / AVX512-BF16) and float32 elsewhere; "int8" (CPU only):
-    # its linear layers dynamically quantized to int8 (torch.ao, the update arithmetic in float32).
+    # its linear layers dynamically quantized to int8 (torch.ao, the update arithmetic in float32);
+    # "auto_int8": as "auto", but int8 instead of float32 on a CPU without fast bfloat16.
     # Measured per world (docs/method.md, "Speed of one decision").
     sample_dtype: str = "float32"
     # Denoising steps per candidate at test time: 0 = the diffuser's trained schedule (diffuser.n_steps,
@@ -193,8 +195,8 @@ class PlanConfig(Config):
         _check(self.stay_radius >= 0, "plan.stay_radius must be >= 0 (0 = the world's goal radius)")
         _check(self.progress_weight >= 0 and self.progress_off_weight >= 0 and self.progress_tube >= 0,
                "plan.progress_weight, plan.progress_off_weight and plan.progress_tube must be >= 0")
-        _check(self.sample_dtype in ("float32", "bfloat16", "auto", "int8"),
-               "plan.sample_dtype must be 'float32', 'bfloat16', 'auto' or 'int8'")
+        _check(self.sample_dtype in SAMPLE_DTYPES,
+               f"plan.sample_dtype must be one of {', '.join(SAMPLE_DTYPES)}, got {self.sample_dtype!r}")
         _check(self.sample_steps >= 0, "plan.sample_steps must be >= 0 (0 = the trained diffuser.n_steps)")
         _check(self.sampler in SAMPLERS, f"plan.sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
 

@@ -71,15 +71,12 @@ class Planner(BasePlanner):
         self.code_error = code_error
         self.reward_max = reward_max          # the best reward in the training data (absorbing, with known_reward)
         self.max_code_error = self._code_error_threshold(config.plan.code_error_quantile)
-        from planner_server.devices import resolve_dtype
+        from planner_server.devices import DeviceError, resolve_dtype
 
-        if config.plan.sample_dtype == "int8":      # dynamic int8 linears (OptionDiffuser.sample)
-            if self.device.type != "cpu":
-                raise art.ArtifactError("plan.sample_dtype=int8 runs on a CPU only; use bfloat16 or auto on "
-                                        f"{self.device}")
-            self._net_dtype = torch.qint8
-        else:
+        try:        # None (float32), bfloat16, or qint8 (dynamic int8 linears: OptionDiffuser.sample)
             self._net_dtype = resolve_dtype(config.plan.sample_dtype, str(self.device))
+        except DeviceError as e:
+            raise art.ArtifactError(f"plan.sample_dtype={config.plan.sample_dtype}: {e}") from None
         self.sample_steps = int(config.plan.sample_steps or diffuser.n_steps)
         self.takes_goal = bool(config.critic.goal_conditioned)
         self._goal_is_skill = tuple(spec.goal_dims) == tuple(spec.skill_slice)     # goals are demo points

@@ -49,9 +49,10 @@ MSTT_PRESET = {
     # "Few-step student"; before: those 6 DDIM steps, "Speed of one decision", "Quality by setting").
     "plan.sampler": "distilled", "distill.student_steps": 1, "distill.teacher_steps": 6,
     "distill.pool": 131072, "distill.steps": 12000, "distill.batch": 256,
-    # The diffuser's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA;
-    # the same section).
-    "plan.sample_dtype": "auto",
+    # The student's network in bfloat16 where the hardware runs it fast (AMX / AVX512-BF16 / CUDA;
+    # the same section), elsewhere on a CPU its linears in dynamic int8 (docs/method.md,
+    # "plan.sample_dtype=int8": the same quality, x0.86 per decision on an AVX2 CPU).
+    "plan.sample_dtype": "auto_int8",
     # Demo progress leads the decision here and Q breaks ties: the critic's values are nearly flat
     # along long detours, which need nearly full speed to fit the 50-step episode (docs/method.md,
     # "Demo robustness").
