@@ -156,7 +156,7 @@ def main(argv=None) -> int:
     print(format_table(rows))
     print(f"({args.episodes} episodes per demo, seed {args.seed}, "
           f"{'goal ' + str(goal) + ' sent' if goal is not None else 'no goal sent'}, {time.perf_counter() - t0:.0f} s, "
-          f"artifacts {planner.planner.path}, manifest {info['manifest_hash'][:12]})")
+          f"artifacts {args.artifacts or 'embedded ' + args.env}, manifest {info['manifest_hash'][:12]})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"env": args.env, "episodes": args.episodes, "seed": args.seed,
