@@ -40,10 +40,11 @@ def resolve_dtype(name: str, device: str):
     ``auto_int8``: the same, but int8 instead of float32 on a CPU."""
     import torch
 
+    cpu = str(device).startswith("cpu")
     if name == "float32":
         return None
     if name == "int8":
-        if not str(device).startswith("cpu"):
+        if not cpu:
             raise DeviceError(f"sample dtype int8 runs on a CPU only; use bfloat16 or auto on {device}")
         return torch.qint8
     if name == "bfloat16" or (name in ("auto", "auto_int8") and fast_bfloat16(device)):
@@ -51,5 +52,5 @@ def resolve_dtype(name: str, device: str):
     if name == "auto":
         return None
     if name == "auto_int8":
-        return torch.qint8 if str(device).startswith("cpu") else None
+        return torch.qint8 if cpu else None
     raise DeviceError(f"unknown dtype {name!r}: float32, bfloat16, auto, int8 or auto_int8")

@@ -22,14 +22,11 @@ def train_dtype(name: str, field: str):
     """A training config's ``train_dtype`` (``float32`` | ``bfloat16`` | ``auto``: bfloat16 where the CPU
     runs it fast, ``planner_server.devices.fast_bfloat16``) -> None (float32) or ``torch.bfloat16``.
     ``field`` names the config field in the error message."""
-    from planner_server.devices import DeviceError, resolve_dtype
+    from planner_server.devices import resolve_dtype
 
-    try:
-        if str(name) not in ("float32", "bfloat16", "auto"):
-            raise DeviceError(name)
-        return resolve_dtype(str(name), "cpu")
-    except DeviceError:
-        raise ValueError(f"{field} must be float32, bfloat16 or auto, got {name!r}") from None
+    if str(name) not in ("float32", "bfloat16", "auto"):        # the sampling-only int8 values neither
+        raise ValueError(f"{field} must be float32, bfloat16 or auto, got {name!r}")
+    return resolve_dtype(str(name), "cpu")
 
 
 def autocast(dtype):

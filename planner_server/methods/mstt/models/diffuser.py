@@ -102,12 +102,10 @@ class OptionDiffuser(nn.Module):
         """:func:`_chain_impl`'s loop (the same :func:`_update`) with the network's linear layers
         dynamically quantized to int8 (``torch.ao.quantization.quantize_dynamic``: int8 weights,
         activations quantized per call, the products by the CPU's quantized engine) and everything
-        else in float32. A cached quantized
-        copy of the network, rebuilt whenever the parameters change. Not bit-identical to float32:
-        docs/method.md says what it costs and gives."""
-        key = tuple((p.data_ptr(), p._version) for p in self.net.parameters())
-        cache = self.__dict__.get("_int8_cache")
-        if cache is None or cache[0] != key:
+        else in float32, on a quantized copy of the network cached by :meth:`_cached`. Not
+        bit-identical to float32: docs/method.md says what it costs and gives."""
+
+        def quantized():
             import copy
             import warnings
 
@@ -115,10 +113,9 @@ class OptionDiffuser(nn.Module):
 
             with warnings.catch_warnings():         # torch 2.13 marks torch.ao.quantization deprecated
                 warnings.simplefilter("ignore")
-                qnet = quantize_dynamic(copy.deepcopy(self.net).eval(), {nn.Linear}, dtype=torch.qint8)
-            cache = (key, qnet)
-            self.__dict__["_int8_cache"] = cache
-        qnet = cache[1]
+                return quantize_dynamic(copy.deepcopy(self.net).eval(), {nn.Linear}, dtype=torch.qint8)
+
+        qnet = self._cached("_int8_cache", torch.qint8, quantized)
         b = cond.shape[0]
         for i in reversed(range(len(tembs))):
             h = qnet(torch.cat([x, cond, tembs[i].expand(b, -1)], -1)).float()
@@ -140,17 +137,26 @@ class OptionDiffuser(nn.Module):
         lin = [m for m in self.net if isinstance(m, nn.Linear)]
         if dtype is None:
             return [m.weight for m in lin], [m.bias for m in lin], False
-        key = (dtype, lin[0].weight.device, tuple(p._version for m in lin for p in (m.weight, m.bias)))
-        cache = self.__dict__.get("_layer_cache")
+
+        @torch.no_grad()
+        def converted():
+            ws = [m.weight.detach().to(dtype) for m in lin]
+            bs = [m.bias.detach().to(dtype) for m in lin]
+            packed = _can_prepack(ws[0])
+            if packed:
+                ws = [torch.ops.mkldnn._reorder_linear_weight(w, max(1, rows)) for w in ws]
+            return ws, bs, packed
+
+        return self._cached("_layer_cache", dtype, converted)
+
+    def _cached(self, slot: str, dtype, build):
+        """``build()``, kept in ``slot`` until the network's parameters change (device, storage or
+        version) or another ``dtype`` is asked for: the low-precision copies of the weights."""
+        key = (dtype, tuple((p.device, p.data_ptr(), p._version) for p in self.net.parameters()))
+        cache = self.__dict__.get(slot)
         if cache is None or cache[0] != key:
-            with torch.no_grad():
-                ws = [m.weight.detach().to(dtype) for m in lin]
-                bs = [m.bias.detach().to(dtype) for m in lin]
-                packed = _can_prepack(ws[0])
-                if packed:
-                    ws = [torch.ops.mkldnn._reorder_linear_weight(w, max(1, rows)) for w in ws]
-            cache = (key, (ws, bs, packed))
-            self.__dict__["_layer_cache"] = cache
+            cache = (key, build())
+            self.__dict__[slot] = cache
         return cache[1]
 
     def sample_timesteps(self, steps: int) -> list:
