@@ -61,7 +61,7 @@ def main(argv=None):
             s = torch.tensor(states[i])[None]
             t0 = time.perf_counter()
             for k in range(cap):
-                tok = p._candidates(s, p._noise([k], 1))[3]
+                tok = p._candidates(s, p._noise([k], 1))[2]
                 if masks[i].mask[int(tok[0])]:
                     break
             else:

@@ -1,4 +1,5 @@
 import pytest
+import numpy as np
 import torch
 
 from planner_server.methods.mstt.models.critic import MaskedCritic, in_option_return, option_features
@@ -316,3 +317,47 @@ def test_int8_is_a_plan_setting_of_the_shipped_fetch_planner():
     assert load_planner(folder).info().to_dict()["sample_dtype"] == ("bfloat16" if fast_bfloat16("cpu") else "int8")
     with pytest.raises(Exception, match="sample_dtype"):
         load_planner(folder, {"sample_dtype": "int4"})
+
+
+@pytest.mark.parametrize("act", [torch.nn.SiLU, torch.nn.ReLU])
+def test_linear_stack_runs_an_mlp_bit_for_bit(act):
+    """The planner's hot path calls an mlp's layers without their modules: the same numbers and
+    the same gradients; a network of other modules is refused (None), so callers keep the modules."""
+    from planner_server.components.nn import linear_stack, mlp, run_linear_stack
+
+    torch.manual_seed(0)
+    net = mlp(6, 16, 3, n_layers=4, act=act)
+    x = torch.randn(9, 6, requires_grad=True)
+    layers = linear_stack(net)
+    assert [a is not None for a, _, _ in layers] == [False, True, True, True]
+    got, ref = run_linear_stack(layers, x), net(x)
+    assert torch.equal(got, ref)
+    g1 = torch.autograd.grad(got.sum(), [x, net[0].weight])
+    g2 = torch.autograd.grad(ref.sum(), [x, net[0].weight])
+    assert all(torch.equal(a, b) for a, b in zip(g1, g2))
+    assert linear_stack(list(net)[1:]) is not None            # a tail that starts with its activation
+    assert linear_stack(torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.LayerNorm(2))) is None
+    assert linear_stack(torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.SiLU())) is None
+
+
+def test_the_planners_kept_weights_follow_the_critic():
+    """What the planner keeps between decisions (the mask embeddings per demo, the critic's split
+    first layer) is dropped when the critic's weights change: a planner whose critic changes after
+    it planned gives what a fresh planner with that critic gives."""
+    from planner_server.methods import embedded_artifacts, load_planner
+    from sim_client.demos import builtin_demo
+
+    folder = next(p for p in embedded_artifacts() if p.name == "maze2d")
+    used, fresh = load_planner(folder), load_planner(folder)
+    demo = builtin_demo("maze2d", used.spec.targets[0])
+    state = np.zeros(used.spec.state_dim, np.float32)
+    state[: used.spec.skill_dim] = demo[0]
+    before = used.plan(state, used.encode_demo(demo), seed=4)
+    for pl in (used, fresh):        # new storage (as loading other weights or moving devices gives)
+        for p_ in pl.critic.parameters():
+            p_.data = p_.data * 0.5
+    after = used.plan(state, used.encode_demo(demo), seed=4)
+    ref = fresh.plan(state, fresh.encode_demo(demo), seed=4)
+    assert after["q"] == ref["q"] and after["token"] == ref["token"]
+    assert np.array_equal(after["observations"], ref["observations"])
+    assert after["q"] != before["q"]

@@ -56,8 +56,9 @@ def test_scripted_progress_equals_the_python_function():
     ends = torch.rand(200, 2, generator=gen) * 1.4 - 0.2
     for state, tube in ((torch.tensor([0.5, 0.1]), 0.0), (torch.tensor([1.1, 0.6]), 0.1)):
         got = progress_bonus(state, ends, g, 0.05, 0.8, 0.5, tube)
-        ref = pg._bonus(state, ends, g, 0.05, 0.8, 0.5, tube, pg.TUBE_STEPS)
+        ref = pg._bonus(state, ends, *pg._geometry(g), 0.05, 0.8, 0.5, tube, pg.TUBE_STEPS)
         assert torch.equal(got, ref)
+        assert torch.equal(progress_bonus(state, ends, pg.guide_geometry(g), 0.05, 0.8, 0.5, tube), ref)
 
 
 def test_demo_guide_is_the_resampled_polyline():

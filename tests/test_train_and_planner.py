@@ -122,7 +122,7 @@ def test_fallbacks_are_reported(tiny_artifacts):
     for sd in range(3):
         for rr in p.plan_batch(np.stack([s]), [C(np.ones(240, bool))], seeds=[sd], n_candidates=64):
             seen.add(rr["token"])
-    cand = p._candidates(torch.tensor(s)[None].repeat(64, 1), p._noise([5], 64))[3].numpy()
+    cand = p._candidates(torch.tensor(s)[None].repeat(64, 1), p._noise([5], 64))[2].numpy()
     unseen = [t for t in range(240) if t not in set(cand.tolist()) | seen]
     m = np.zeros(240, bool)
     m[unseen[0]] = True

@@ -1,9 +1,10 @@
 """Small building blocks shared by the methods' models (pure torch, no I/O)."""
 from __future__ import annotations
 
-from typing import List
+from typing import List, Optional
 
 import torch.nn as nn
+import torch.nn.functional as F
 
 
 def mlp(d_in: int, d_hidden: int, d_out: int, n_layers: int = 3, act=nn.SiLU) -> nn.Sequential:
@@ -20,6 +21,31 @@ def mlp(d_in: int, d_hidden: int, d_out: int, n_layers: int = 3, act=nn.SiLU) ->
 def relu_mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
     """``depth`` hidden ReLU layers of width ``hidden`` (the baselines' networks)."""
     return mlp(inp, hidden, out, n_layers=depth + 1, act=nn.ReLU)
+
+
+def linear_stack(modules) -> Optional[list]:
+    """An ``mlp``'s modules (or a run of them) as ``(activation, weight, bias)`` per linear layer, the
+    activation (``F.silu``, ``F.relu`` or None) being the one just before it; None where a module is
+    neither a Linear nor one of those activations. With :func:`run_linear_stack`: the same
+    operations as calling the modules, without their per-call overhead (the planner's hot path)."""
+    acts = {nn.SiLU: F.silu, nn.ReLU: F.relu}
+    out, act = [], None
+    for m in modules:
+        if type(m) in acts and act is None:
+            act = acts[type(m)]
+        elif type(m) is nn.Linear:
+            out.append((act, m.weight, m.bias))
+            act = None
+        else:
+            return None
+    return out if act is None else None
+
+
+def run_linear_stack(layers: list, x):
+    """``x`` through :func:`linear_stack`'s layers."""
+    for act, w, b in layers:
+        x = F.linear(x if act is None else act(x), w, b)
+    return x
 
 
 class Scripted:

@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from planner_server.components.nn import mlp
+from planner_server.components.nn import linear_stack, mlp, run_linear_stack
 
 
 @dataclass
@@ -143,7 +143,9 @@ class SkillTokenizer(nn.Module):
     @torch.no_grad()
     def tokens(self, windows: torch.Tensor) -> torch.Tensor:
         if not self.training:             # the planner's case: no mode switch (a walk over the modules),
-            return self.quant.tokens(self.encoder(windows.flatten(1)))     # and the token alone
+            layers = linear_stack(self.encoder)           # the token alone, and the encoder's layers
+            x = windows.flatten(1)                        # called without their modules' overhead
+            return self.quant.tokens(self.encoder(x) if layers is None else run_linear_stack(layers, x))
         self.eval()
         out = self.encode(windows).tokens
         self.train()

@@ -23,7 +23,7 @@ from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import (compose_q, goal_option_features, goal_rewards, goal_state_input,
                                                        known_reward_terms, normalize_goal, option_features)
 from planner_server.components.tokenizer import code_distance, stay_codes
-from planner_server.methods.mstt.progress import demo_guide, guide_to_goal, progress_bonus
+from planner_server.methods.mstt.progress import demo_guide, guide_geometry, guide_to_goal, progress_bonus
 from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -82,6 +82,8 @@ class Planner(BasePlanner):
         self._goal_is_skill = tuple(spec.goal_dims) == tuple(spec.skill_slice)     # goals are demo points
         self._demo_cut = {}                   # (demo guide, goal) -> its mask and guide up to the goal, bounded
         self._goal_stay = {}                  # a goal's stay tokens (bytes of the goal -> (L,) bool), bounded
+        self._geo_cache = {}                  # a demo polyline's progress.guide_geometry, bounded
+        self._emb_cache = {}                  # the critic's mask embeddings of a set of masks, bounded
         # what samples the candidates: the diffuser by its own sampler, or (plan.sampler=distilled) the
         # few-step student by the DDIM update over its distill.student_steps steps
         self.student = None if student is None else student.eval().to(self.device)
@@ -222,14 +224,39 @@ class Planner(BasePlanner):
         """The progress term of ``state``'s (S,) candidates (n, H, S) along ``guide`` (P, d), taken at
         each candidate's state ``plan.replan_every`` steps ahead (where the next decision starts)."""
         a, b = self.spec.skill_slice
-        g = torch.as_tensor(np.asarray(guide, dtype=np.float32), device=self.device)
         # scored where the next decision will be taken (measured: better than the option's end)
         idx = min(self.config.plan.replan_every, obs.shape[1] - 1)
         reach = 1.5 * self.spec.horizon * self.spec.max_step     # how far along the demo an option can get
-        bonus = progress_bonus(state[a:b], obs[:, idx, a:b], g, self.spec.max_step, reach,
-                               self.config.plan.progress_off_weight, self.config.plan.progress_tube)
+        bonus = progress_bonus(state[a:b], obs[:, idx, a:b], self._guide_geometry(guide), self.spec.max_step,
+                               reach, self.config.plan.progress_off_weight, self.config.plan.progress_tube)
         # steps at full speed, each worth one step of reward in the critic's scaled units (1 - gamma)
         return self.config.plan.progress_weight * (1.0 - self.spec.gamma) * bonus
+
+    def _guide_geometry(self, guide) -> tuple:
+        """``progress.guide_geometry`` of a demo polyline, cached per polyline (every decision along
+        one demo ranks against the same one), bounded."""
+        g = np.asarray(guide, dtype=np.float32)
+        key = (g.shape, g.tobytes())
+        geo = self._geo_cache.get(key)
+        if geo is None:
+            if len(self._geo_cache) >= 1024:
+                self._geo_cache.clear()
+            geo = self._geo_cache[key] = guide_geometry(torch.tensor(g, device=self.device))
+        return geo
+
+    def _mask_embeddings(self, masks: np.ndarray, masks_t: torch.Tensor) -> tuple:
+        """The critic heads' embeddings (B, mask_emb) of the rows' masks (B, L), cached per set of
+        masks (a client's decisions along one demo share them), bounded."""
+        heads = (self.critic.q1.mask_net, self.critic.q2.mask_net)
+        key = (masks.shape, np.packbits(masks).tobytes(),
+               tuple((w.data_ptr(), w._version) for m in heads for w in (m.weight, m.bias)))
+        emb = self._emb_cache.get(key)
+        if emb is None:
+            if len(self._emb_cache) >= 1024:
+                self._emb_cache.clear()
+            maskf = masks_t.float()
+            emb = self._emb_cache[key] = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
+        return emb
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
@@ -245,7 +272,7 @@ class Planner(BasePlanner):
 
     @torch.no_grad()
     def _candidates(self, states: torch.Tensor, noise: torch.Tensor):
-        """Sample options at ``states`` (B, S) raw -> (normalized obs, obs, actions, tokens, code errors)."""
+        """Sample options at ``states`` (B, S) raw -> (obs, actions, tokens, code errors)."""
         x = self.sampling_model.sample(self.obs_norm(states), noise=noise, net_dtype=self._net_dtype,
                                        steps=self.sample_steps, sampler=self.chain_sampler)
         obs, act = self.codec.decode(x, states)
@@ -253,7 +280,7 @@ class Planner(BasePlanner):
         skill = self.tok_norm(obs[..., a:b])
         tokens = self.tokenizer.tokens(skill)
         code_err = code_distance(skill, tokens, self._code_traj) if self.max_code_error > 0 else None
-        return self.obs_norm(obs), obs, act.clamp(-1.0, 1.0), tokens, code_err
+        return obs, act.clamp(-1.0, 1.0), tokens, code_err
 
     def compose_q(self, heads: torch.Tensor, obs: torch.Tensor, goal: Optional[torch.Tensor] = None) -> torch.Tensor:
         """``critic.known_reward``: Q from the heads' output and the candidates' own states (B, H, S),
@@ -304,8 +331,7 @@ class Planner(BasePlanner):
             goal_raw = torch.as_tensor(goal_np).to(dev)
             goal_n = normalize_goal(goal_raw, self.obs_norm, self.spec)
             s_n = goal_state_input(s_n, goal_n)
-        maskf = masks_t.float()
-        emb = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
+        emb = self._mask_embeddings(masks, masks_t)
         best = [None] * bsz
         pending = list(range(bsz))
         rounds = [0] * bsz
@@ -315,53 +341,70 @@ class Planner(BasePlanner):
         for rnd in range(self.config.plan.max_rounds):
             if not pending:
                 break
-            rows = torch.tensor(pending, device=dev)
+            if len(pending) == bsz:         # every row (the first round): the batch's tensors as they are
+                r_states, r_s_n, r_emb, r_masks, r_goal_n, r_goal_raw = states, s_n, emb, masks_t, goal_n, goal_raw
+            else:
+                rows = torch.tensor(pending, device=dev)
+                r_states, r_s_n, r_masks = states[rows], s_n[rows], masks_t[rows]
+                r_emb = (emb[0][rows], emb[1][rows])
+                r_goal_n = None if goal_n is None else goal_n[rows]
+                r_goal_raw = None if goal_raw is None else goal_raw[rows]
             rseeds = [None if seeds[i] is None else int(seeds[i]) * 1000 + rnd for i in pending]
             noise = self._noise(rseeds, n)
-            obs_n, obs, act, tok, code_err = self._candidates(states[rows].repeat_interleave(n, 0), noise)
-            feas = masks_t[rows].repeat_interleave(n, 0).gather(1, tok[:, None]).squeeze(1)
+            # one state: its row broadcast to the n candidates (the same values as repeated rows)
+            cand_states = r_states.expand(n, -1) if len(pending) == 1 else r_states.repeat_interleave(n, 0)
+            obs, act, tok, code_err = self._candidates(cand_states, noise)
+            feas = r_masks.gather(1, tok.view(len(pending), n))          # (rows, n): the token is in the mask
             if code_err is not None:          # the token must also describe the candidate well
-                feas &= code_err <= self.max_code_error
-            feas = feas.view(len(pending), n)
+                feas &= (code_err <= self.max_code_error).view(len(pending), n)
             # Q (and the ranking) only where it can matter: the feasible candidates, and in the last
             # round every candidate of a row that has none (its fallback ranks them all)
-            need = feas.clone()
+            need = feas
             if rnd == self.config.plan.max_rounds - 1:
+                need = feas.clone()
                 need[~feas.any(1)] = True
-            sel = need.flatten().nonzero().squeeze(1)
-            feat = option_features(obs_n[sel], self.spec.skill_slice)
+            sel = need.flatten().nonzero().squeeze(1)          # row-major: each row's candidates in one run
+            group = None if len(pending) == 1 else sel // n
+            obs_sel = obs[sel]
+            feat = option_features(self.obs_norm(obs_sel), self.spec.skill_slice)
             g_sel = None
-            if goal_n is not None:
-                feat = goal_option_features(feat, goal_n[rows][sel // n], self.spec)
-                g_sel = goal_raw[rows][sel // n]
-            q_sel = self.critic.q_min_grouped(s_n[rows], feat, (emb[0][rows], emb[1][rows]), group=sel // n)
+            if r_goal_n is not None:       # one row: its goal broadcast to its candidates
+                feat = goal_option_features(feat, r_goal_n if group is None else r_goal_n[group], self.spec)
+                g_sel = r_goal_raw if group is None else r_goal_raw[group]
+            q_sel = self.critic.q_min_grouped(r_s_n, feat, r_emb, group=group)
             if self.config.critic.known_reward:     # the option's own rewards, from its states
-                q_sel = self.compose_q(q_sel, obs[sel], g_sel)
+                q_sel = self.compose_q(q_sel, obs_sel, g_sel)
             q = torch.full((len(pending) * n,), float("-inf"), device=dev)
             q[sel] = q_sel
             q = q.view(len(pending), n)
+            counts = need.sum(1).tolist()                   # how many of sel are each row's
+            n_feas = counts if need is feas else feas.sum(1).tolist()
             still = []
+            off = 0
             for j, i in enumerate(pending):
                 rounds[i] = rnd + 1
                 n_sampled[i] += n
-                nf = int(feas[j].sum())
+                nf = int(n_feas[j])
                 n_feasible[i] += nf
-                sl = slice(j * n, (j + 1) * n)
+                run = slice(off, off + counts[j])           # this row's part of sel
+                off += counts[j]
                 # the ranking: Q, plus demo progress where the row has a guide
                 score = q[j]
-                if guides[i] is not None and bool(need[j].any()):
+                if guides[i] is not None and counts[j]:
                     score = score.clone()
-                    score[need[j]] += self._progress(states[i], obs[sl][need[j]], guides[i])
-                last[i] = (obs[sl], act[sl], tok[sl], q[j], obs_n[sl], score, feas[j])
+                    score[sel[run] - j * n] += self._progress(states[i], obs_sel[run], guides[i])
+                last[i] = (j, obs, act, tok, q, score, feas)
                 if nf:
-                    qj = score.masked_fill(~feas[j], float("-inf"))
-                    k = int(qj.argmax())
-                    best[i] = (obs[sl][k], act[sl][k], int(tok[sl][k]), float(q[j][k]), None, k)
+                    # q is -inf outside ``need``, and a row with a feasible candidate needs exactly its
+                    # feasible ones: the argmax is over them
+                    k = int(score.argmax())
+                    best[i] = (obs[j * n + k], act[j * n + k], int(tok[j * n + k]), float(q[j, k]), None, k)
                 else:
                     still.append(i)
             pending = still
         for i in pending:       # no feasible candidate after K rounds: a defined, reported fallback
-            obs, act, tok, q, obs_n, score, _ = last[i]
+            j, obs, act, tok, q, score, _ = last[i]
+            obs, act, tok, q = obs[j * n:(j + 1) * n], act[j * n:(j + 1) * n], tok[j * n:(j + 1) * n], q[j]
             if not masks_t[i].any():
                 k, why = int(score.argmax()), "empty_mask"
             else:
@@ -384,7 +427,9 @@ class Planner(BasePlanner):
                                    "rejection_rate": 1 - n_feasible[i] / max(1, n_sampled[i]),
                                    "batch_size": bsz, "plan_ms": dt}}
             if candidates:          # the last round's candidates of this row, as ranked
-                c_obs, _, c_tok, c_q, _, _, c_feas = last[i]
+                j, c_obs, _, c_tok, c_q, _, c_feas = last[i]
+                rs = slice(j * n, (j + 1) * n)
+                c_obs, c_tok, c_q, c_feas = c_obs[rs], c_tok[rs], c_q[j], c_feas[j]
                 qn = c_q.cpu().numpy().astype(np.float32)
                 row["candidates"] = {"observations": c_obs.cpu().numpy().astype(np.float32),
                                      "tokens": c_tok.cpu().numpy().astype(np.int64),

@@ -64,14 +64,23 @@ def guide_to_goal(guide: np.ndarray, goal: np.ndarray, radius: float) -> np.ndar
     return out.astype(np.float32)
 
 
-def _project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor],
-             reach: float) -> Tuple[torch.Tensor, torch.Tensor]:
+def _geometry(guide: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor,
+                                             torch.Tensor]:
+    """What projecting onto the polyline ``guide`` (P, d) needs of it, per segment (M = P - 1): its
+    start ``a`` (M, d), direction ``ab`` (M, d), length ``seg`` (M,), the arc length at its start
+    ``cum`` (M,), its length bounded away from 0 ``safe`` (M,) and that squared ``safe2``."""
     a, b = guide[:-1], guide[1:]                                     # (M, d)
     ab = b - a
     seg = torch.linalg.vector_norm(ab, dim=-1)                       # (M,)
     cum = torch.cat([seg.new_zeros(1), seg.cumsum(0)])[:-1]          # arc length at each segment's start
     safe = seg.clamp_min(1e-9)
-    t = ((points[:, None] - a[None]) * ab[None]).sum(-1) / (safe ** 2)[None]   # (N, M)
+    return a, ab, seg, cum, safe, safe ** 2
+
+
+def _project(points: torch.Tensor, a: torch.Tensor, ab: torch.Tensor, seg: torch.Tensor, cum: torch.Tensor,
+             safe: torch.Tensor, safe2: torch.Tensor, s0: Optional[torch.Tensor],
+             reach: float) -> Tuple[torch.Tensor, torch.Tensor]:
+    t = ((points[:, None] - a[None]) * ab[None]).sum(-1) / safe2[None]        # (N, M)
     outside: Optional[torch.Tensor] = None
     if s0 is not None and math.isfinite(reach):
         lo = ((s0[:, None] - reach - cum[None]) / safe[None]).clamp(0, 1)
@@ -90,10 +99,11 @@ def _project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tenso
     return s, d.gather(1, k).squeeze(1)
 
 
-def _bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, max_step: float,
-           reach: float, off_weight: float, tube: float, tube_steps: float) -> torch.Tensor:
-    s0, _ = _project(state_pt[None], guide, None, math.inf)
-    s, off = _project(end_pts, guide, s0.expand(end_pts.shape[0]), reach)
+def _bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, a: torch.Tensor, ab: torch.Tensor, seg: torch.Tensor,
+           cum: torch.Tensor, safe: torch.Tensor, safe2: torch.Tensor, max_step: float, reach: float, off_weight: float, tube: float,
+           tube_steps: float) -> torch.Tensor:
+    s0, _ = _project(state_pt[None], a, ab, seg, cum, safe, safe2, None, math.inf)
+    s, off = _project(end_pts, a, ab, seg, cum, safe, safe2, s0.expand(end_pts.shape[0]), reach)
     b = (s - s0 - off_weight * off) / max_step
     if tube > 0:
         b = b - tube_steps * (off > tube).to(b.dtype)
@@ -101,6 +111,7 @@ def _bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, m
 
 
 _bonus_scripted = Scripted(_bonus)
+_geometry_scripted = Scripted(_geometry)
 
 
 def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor] = None,
@@ -108,17 +119,24 @@ def project(points: torch.Tensor, guide: torch.Tensor, s0: Optional[torch.Tensor
     """Arc length ``s`` (N,) of each point's nearest point on the polyline ``guide`` and the
     distance ``off`` (N,) to it. With ``s0`` (N,), only the part of the polyline within ``reach``
     arc length of ``s0`` counts (the segment holding ``s0`` always does)."""
-    return _project(points, guide, s0, float(reach))
+    return _project(points, *_geometry(guide), s0, float(reach))
 
 
-def progress_bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide: torch.Tensor, max_step: float,
+def guide_geometry(guide: torch.Tensor) -> tuple:
+    """``guide`` (P, d) prepared for :func:`progress_bonus` (its per-segment terms): a planner that
+    ranks many decisions along one demo computes this once per demo."""
+    return tuple(_geometry_scripted(guide))
+
+
+def progress_bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, guide, max_step: float,
                    reach: float, off_weight: float, tube: float = 0.0) -> torch.Tensor:
     """``(s(end) - s(state) - off_weight * off(end)) / max_step`` for one state (d,) and its
     candidates' end points (N, d): demo progress in steps at full speed. With ``tube`` > 0, a
     point farther than ``tube`` from the demo loses ``TUBE_STEPS`` more steps (it ranks below
-    every candidate inside the tube that does not go back that far). Runs as TorchScript (the
-    same operations as :func:`project` twice)."""
-    return _bonus_scripted(state_pt, end_pts, guide, float(max_step), float(reach), float(off_weight),
+    every candidate inside the tube that does not go back that far). ``guide``: the polyline (P, d),
+    or its :func:`guide_geometry`. Runs as TorchScript (the same operations as :func:`project` twice)."""
+    geo = guide_geometry(guide) if isinstance(guide, torch.Tensor) else guide
+    return _bonus_scripted(state_pt, end_pts, *geo, float(max_step), float(reach), float(off_weight),
                            float(tube), TUBE_STEPS)
 
 

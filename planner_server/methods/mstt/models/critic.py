@@ -11,18 +11,25 @@ training (relabelled goals) and planning (the request's goal) share.
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional, Tuple
 
 import torch
 import torch.nn as nn
 
-from planner_server.components.nn import mlp
+from planner_server.components.nn import linear_stack, mlp, run_linear_stack
+
+
+@functools.lru_cache(maxsize=None)
+def _feature_steps(h: int, n_points: int) -> torch.Tensor:
+    """The ``n_points`` steps of an H-step option that ``option_features`` reads (the last is H - 1)."""
+    with torch.inference_mode(False), torch.no_grad():
+        return torch.linspace(h / n_points - 1, h - 1, n_points).round().long()
 
 
 def option_features(obs: torch.Tensor, skill_slice, n_points: int = 8) -> torch.Tensor:
     """(B, H, state_dim) normalized option observations -> (B, n_points * skill_dim + state_dim)."""
-    h = obs.shape[1]
-    idx = torch.linspace(h / n_points - 1, h - 1, n_points).round().long()
+    idx = _feature_steps(obs.shape[1], n_points)
     pos = obs[:, idx, skill_slice[0]:skill_slice[1]].flatten(1)
     return torch.cat([pos, obs[:, -1]], -1)
 
@@ -61,8 +68,15 @@ def in_option_return(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
     scaled by (1 - gamma) like the critic's values. With ``CriticConfig.known_reward`` this part of
     Q is computed from the option's states, and the heads learn only the rest (the reward at the
     end state and the masked value beyond it)."""
-    disc = gamma ** torch.arange(rewards.shape[1], dtype=rewards.dtype)
+    disc = _discounts(rewards.shape[1], float(gamma), rewards.dtype, rewards.device)
     return (rewards * disc).sum(-1) * (1 - gamma)
+
+
+@functools.lru_cache(maxsize=64)
+def _discounts(n: int, gamma: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """gamma ** [0, 1, ..., n - 1] (``in_option_return``'s weights), made once per length and device."""
+    with torch.inference_mode(False), torch.no_grad():
+        return gamma ** torch.arange(n, dtype=dtype, device=device)
 
 
 def known_reward_terms(rewards: torch.Tensor, gamma: float,
@@ -109,20 +123,35 @@ class QHead(nn.Module):
         ``option`` (N, O) and ``group`` (N,) the state of each option (default: N = B * n options
         in B consecutive groups of n) -> (N,). The same function as ``forward`` on the repeated rows
         (equal up to float rounding): the first layer's state and mask columns are applied once per
-        state, not once per option."""
+        state, not once per option. With one state, ``group`` is not needed (every option is its)."""
+        w_s, w_o, w_e, bias, tail = self._grouped_weights(state.shape[-1], option.shape[-1])
+        shared = torch.addmm(bias, state, w_s) + emb @ w_e                          # (B, hidden)
+        if len(state) == 1:             # one state: the same rows as shared[group], without the gather
+            h = torch.addmm(shared, option, w_o)
+        else:
+            if group is None:
+                group = torch.arange(len(state), device=state.device).repeat_interleave(len(option) // len(state))
+            h = torch.addmm(shared[group], option, w_o)
+        return run_linear_stack(tail, h).squeeze(-1)      # the Sequential after the first layer
+
+    def _grouped_weights(self, s_dim: int, o_dim: int) -> tuple:
+        """The first layer's weight split into its state, option and mask columns (transposed views
+        of the same storage) and its bias, and the later layers as ``nn.linear_stack``, kept until
+        the parameters change: the calls ``grouped`` makes per decision, less their overhead."""
         first = self.net[0]
-        s_dim, o_dim = state.shape[-1], option.shape[-1]
-        w_s, w_o, w_e = first.weight.split([s_dim, o_dim, first.weight.shape[1] - s_dim - o_dim], 1)
-        shared = torch.addmm(first.bias, state, w_s.t()) + emb @ w_e.t()            # (B, hidden)
-        if group is None:
-            group = torch.arange(len(state), device=state.device).repeat_interleave(len(option) // len(state))
-        h = torch.addmm(shared[group], option, w_o.t())
-        tail = self.__dict__.get("_tail")       # the layers after the first (slicing builds a new Sequential)
-        if tail is None:
-            tail = self.__dict__["_tail"] = list(self.net)[1:]
-        for m in tail:
-            h = m(h)
-        return h.squeeze(-1)
+        # views taken under no_grad carry no gradient and those under inference mode are special:
+        # kept per mode, so a call that trains through them gets views that do
+        key = (s_dim, o_dim, torch.is_grad_enabled(), torch.is_inference_mode_enabled(),
+               tuple((q.data_ptr(), q._version) for q in self.net.parameters()))
+        cache = self.__dict__.get("_grouped_cache")
+        if cache is None or cache[0] != key:
+            w_s, w_o, w_e = first.weight.split([s_dim, o_dim, first.weight.shape[1] - s_dim - o_dim], 1)
+            tail = linear_stack(list(self.net)[1:])
+            if tail is None:
+                raise TypeError("QHead.grouped runs an mlp (Linear layers with SiLU or ReLU between them)")
+            cache = (key, (w_s.t(), w_o.t(), w_e.t(), first.bias, tail))
+            self.__dict__["_grouped_cache"] = cache
+        return cache[1]
 
 
 class MaskedCritic(nn.Module):
