@@ -23,6 +23,17 @@ def relu_mlp(inp: int, hidden: int, depth: int, out: int) -> nn.Sequential:
     return mlp(inp, hidden, out, n_layers=depth + 1, act=nn.ReLU)
 
 
+def weights_key(module) -> tuple:
+    """A cheap fingerprint of ``module``'s parameters: each one's object, device, storage and version
+    (so it changes when a parameter is replaced, moved, given new data or updated in place), for
+    caches of what is derived from the weights. Reads the parameter slots of the submodules
+    ``module`` had when first asked (walking ``parameters()`` per call costs tens of microseconds)."""
+    slots = module.__dict__.get("_weight_slots")
+    if slots is None:
+        slots = module.__dict__["_weight_slots"] = [(m._parameters, n) for m in module.modules() for n in m._parameters]
+    return tuple((id(p), p.device, p.data_ptr(), p._version) for d, n in slots if (p := d[n]) is not None)
+
+
 def linear_stack(modules) -> Optional[list]:
     """An ``mlp``'s modules (or a run of them) as ``(activation, weight, bias)`` per linear layer, the
     activation (``F.silu``, ``F.relu`` or None) being the one just before it; None where a module is

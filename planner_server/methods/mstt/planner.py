@@ -24,6 +24,7 @@ from planner_server.methods.mstt.models.critic import (compose_q, goal_option_fe
                                                        known_reward_terms, normalize_goal, option_features)
 from planner_server.components.tokenizer import code_distance, stay_codes
 from planner_server.methods.mstt.progress import demo_guide, guide_geometry, guide_to_goal, progress_bonus
+from planner_server.components.nn import weights_key
 from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
@@ -247,9 +248,8 @@ class Planner(BasePlanner):
     def _mask_embeddings(self, masks: np.ndarray, masks_t: torch.Tensor) -> tuple:
         """The critic heads' embeddings (B, mask_emb) of the rows' masks (B, L), cached per set of
         masks (a client's decisions along one demo share them), bounded."""
-        heads = (self.critic.q1.mask_net, self.critic.q2.mask_net)
-        key = (masks.shape, np.packbits(masks).tobytes(),
-               tuple((w.data_ptr(), w._version) for m in heads for w in (m.weight, m.bias)))
+        key = (masks.shape, np.packbits(masks).tobytes(), weights_key(self.critic.q1.mask_net),
+               weights_key(self.critic.q2.mask_net))
         emb = self._emb_cache.get(key)
         if emb is None:
             if len(self._emb_cache) >= 1024:

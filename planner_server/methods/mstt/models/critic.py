@@ -17,7 +17,7 @@ from typing import Optional, Tuple
 import torch
 import torch.nn as nn
 
-from planner_server.components.nn import linear_stack, mlp, run_linear_stack
+from planner_server.components.nn import linear_stack, mlp, run_linear_stack, weights_key
 
 
 @functools.lru_cache(maxsize=None)
@@ -141,8 +141,7 @@ class QHead(nn.Module):
         first = self.net[0]
         # views taken under no_grad carry no gradient and those under inference mode are special:
         # kept per mode, so a call that trains through them gets views that do
-        key = (s_dim, o_dim, torch.is_grad_enabled(), torch.is_inference_mode_enabled(),
-               tuple((q.data_ptr(), q._version) for q in self.net.parameters()))
+        key = (s_dim, o_dim, torch.is_grad_enabled(), torch.is_inference_mode_enabled(), weights_key(self.net))
         cache = self.__dict__.get("_grouped_cache")
         if cache is None or cache[0] != key:
             w_s, w_o, w_e = first.weight.split([s_dim, o_dim, first.weight.shape[1] - s_dim - o_dim], 1)

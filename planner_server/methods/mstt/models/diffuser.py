@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from planner_server.components.nn import Scripted, mlp
+from planner_server.components.nn import Scripted, mlp, weights_key
 
 
 def cosine_betas(n_steps: int, s: float = 0.008) -> torch.Tensor:
@@ -152,7 +152,7 @@ class OptionDiffuser(nn.Module):
     def _cached(self, slot: str, dtype, build):
         """``build()``, kept in ``slot`` until the network's parameters change (device, storage or
         version) or another ``dtype`` is asked for: the low-precision copies of the weights."""
-        key = (dtype, tuple((p.device, p.data_ptr(), p._version) for p in self.net.parameters()))
+        key = (dtype, weights_key(self.net))
         cache = self.__dict__.get(slot)
         if cache is None or cache[0] != key:
             cache = (key, build())
