@@ -7,7 +7,8 @@
    demo (seeds 0..N-1), with each stage timed by a wrapper: the Gaussian draws, the sampling loop, the
    decoding, the tokens, the critic, the known-reward rule, the demo-progress ranking and the rest
    (the wrappers add their own small overhead, so the stages sum to slightly more than a plain
-   decision).
+   decision), and how many ATen operations each stage dispatches in one decision (on a CPU each
+   costs a few microseconds before it computes anything).
 2. sampler: the denoising loop alone at the planner's candidates and steps, with the same noise,
    in four variants alternated call by call (medians of ``--calls``, and each variant's median
    ratio to the first): the Python loop on the plain weights (the code before the TorchScript
@@ -49,26 +50,35 @@ def _start(env: str):
     return state, demo
 
 
-def stages(p, state, demo, n: int) -> dict:
+def stages(p, state, demo, n: int) -> tuple:
+    """(ms per decision, ATen operations per decision) of each stage and of the whole decision; the
+    operations are counted over one more decision (``TorchDispatchMode``: every operation torch
+    dispatches, those inside TorchScript functions too)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
     ctx = p.encode_demo(demo)
     acc = collections.defaultdict(float)
+    label = ["rest"]
 
-    def wrap(obj, name, label):
+    def wrap(obj, name, stage):
         f = getattr(obj, name)
 
         def g(*a, **k):
+            label.append(stage)
             t = CLOCK[0]()
-            r = f(*a, **k)
-            acc[label] += CLOCK[0]() - t
-            return r
+            try:
+                return f(*a, **k)
+            finally:
+                acc[stage] += CLOCK[0]() - t
+                label.pop()
 
         setattr(obj, name, g)
 
-    for obj, name, label in ((p, "_noise", "draws"), (p.sampling_model, "sample", "sampling"),
+    for obj, name, stage in ((p, "_noise", "draws"), (p.sampling_model, "sample", "sampling"),
                              (p.codec, "decode", "decoding"), (p.tokenizer, "tokens", "tokens"),
                              (p.critic, "q_min_grouped", "critic"), (p, "compose_q", "known reward"),
                              (p, "_progress", "progress")):
-        wrap(obj, name, label)
+        wrap(obj, name, stage)
     for i in range(20):
         p.plan(state, ctx, seed=i)
     acc.clear()
@@ -79,7 +89,17 @@ def stages(p, state, demo, n: int) -> dict:
     out = {"decision": total}
     out.update({k: v / n * 1e3 for k, v in acc.items()})
     out["rest"] = total - sum(v for k, v in out.items() if k != "decision")
-    return out
+    ops = collections.Counter()
+
+    class Count(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            ops[label[-1]] += 1
+            return func(*args, **(kwargs or {}))
+
+    with Count():
+        p.plan(state, ctx, seed=0)
+    ops["decision"] = sum(ops.values())
+    return out, dict(ops)
 
 
 @torch.no_grad()
@@ -163,10 +183,10 @@ def main(argv=None) -> int:
     print(f"{args.env}: {info['n_candidates']} candidates x {info['sample_steps']} {info['sampler']} steps, "
           f"{info['sample_dtype']} sampling, one torch thread, {args.clock} clock")
     print(f"  ran on: {describe(host_info(info['sample_dtype']))}")
-    st = stages(p, state, demo, args.plans)
-    print(f"stages ({args.plans} decisions back to back, ms per decision):")
+    st, ops = stages(p, state, demo, args.plans)
+    print(f"stages ({args.plans} decisions back to back): ms per decision, ATen operations per decision")
     for k, v in st.items():
-        print(f"  {k:14s} {v:7.3f}")
+        print(f"  {k:14s} {v:7.3f}  {ops.get(k, 0):5d}")
     print(f"sampling loop variants ({args.calls} calls each, alternated):")
     for name, r in sampler_variants(p, state, args.calls).items():
         same = "" if r["same_numbers"] is None else ("  same numbers" if r["same_numbers"] else "  DIFFERENT numbers")

@@ -364,6 +364,12 @@ def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys
     assert "stages" in out and "sampling" in out and "TorchScript loop" in out
     assert "ran on: CPU" in out and f"sampling in {dtype}" in out
     assert "DIFFERENT numbers" not in out and "same numbers" in out
+    # each stage's operations per decision, which add up to the decision's
+    import re
+
+    rows = dict(re.findall(r"^  ([a-z ]+?)\s+[-\d.]+\s+(\d+)$", out.split("sampling loop")[0], re.M))
+    assert int(rows["sampling"]) > 0 and int(rows["critic"]) > 0
+    assert int(rows["decision"]) == sum(int(v) for k, v in rows.items() if k != "decision")
 
 
 def test_warmup_compiles_without_changing_later_decisions(tiny_artifacts):
