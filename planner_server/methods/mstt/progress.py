@@ -65,45 +65,48 @@ def guide_to_goal(guide: np.ndarray, goal: np.ndarray, radius: float) -> np.ndar
 
 
 def _geometry(guide: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor,
-                                             torch.Tensor]:
-    """What projecting onto the polyline ``guide`` (P, d) needs of it, per segment (M = P - 1): its
-    start ``a`` (M, d), direction ``ab`` (M, d), length ``seg`` (M,), the arc length at its start
-    ``cum`` (M,), its length bounded away from 0 ``safe`` (M,) and that squared ``safe2``."""
+                                             torch.Tensor, torch.Tensor]:
+    """What projecting onto the polyline ``guide`` (P, d) needs of it, per segment (M = P - 1), each
+    with a leading axis of 1 to broadcast against the points: its start ``a`` (1, M, d), direction
+    ``ab`` (1, M, d), length ``seg`` (1, M), the arc length at its start ``cum`` (1, M) and at its end
+    ``end`` (1, M), its length bounded away from 0 ``safe`` (1, M) and that squared ``safe2``."""
     a, b = guide[:-1], guide[1:]                                     # (M, d)
     ab = b - a
     seg = torch.linalg.vector_norm(ab, dim=-1)                       # (M,)
     cum = torch.cat([seg.new_zeros(1), seg.cumsum(0)])[:-1]          # arc length at each segment's start
     safe = seg.clamp_min(1e-9)
-    return a, ab, seg, cum, safe, safe ** 2
+    return a[None], ab[None], seg[None], cum[None], (cum + seg)[None], safe[None], (safe ** 2)[None]
 
 
 def _project(points: torch.Tensor, a: torch.Tensor, ab: torch.Tensor, seg: torch.Tensor, cum: torch.Tensor,
-             safe: torch.Tensor, safe2: torch.Tensor, s0: Optional[torch.Tensor],
+             end: torch.Tensor, safe: torch.Tensor, safe2: torch.Tensor, s0: Optional[torch.Tensor],
              reach: float) -> Tuple[torch.Tensor, torch.Tensor]:
-    t = ((points[:, None] - a[None]) * ab[None]).sum(-1) / safe2[None]        # (N, M)
+    p = points[:, None]                                              # (N, 1, d)
+    t = ((p - a) * ab).sum(-1) / safe2                               # (N, M)
     outside: Optional[torch.Tensor] = None
     if s0 is not None and math.isfinite(reach):
-        lo = ((s0[:, None] - reach - cum[None]) / safe[None]).clamp(0, 1)
-        hi = ((s0[:, None] + reach - cum[None]) / safe[None]).clamp(0, 1)
+        s0c = s0[:, None]
+        lo = ((s0c - reach - cum) / safe).clamp(0, 1)
+        hi = ((s0c + reach - cum) / safe).clamp(0, 1)
         t = torch.minimum(torch.maximum(t, lo), hi)
         # a segment wholly outside the window does not count
-        outside = ((cum + seg)[None] < s0[:, None] - reach) | (cum[None] > s0[:, None] + reach)
+        outside = (end < s0c - reach) | (cum > s0c + reach)
     else:
         t = t.clamp(0, 1)
-    proj = a[None] + t[..., None] * ab[None]
-    d = torch.linalg.vector_norm(points[:, None] - proj, dim=-1)
+    proj = a + t[..., None] * ab
+    d = torch.linalg.vector_norm(p - proj, dim=-1)
     if outside is not None:
         d = d.masked_fill(outside, float("inf"))
     k = d.argmin(1, keepdim=True)
-    s = (cum[None] + t * seg[None]).gather(1, k).squeeze(1)
+    s = (cum + t * seg).gather(1, k).squeeze(1)
     return s, d.gather(1, k).squeeze(1)
 
 
 def _bonus(state_pt: torch.Tensor, end_pts: torch.Tensor, a: torch.Tensor, ab: torch.Tensor, seg: torch.Tensor,
-           cum: torch.Tensor, safe: torch.Tensor, safe2: torch.Tensor, max_step: float, reach: float, off_weight: float, tube: float,
-           tube_steps: float) -> torch.Tensor:
-    s0, _ = _project(state_pt[None], a, ab, seg, cum, safe, safe2, None, math.inf)
-    s, off = _project(end_pts, a, ab, seg, cum, safe, safe2, s0.expand(end_pts.shape[0]), reach)
+           cum: torch.Tensor, end: torch.Tensor, safe: torch.Tensor, safe2: torch.Tensor, max_step: float,
+           reach: float, off_weight: float, tube: float, tube_steps: float) -> torch.Tensor:
+    s0, _ = _project(state_pt[None], a, ab, seg, cum, end, safe, safe2, None, math.inf)
+    s, off = _project(end_pts, a, ab, seg, cum, end, safe, safe2, s0.expand(end_pts.shape[0]), reach)
     b = (s - s0 - off_weight * off) / max_step
     if tube > 0:
         b = b - tube_steps * (off > tube).to(b.dtype)
