@@ -391,8 +391,8 @@ class Planner(BasePlanner):
                 # the ranking: Q, plus demo progress where the row has a guide
                 score = q[j]
                 if guides[i] is not None and counts[j]:
-                    score = score.clone()
-                    score[sel[run] - j * n] += self._progress(states[i], obs_sel[run], guides[i])
+                    idx = sel if len(pending) == 1 else sel[run] - j * n      # this row's candidates
+                    score = score.index_add(0, idx, self._progress(states[i], obs_sel[run], guides[i]))
                 last[i] = (j, obs, act, tok, q, score, feas)
                 if nf:
                     # q is -inf outside ``need``, and a row with a feasible candidate needs exactly its
