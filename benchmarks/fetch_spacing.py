@@ -23,7 +23,7 @@ import numpy as np
 
 
 def write_demo(path: Path, spacing: float) -> np.ndarray:
-    from planner_server.methods.mstt.planner import resample_polyline
+    from planner_server.methods.mstt.progress import resample_polyline
     from sim_client.worlds.fetch.env import SAFE_ROUTE
 
     pts = resample_polyline(SAFE_ROUTE, spacing)

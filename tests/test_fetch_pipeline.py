@@ -44,7 +44,7 @@ def test_eval_cli_in_process(fetch_tiny, tmp_path, demo):
     argv = ["eval", "--env", "fetch", "--targets", "Target", "--episodes", "2", "--in-process",
             "--artifacts", str(fetch_tiny / "art"), "--json", str(out), "--png-dir", str(tmp_path), "--quiet"]
     if demo == "file5cm":
-        from planner_server.methods.mstt.planner import resample_polyline
+        from planner_server.methods.mstt.progress import resample_polyline
 
         pts = resample_polyline(SAFE_ROUTE, 0.05)
         f = tmp_path / "demo5cm.csv"

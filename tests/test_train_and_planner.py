@@ -7,7 +7,8 @@ import torch
 
 from planner_server import artifacts as art
 from planner_server.methods.mstt.config import ConfigError, MSTTConfig, preset
-from planner_server.methods.mstt.planner import load_planner, resample_polyline
+from planner_server.methods.mstt.planner import load_planner
+from planner_server.methods.mstt.progress import resample_polyline
 from sim_client.worlds import get_world
 from planner_server.train_cli import main as train_main
 from sim_client.demos import polyline

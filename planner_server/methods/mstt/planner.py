@@ -23,22 +23,11 @@ from planner_server.methods.mstt.config import MSTTConfig
 from planner_server.methods.mstt.models.critic import (compose_q, goal_option_features, goal_rewards, goal_state_input,
                                                        known_reward_terms, normalize_goal, option_features)
 from planner_server.components.tokenizer import code_distance, stay_codes
-from planner_server.methods.mstt.progress import demo_guide, guide_geometry, guide_to_goal, progress_bonus
+from planner_server.methods.mstt.progress import (demo_guide, guide_geometry, guide_to_goal, progress_bonus,
+                                                  resample_polyline)
 from planner_server.components.nn import weights_key
 from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
-
-def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Resample a path by arc length at a constant ``spacing`` (keeps both ends)."""
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0:
-        return points[:1].copy()
-    n = int(np.floor(s[-1] / spacing)) + 1
-    q = np.linspace(0.0, spacing * (n - 1), n)
-    if s[-1] - q[-1] > 1e-9:
-        q = np.append(q, s[-1])
-    return np.stack([np.interp(q, s, points[:, i]) for i in range(points.shape[1])], axis=1)
 
 
 @dataclass(frozen=True)

@@ -33,11 +33,22 @@ import torch
 from planner_server.components.nn import Scripted
 
 
+def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Resample a path by arc length at a constant ``spacing`` (keeps both ends)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return points[:1].copy()
+    n = int(np.floor(s[-1] / spacing)) + 1
+    q = np.linspace(0.0, spacing * (n - 1), n)
+    if s[-1] - q[-1] > 1e-9:
+        q = np.append(q, s[-1])
+    return np.stack([np.interp(q, s, points[:, i]) for i in range(points.shape[1])], axis=1)
+
+
 def demo_guide(demo: np.ndarray, spacing: float) -> np.ndarray:
     """The polyline the progress term projects onto: the demo resampled by arc length at
     ``spacing`` (zero-length steps dropped), float32 (P >= 2, d)."""
-    from planner_server.methods.mstt.planner import resample_polyline
-
     demo = np.asarray(demo, dtype=np.float64)
     g = resample_polyline(demo, float(spacing)) if spacing > 0 else demo
     if len(g) < 2:
