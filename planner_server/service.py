@@ -243,8 +243,10 @@ class _EnvServer:
         self.dims = Dims.from_spec(self.spec)
         self.L = int(self.pinfo.codebook_size)
         self.manifest_hash = str(self.pinfo.manifest_hash)
-        self.plan_q: "queue.Queue" = queue.Queue()
-        self.control_q: "queue.Queue" = queue.Queue()
+        # SimpleQueue: put and a blocked get are C calls, so a waiting worker wakes sooner than
+        # through Queue's Python Condition (docs/deploy.md)
+        self.plan_q: "queue.SimpleQueue" = queue.SimpleQueue()
+        self.control_q: "queue.SimpleQueue" = queue.SimpleQueue()
         self.cache = MaskCache(svc.mask_cache_size)
         self.stats = EnvStats(svc.stats_window)
         self.lock = threading.Lock()      # one planner call at a time per env (workers share the planner)
@@ -347,7 +349,7 @@ class PlannerService:
         self.device = str(device)
         self.metrics = metrics
         self.server_id = check_replica_id(sanitize_chunk(server_id or str(session.zid())))
-        self._reject_q: "queue.Queue" = queue.Queue()
+        self._reject_q: "queue.SimpleQueue" = queue.SimpleQueue()
         self._closing = False
         self._drain_deadline = float("inf")
         self._started = False
@@ -512,7 +514,7 @@ class PlannerService:
             log.error("internal error on %s: %s", item.key, "".join(traceback.format_exception(e)).strip())
             self._finish(es, item, err=ProtocolError(ErrorCode.INTERNAL, f"{type(e).__name__}: {e}"))
 
-    def _drain(self, q: "queue.Queue", es: Optional[_EnvServer]) -> None:
+    def _drain(self, q: "queue.SimpleQueue", es: Optional[_EnvServer]) -> None:
         while True:
             try:
                 x = q.get_nowait()
