@@ -30,6 +30,16 @@ from planner_server.components.normalize import Normalizer, TrajCodec
 from shared.specs import WorldSpec
 
 
+def _kept(cache: dict, key, make, limit: int = 1024):
+    """``cache[key]``, made by ``make()`` where it is missing; a cache holding ``limit`` entries is
+    emptied first (the planner's per-demo and per-goal caches, bounded)."""
+    if key not in cache:
+        if len(cache) >= limit:
+            cache.clear()
+        cache[key] = make()
+    return cache[key]
+
+
 @dataclass(frozen=True)
 class DemoData:
     """What MSTT keeps of a demo beside its mask (``DemoContext.data``): the demo polyline for the
@@ -183,25 +193,22 @@ class Planner(BasePlanner):
     def demo_to_goal(self, guide: np.ndarray, goal: np.ndarray):
         """(mask, guide) of the demo polyline ``guide`` cut at ``goal`` (``progress.guide_to_goal``), or
         None where the demo ends at the goal anyway; cached per (demo, goal), bounded."""
-        key = (np.asarray(guide, np.float32).tobytes(), np.asarray(goal, np.float32).tobytes())
-        if key not in self._demo_cut:
-            if len(self._demo_cut) >= 1024:
-                self._demo_cut.clear()
+        def cut_at_goal():
             cut = guide_to_goal(guide, goal, self.spec.goal_radius)
-            self._demo_cut[key] = None if cut is guide else (np.asarray(self.encode_demo(cut).mask, bool), cut)
-        return self._demo_cut[key]
+            return None if cut is guide else (np.asarray(self.encode_demo(cut).mask, bool), cut)
+
+        key = (np.asarray(guide, np.float32).tobytes(), np.asarray(goal, np.float32).tobytes())
+        return _kept(self._demo_cut, key, cut_at_goal)
 
     def goal_stay_mask(self, goal: np.ndarray) -> np.ndarray:
         """(L,) bool: the stay tokens of ``goal`` (``stay_tokens``), cached; a request's goal implies staying
         there as a demo's end does."""
-        key = np.asarray(goal, np.float32).tobytes()
-        if key not in self._goal_stay:
-            if len(self._goal_stay) >= 4096:
-                self._goal_stay.clear()
+        def stay_mask():
             m = np.zeros(self.codebook_size, dtype=bool)
             m[self.stay_tokens(goal)] = True
-            self._goal_stay[key] = m
-        return self._goal_stay[key]
+            return m
+
+        return _kept(self._goal_stay, np.asarray(goal, np.float32).tobytes(), stay_mask, limit=4096)
 
     def token_paths(self, context: DemoContext) -> np.ndarray:
         """(F, H, skill_dim) float32: the decoded trajectory of each token the demo admits (in token
@@ -226,26 +233,20 @@ class Planner(BasePlanner):
         """``progress.guide_geometry`` of a demo polyline, cached per polyline (every decision along
         one demo ranks against the same one), bounded."""
         g = np.asarray(guide, dtype=np.float32)
-        key = (g.shape, g.tobytes())
-        geo = self._geo_cache.get(key)
-        if geo is None:
-            if len(self._geo_cache) >= 1024:
-                self._geo_cache.clear()
-            geo = self._geo_cache[key] = guide_geometry(torch.tensor(g, device=self.device))
-        return geo
+        return _kept(self._geo_cache, (g.shape, g.tobytes()),
+                     lambda: guide_geometry(torch.tensor(g, device=self.device)))
 
     def _mask_embeddings(self, masks: np.ndarray, masks_t: torch.Tensor) -> tuple:
         """The critic heads' embeddings (B, mask_emb) of the rows' masks (B, L), cached per set of
         masks (a client's decisions along one demo share them), bounded."""
         key = (masks.shape, np.packbits(masks).tobytes(), weights_key(self.critic.q1.mask_net),
                weights_key(self.critic.q2.mask_net))
-        emb = self._emb_cache.get(key)
-        if emb is None:
-            if len(self._emb_cache) >= 1024:
-                self._emb_cache.clear()
+
+        def embed():
             maskf = masks_t.float()
-            emb = self._emb_cache[key] = (self.critic.q1.embed(maskf), self.critic.q2.embed(maskf))
-        return emb
+            return self.critic.q1.embed(maskf), self.critic.q2.embed(maskf)
+
+        return _kept(self._emb_cache, key, embed)
 
     # ------------------------------------------------------------------ option selection (Algorithm 2)
     def _noise(self, seeds: Sequence[Optional[int]], n: int) -> torch.Tensor:
