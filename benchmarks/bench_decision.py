@@ -21,7 +21,9 @@
    elsewhere they are skipped.
 
 The first line says where it ran: the CPU model, its ISA path (AMX / AVX-512 / AVX2, from
-/proc/cpuinfo) with torch's kernel level, and the sampling dtype.
+/proc/cpuinfo) with torch's kernel level, and the sampling dtype; the second the host's speed at
+that moment (GFLOPS of float32 320 x 384 x 384 products through 12 weight matrices,
+``planner_server.devices.product_gflops``).
 
 One torch thread. The host's speed moves from run to run: compare figures from one run only.
 """
@@ -183,6 +185,9 @@ def main(argv=None) -> int:
     print(f"{args.env}: {info['n_candidates']} candidates x {info['sample_steps']} {info['sampler']} steps, "
           f"{info['sample_dtype']} sampling, one torch thread, {args.clock} clock")
     print(f"  ran on: {describe(host_info(info['sample_dtype']))}")
+    from planner_server.devices import product_gflops
+
+    print(f"  host speed now: float32 320x384x384 products (12 weights) at {product_gflops():.0f} GFLOPS (one thread)")
     st, ops = stages(p, state, demo, args.plans)
     print(f"stages ({args.plans} decisions back to back): ms per decision, ATen operations per decision")
     for k, v in st.items():

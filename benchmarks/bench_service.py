@@ -16,6 +16,12 @@ without batching.
    seconds against a server with batching (``--max-batch 16``) and without (``--max-batch 1``):
    completed plans per second, p50 / p99 latency and the mean batch size the server saw.
 
+Before and after the latency phase it prints the host's speed at that moment (GFLOPS of float32
+320 x 384 x 384 products through 12 weight matrices on one thread,
+``planner_server.devices.product_gflops``): a shared machine's speed moves by up to 2x within
+minutes, so figures from two runs compare only beside it (and only partly: it tracks a decision's
+time loosely, correlation about -0.5 over 150 samples on the AVX2 host).
+
 The server runs as ``python -m planner_server.cli`` (its own router on a free 127.0.0.1 port), so
 server and clients do not share a GIL. The benchmark builds that topology itself, so it takes none
 of the Zenoh endpoint flags of the other programs (``--connect``/``--listen``/``--config``). The FakePlanner's cost model (``--fake-delay-ms`` per
@@ -80,6 +86,22 @@ def stop_server(p):
         p.wait(15)
     except subprocess.TimeoutExpired:
         p.kill()
+
+
+def host_speed(args):
+    """``{"before": GFLOPS}`` of ``planner_server.devices.product_gflops`` on one thread (None with --fake)."""
+    if args.fake:
+        return None
+    import torch
+
+    from planner_server.devices import product_gflops
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return {"before": product_gflops()}
+    finally:
+        torch.set_num_threads(n)
 
 
 def local_planner(args):
@@ -242,17 +264,24 @@ def main(argv=None) -> int:
                "planner": "fake" if args.fake else args.artifacts, "env": args.env,
                "fake_cost_ms": {"per_call": args.fake_delay_ms, "per_row": args.fake_per_row_ms} if args.fake else None}
 
+    speed = host_speed(args)
     ep = f"tcp/127.0.0.1:{free_port()}"
     srv = start_server(args, ep, 16)
     try:
         lat = bench_latency(args, ep, spec, demo)
         results["latency_ms"] = lat
+        if speed is not None:
+            speed["after"] = host_speed(args)["before"]
+            results["host_speed_gflops"] = speed
         from shared.hostinfo import describe
 
         sp = lat["sampler"]
         print(f"server ran on: {describe(lat['server_host'])}"
               + (f"; {sp['n_candidates']} candidates x {sp['sample_steps']} {sp['sampler']} steps"
                  if sp.get("sampler") else ""))
+        if speed is not None:
+            print(f"host speed: float32 320x384x384 products (12 weights) at {speed['before']:.0f} GFLOPS before the latency "
+                  f"phase, {speed['after']:.0f} after (one thread; it moves between runs)")
         print(f"latency, one query at a time ({lat['queries']} queries):")
         print(f"  in-process   p50 {lat['in_process']['p50']:7.3f} ms   p99 {lat['in_process']['p99']:7.3f} ms")
         print(f"  over zenoh   p50 {lat['zenoh']['p50']:7.3f} ms   p99 {lat['zenoh']['p99']:7.3f} ms   "

@@ -54,3 +54,35 @@ def resolve_dtype(name: str, device: str):
     if name == "auto_int8":
         return torch.qint8 if cpu else None
     raise DeviceError(f"unknown dtype {name!r}: float32, bfloat16, auto, int8 or auto_int8")
+
+
+def product_gflops(rows: int = 320, width: int = 384, n_weights: int = 12, seconds: float = 0.25) -> float:
+    """How fast this CPU multiplies float32 right now, on the calling thread's torch threads: GFLOPS
+    of (rows, width) x (width, width) products cycling through ``n_weights`` weight matrices (12 of
+    384 x 384 are 7 MB, more than a core's L2 here, as a decision's weights are), repeated for about
+    ``seconds`` (the median of five slices). A shared machine's speed moves from minute to minute;
+    benchmarks print this beside their figures so that runs at different moments can be read
+    against each other."""
+    import time
+
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(rows, width, generator=g)
+    ws = [torch.randn(width, width, generator=g) for _ in range(max(1, int(n_weights)))]
+    flop = 2.0 * rows * width * width * len(ws)
+    with torch.inference_mode():
+        for w in ws:
+            torch.mm(x, w)
+        t0 = time.perf_counter()
+        for w in ws:
+            torch.mm(x, w)
+        n = max(1, int(seconds / 5 / max(time.perf_counter() - t0, 1e-6)))
+        rates = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                for w in ws:
+                    torch.mm(x, w)
+            rates.append(n * flop / (time.perf_counter() - t0) / 1e9)
+    return float(sorted(rates)[2])

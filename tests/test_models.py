@@ -148,6 +148,22 @@ def test_sample_dtype_setting_is_validated_and_resolved():
         resolve_dtype("int8", "cuda")
 
 
+def test_product_gflops_counts_the_products_it_times(monkeypatch):
+    """``devices.product_gflops`` (the host-speed line of the benchmarks): with a product that takes
+    1 ms, a 100 x 100 x 100 one reads as 2 GFLOPS (2 * 100^3 flop per millisecond), slightly less
+    for the sleep's overshoot; the real product gives a positive finite figure."""
+    import math
+    import time as _time
+
+    import planner_server.devices as devices
+
+    real = devices.product_gflops(rows=32, width=32, n_weights=2, seconds=0.01)
+    assert math.isfinite(real) and real > 0
+    monkeypatch.setattr(torch, "mm", lambda a, b: _time.sleep(1e-3))
+    slow = devices.product_gflops(rows=100, width=100, n_weights=3, seconds=0.05)
+    assert 1.2 < slow <= 2.0
+
+
 @pytest.mark.parametrize("fast", [True, False])
 def test_auto_int8_is_bfloat16_where_fast_and_int8_on_other_cpus(monkeypatch, fast):
     """``plan.sample_dtype=auto_int8``: bfloat16 where the hardware runs it fast (as ``auto``), else

@@ -353,6 +353,7 @@ def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys
     variants, the scripted loop giving the same numbers as the Python one; on the float32 path too
     (whose plain weights require grad: it once crashed there), and it says where it ran."""
     import importlib.util
+    import re
     from pathlib import Path
 
     path = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_decision.py"
@@ -364,10 +365,9 @@ def test_bench_decision_runs_and_checks_the_loop_variants(tiny_artifacts, capsys
     out = capsys.readouterr().out
     assert "stages" in out and "sampling" in out and "TorchScript loop" in out
     assert "ran on: CPU" in out and f"sampling in {dtype}" in out
+    assert re.search(r"host speed now: float32 320x384x384 products \(12 weights\) at \d+ GFLOPS", out)
     assert "DIFFERENT numbers" not in out and "same numbers" in out
     # each stage's operations per decision, which add up to the decision's
-    import re
-
     rows = dict(re.findall(r"^  ([a-z ]+?)\s+[-\d.]+\s+(\d+)$", out.split("sampling loop")[0], re.M))
     assert int(rows["sampling"]) > 0 and int(rows["critic"]) > 0
     assert int(rows["decision"]) == sum(int(v) for k, v in rows.items() if k != "decision")
