@@ -12,7 +12,7 @@ picks the built-in demo, sets the speed to "as fast as possible" and presses Run
 ``data-first-decision-ms`` (Run pressed -> the first decision message handled) and
 ``data-decisions-per-s`` (decisions after the first over the time from the first to the last).
 For reference the same episodes are then run without the studio, by the project's runner over the
-same service (``sim_client.evaluate.OverZenoh`` + ``run_episode``): decisions per second there.
+same service (``sim_client.planners.OverZenoh`` + ``run_episode``): decisions per second there.
 """
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def main() -> int:
                 print(json.dumps(out["runs"][-1]), flush=True)
             b.close()
         # the same episodes without the studio: the runner over the same service
-        from sim_client.evaluate import OverZenoh
+        from sim_client.planners import OverZenoh
         from sim_client.demos import builtin_demo
         from sim_client.runner import make_world, run_episode
 

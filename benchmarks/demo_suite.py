@@ -140,7 +140,8 @@ def main(argv=None) -> int:
         for d in demos:
             print(f"{d.name:<20}{d.target:<7}{len(d.points):>5} points  {d.category}")
         return 0
-    from sim_client.evaluate import InProcess, plan_overrides
+    from sim_client.evaluate import plan_overrides
+    from sim_client.planners import InProcess
 
     over = plan_overrides(args.overrides)
     planner = InProcess(args.artifacts, args.env, plan_overrides=over or None)

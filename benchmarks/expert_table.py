@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
-    from sim_client.evaluate import format_table
+    from sim_client.tables import format_table
     from sim_client.worlds import get_world
 
     world = get_world(args.env)

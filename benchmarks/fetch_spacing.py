@@ -52,7 +52,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from sim_client.demos import builtin_demo, load_demo
-    from sim_client.evaluate import InProcess, plot_target, summarize
+    from sim_client.evaluate import plot_target, summarize
+    from sim_client.planners import InProcess
     from sim_client.runner import run_episode
 
     out = Path(args.out_dir)

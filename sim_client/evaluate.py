@@ -15,94 +15,9 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from sim_client.planners import InProcess, OverZenoh
+from sim_client.tables import format_comparison, format_table
 from sim_client.worlds import get_world
-
-class InProcess:
-    """The planner loaded in this process (torch imported here, on demand). A demo's handle is the
-    planner's ``DemoContext`` (what the service's cache holds for it)."""
-
-    def __init__(self, artifacts: Optional[str], env: str, n_candidates: Optional[int] = None,
-                 plan_overrides: Optional[dict] = None, device: str = "cpu"):
-        import torch
-
-        from planner_server.methods import embedded_artifacts, load_planner
-
-        torch.set_num_threads(1)        # measured fastest for one planner on 2 cores
-
-        if artifacts is None:
-            found = [p for p in embedded_artifacts() if p.name == env]
-            if not found:
-                raise FileNotFoundError(f"no embedded artifacts for {env}; pass --artifacts DIR (from mstt-train)")
-            artifacts = str(found[0])
-        self.planner = load_planner(artifacts, plan_overrides=plan_overrides, device=device)
-        self.pinfo = self.planner.info()
-        if self.pinfo.spec.name != env:
-            raise ValueError(f"{artifacts} holds {self.pinfo.spec.name} artifacts, not {env}")
-        self.n_candidates = n_candidates
-
-    def info(self) -> dict:
-        return self.pinfo.to_dict()
-
-    def mask(self, demo: np.ndarray):
-        """(handle, feasible tokens): the handle is the planner's context of the demo."""
-        ctx = self.planner.encode_demo(demo)
-        return ctx, ctx.n_feasible
-
-    def plan_fn(self, handle, candidates: bool = False, goal=None):
-        """A planner run without a demo (the source world's sanity row of a mask-free method) gets an
-        open mask and no demo data. ``candidates``: plans carry the candidates the decision ranked;
-        ``goal``: plan for it (a planner whose info says ``takes_goal``)."""
-        from planner_server.methods.base import DemoContext
-
-        ctx = handle if handle is not None else DemoContext(mask=np.ones(self.pinfo.codebook_size, dtype=bool))
-        g = None if goal is None else np.asarray(goal, dtype=np.float32)
-        return lambda state, seed: self.planner.plan(state, ctx, seed=seed, n_candidates=self.n_candidates, goal=g,
-                                                     candidates=candidates)
-
-    def token_paths(self, demo: np.ndarray):
-        """(F, H, skill_dim) paths of the tokens the demo admits (None where the planner has none)."""
-        return self.planner.token_paths(self.planner.encode_demo(demo))
-
-    def close(self):
-        pass
-
-
-class OverZenoh:
-    """A planner server reached over Zenoh (sim_client.remote.RemotePlanner)."""
-
-    def __init__(self, env: str, zenoh: dict, n_candidates: Optional[int], run: str):
-        """``zenoh``: the flags of ``shared.zenoh_config.add_zenoh_arguments`` (``zenoh_settings``)."""
-        from sim_client.remote import RemotePlanner
-
-        self.remote = RemotePlanner(env=env, connect=zenoh.get("connect"), config_file=zenoh.get("config"),
-                                    mode=zenoh.get("mode"), listen=zenoh.get("listen"),
-                                    scouting=True if zenoh.get("scouting") else None,
-                                    prefix=zenoh.get("prefix") or "mstt", run_id=run,
-                                    wait_s=float(zenoh.get("wait") or 10.0))
-        self.n_candidates = n_candidates
-
-    def info(self) -> dict:
-        return self.remote.info()
-
-    def mask(self, demo: np.ndarray):
-        self.remote.publish_demo(demo)      # its own demo id (a content hash); trajectories name it
-        mask_id, feasible = self.remote.infer_mask(demo)
-        return mask_id, len(feasible)
-
-    def plan_fn(self, handle, candidates: bool = False, goal=None):
-        return lambda state, seed: self.remote.plan(state, mask_id=handle, seed=seed, n_candidates=self.n_candidates,
-                                                    candidates=candidates, goal=goal)
-
-    def token_paths(self, demo: np.ndarray):
-        """(F, H, skill_dim) paths of the tokens the demo admits, where the planner has them."""
-        return self.remote.planner.mask_reply(demo, paths=True).get("paths")
-
-    def publish(self, rec: dict, episode: str) -> None:
-        self.remote.publish_traj(episode, {k: rec[k] for k in ("states", "actions", "rewards")})
-
-    def close(self):
-        self.remote.close()
-
 
 def _ms(x: np.ndarray) -> Dict[str, float]:
     return {"mean": float(np.mean(x)), "std": float(np.std(x))}
@@ -139,65 +54,6 @@ def summarize(env: str, episodes: List[dict]) -> dict:
     if world.metrics is not None:
         out.update(world.metrics(episodes))
     return out
-
-
-def _cell(col, r: dict) -> str:
-    if col.kind == "percent":
-        return f"{r[col.key] * 100:.0f}%"
-    return f"{r[col.key + '_mean']:.2f}±{r[col.key + '_std']:.2f}"
-
-
-def format_table(env: str, results: Dict[str, dict], method: str = "mstt") -> str:
-    """The world's table (its columns, the Steps floor where it has one) with the paper's figures beside."""
-    world = get_world(env)
-    cols = world.columns
-    widths = [18 if c.kind == "mean_std" else 8 for c in cols]
-    paper = world.paper.get(method, {})
-    hdr = f"{'target':<8}" + "".join(f"{c.title:>{w}}" for c, w in zip(cols, widths))
-    if world.floors:
-        hdr += f"{'floor':>7}"
-    hdr += f"   | paper {method.upper()}: " + " / ".join(c.title for c in cols)
-    lines = [hdr, "-" * len(hdr)]
-    for t, r in results.items():
-        row = f"{t:<8}" + "".join(f"{_cell(c, r):>{w}}" for c, w in zip(cols, widths))
-        if world.floors:
-            row += f"{world.floors.get(t, '-'):>7}"
-        p = paper.get(t, {})
-        row += "   | " + " / ".join(p.get(c.title, "-") for c in cols)
-        lines.append(row)
-    return "\n".join(lines)
-
-
-def average(results: Dict[str, dict]) -> dict:
-    """The mean over targets of every per-target mean and rate (the paper's "Average" column)."""
-    keys = [k for k, v in next(iter(results.values())).items()
-            if isinstance(v, float) and (k.endswith("_mean") or k.endswith("_rate"))]
-    out = {k: float(np.mean([r[k] for r in results.values()])) for k in keys}
-    out.update({k[:-5] + "_std": float("nan") for k in keys if k.endswith("_mean")})
-    return out
-
-
-def format_comparison(env: str, by_method: Dict[str, Dict[str, dict]]) -> str:
-    """The paper's comparison (Tables 1 and 2): one block per target and the average, a row per
-    method, each cell ours with the paper's figure in brackets."""
-    world = get_world(env)
-    cols = world.columns
-    targets = list(next(iter(by_method.values())))
-    lines = []
-    for t in targets + (["Average"] if len(targets) > 1 else []):
-        hdr = f"{world.name} {t:<10}" + "".join(f"{c.title:>30}" for c in cols)
-        lines += [hdr, "-" * len(hdr)]
-        for m, res in by_method.items():
-            r = average(res) if t == "Average" else res[t]
-            paper = world.paper.get(m, {}).get(t, {})
-            cells = []
-            for c in cols:
-                ours = _cell(c, r).replace("±nan", "")
-                cells.append(f"{ours} ({paper.get(c.title, '-')})")
-            lines.append(f"{m:<{len(world.name) + 11}}" + "".join(f"{x:>30}" for x in cells))
-        lines.append("")
-    lines.append("each cell: measured here (the paper's figure)")
-    return "\n".join(lines)
 
 
 def plot_target(env: str, target: str, demo: np.ndarray, episodes: List[dict], out: Path, n_paths: int = 20) -> None:

@@ -18,7 +18,7 @@ opens its own Zenoh session there, after its start:
   ``PlannerClient`` pinned to the parent's manifest hash, so all workers plan with the artifacts
   the parent's run is pinned to (and spread over the replicas like any client);
 - ``{"kind": "in_process", "env", "artifacts", "n_candidates", "plan_overrides", "device"}``: the
-  planner loaded in the worker (``sim_client.evaluate.InProcess``, one torch thread; on Ray the
+  planner loaded in the worker (``sim_client.planners.InProcess``, one torch thread; on Ray the
   artifact folder must be readable at that path on every node, as the embedded ones are).
 
 An episode is a pure function of (env, target, demo, seed, execution, replan_every) and the
@@ -145,7 +145,7 @@ def _planner(spec: dict) -> dict:
                                                                                n_candidates=nc, goal=goal))
         w["close"] = pc.close
     else:
-        from sim_client.evaluate import InProcess
+        from sim_client.planners import InProcess
 
         ip = InProcess(spec["artifacts"], spec["env"], spec["n_candidates"], plan_overrides=spec["plan_overrides"],
                        device=spec.get("device") or "cpu")

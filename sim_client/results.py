@@ -234,7 +234,7 @@ def load_docs(paths: Iterable) -> List[dict]:
 
 
 def _merge_cmd(args) -> int:
-    from sim_client.evaluate import format_table
+    from sim_client.tables import format_table
 
     docs = load_docs(args.inputs)
     if args.out and Path(args.out).is_file() and not args.replace:

@@ -121,7 +121,8 @@ def test_bc_ta_starts_from_bc_and_moves(trained):
 
 @pytest.mark.parametrize("method", ["bc", "diffuser_t"])
 def test_one_episode_through_the_runner(trained, method):
-    from sim_client.evaluate import InProcess, evaluate
+    from sim_client.evaluate import evaluate
+    from sim_client.planners import InProcess
 
     planner = InProcess(str(trained / method), "maze2d")
     info = planner.info()
@@ -201,7 +202,8 @@ def test_fetch_diffuser_and_diffuser_t(tmp_path):
     position-only demo; one tracked episode reports the box's cost."""
     from sim_client.data import collect_to_minari
     from sim_client.demos import builtin_demo, save_demo
-    from sim_client.evaluate import InProcess, evaluate
+    from sim_client.evaluate import evaluate
+    from sim_client.planners import InProcess
 
     fetch = get_world("fetch")
     collect_to_minari("fetch", tmp_path / "data", steps=600, seed=0, progress=False)

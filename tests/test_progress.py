@@ -122,7 +122,7 @@ def test_planner_progress_ranks_only_feasible_candidates(tiny_artifacts):
 
 def test_in_process_handle_carries_the_guide(tiny_artifacts):
     from planner_server.methods.base import DemoContext
-    from sim_client.evaluate import InProcess
+    from sim_client.planners import InProcess
 
     ip = InProcess(str(tiny_artifacts), "maze2d", plan_overrides={"progress_weight": 200.0})
     demo = maze2d_demo("T2")

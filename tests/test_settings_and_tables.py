@@ -2,7 +2,8 @@
 import pytest
 
 from shared.overrides import OverrideError, apply_overrides, parse_overrides
-from sim_client.evaluate import average, format_comparison, format_table, plan_overrides
+from sim_client.evaluate import plan_overrides
+from sim_client.tables import average, format_comparison, format_table
 
 BASE = {"critic": {"steps": 100, "tau": 0.005, "known_reward": False, "mask_kind": "stretch"},
         "plan": {"demo_speeds": [1.0], "n_candidates": 32}, "seed": 0}

@@ -108,7 +108,8 @@ def test_reused_encoder_is_the_given_one(trained):
 
 def test_one_episode_and_the_table3_comparison(trained, tmp_path, capsys):
     from sim_client.cli import main as sim_main
-    from sim_client.evaluate import InProcess, evaluate
+    from sim_client.evaluate import evaluate
+    from sim_client.planners import InProcess
     from sim_client.worlds import get_world
 
     res = evaluate("visualnav", ["Target"], 1, InProcess(str(trained["dv"]), "visualnav"), replan_every=8,

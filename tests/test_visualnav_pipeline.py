@@ -75,7 +75,9 @@ def test_planner_contract_on_pixels(tiny_visual):
 
 
 def test_tiny_evaluation_through_the_generic_eval(tiny_visual, tmp_path):
-    from sim_client.evaluate import InProcess, evaluate, format_table
+    from sim_client.evaluate import evaluate
+    from sim_client.planners import InProcess
+    from sim_client.tables import format_table
 
     _, path = tiny_visual
     res = evaluate("visualnav", ["Target"], 2, InProcess(str(path), "visualnav"), replan_every=8,

@@ -3,7 +3,7 @@ JSON-able messages (``docs/studio.md`` has the schema). ``Session.handle(msg)`` 
 the page; everything the page is told goes through ``send(msg)`` (thread-safe, given by the server).
 
 Generic: worlds come from the registry and are drawn from their geometry (``World.geometry``),
-planners are the project's clients (``sim_client.evaluate.InProcess`` / ``OverZenoh``) and episodes
+planners are the project's clients (``sim_client.planners.InProcess`` / ``OverZenoh``) and episodes
 the project's runner (``sim_client.runner.run_episode`` with its ``on_decision`` hook).
 """
 from __future__ import annotations
@@ -129,7 +129,7 @@ class Planners:
 def service_planners(zenoh: dict, prefixes: List[str], run_id: str) -> Planners:
     """Clients of a running planner service, one per world and key prefix (``zenoh``: the settings
     of ``shared.zenoh_config.add_zenoh_arguments``, ``zenoh_settings``)."""
-    from sim_client.evaluate import OverZenoh
+    from sim_client.planners import OverZenoh
 
     entries = []
     for env in world_names():
@@ -151,7 +151,8 @@ def _warm(client):
 def in_process_planners(artifacts_root: Optional[str]) -> Planners:
     """Planners loaded here: every method whose artifacts are under ROOT/<env>/<method> or embedded."""
     from planner_server.methods import method_names
-    from sim_client.evaluate import InProcess, method_artifacts
+    from sim_client.evaluate import method_artifacts
+    from sim_client.planners import InProcess
 
     entries = []
     for env in world_names():
