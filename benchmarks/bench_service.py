@@ -19,8 +19,9 @@ without batching.
 Before and after the latency phase it prints the host's speed at that moment (GFLOPS of float32
 320 x 384 x 384 products through 12 weight matrices on one thread,
 ``planner_server.devices.product_gflops``): a shared machine's speed moves by up to 2x within
-minutes, so figures from two runs compare only beside it (and only partly: it tracks a decision's
-time loosely, correlation about -0.5 over 150 samples on the AVX2 host).
+minutes, so figures from two runs compare only beside it, and only partly: on the AVX2 host a
+FetchReach decision's time moved by up to 1.6x in two minutes while this figure moved by 1.2x
+(correlation -0.2 to -0.6 in two samples of 120 and 150 decisions' medians).
 
 The server runs as ``python -m planner_server.cli`` (its own router on a free 127.0.0.1 port), so
 server and clients do not share a GIL. The benchmark builds that topology itself, so it takes none
