@@ -90,7 +90,7 @@ def stop_server(p):
 
 
 def host_speed(args):
-    """``{"before": GFLOPS}`` of ``planner_server.devices.product_gflops`` on one thread (None with --fake)."""
+    """GFLOPS of ``planner_server.devices.product_gflops`` on one thread (None with --fake)."""
     if args.fake:
         return None
     import torch
@@ -100,7 +100,7 @@ def host_speed(args):
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return {"before": product_gflops()}
+        return product_gflops()
     finally:
         torch.set_num_threads(n)
 
@@ -265,14 +265,14 @@ def main(argv=None) -> int:
                "planner": "fake" if args.fake else args.artifacts, "env": args.env,
                "fake_cost_ms": {"per_call": args.fake_delay_ms, "per_row": args.fake_per_row_ms} if args.fake else None}
 
-    speed = host_speed(args)
+    before = host_speed(args)
     ep = f"tcp/127.0.0.1:{free_port()}"
     srv = start_server(args, ep, 16)
     try:
         lat = bench_latency(args, ep, spec, demo)
         results["latency_ms"] = lat
+        speed = None if before is None else {"before": before, "after": host_speed(args)}
         if speed is not None:
-            speed["after"] = host_speed(args)["before"]
             results["host_speed_gflops"] = speed
         from shared.hostinfo import describe
 

@@ -149,9 +149,10 @@ def test_sample_dtype_setting_is_validated_and_resolved():
 
 
 def test_product_gflops_counts_the_products_it_times(monkeypatch):
-    """``devices.product_gflops`` (the host-speed line of the benchmarks): with a product that takes
-    1 ms, a 100 x 100 x 100 one reads as 2 GFLOPS (2 * 100^3 flop per millisecond), slightly less
-    for the sleep's overshoot; the real product gives a positive finite figure."""
+    """``devices.product_gflops`` (the host-speed line of the benchmarks) on a clock that advances
+    exactly 1 ms per product: a 100 x 100 x 100 product then reads as 2 GFLOPS (2 * 100^3 flop per
+    millisecond), whatever the number of weights and repetitions; the real product gives a
+    positive finite figure."""
     import math
     import time as _time
 
@@ -159,9 +160,16 @@ def test_product_gflops_counts_the_products_it_times(monkeypatch):
 
     real = devices.product_gflops(rows=32, width=32, n_weights=2, seconds=0.01)
     assert math.isfinite(real) and real > 0
-    monkeypatch.setattr(torch, "mm", lambda a, b: _time.sleep(1e-3))
-    slow = devices.product_gflops(rows=100, width=100, n_weights=3, seconds=0.05)
-    assert 1.2 < slow <= 2.0
+    clock = [0.0]
+
+    def mm(a, b):
+        assert a.shape == (100, 100) and b.shape == (100, 100)
+        clock[0] += 1e-3
+
+    monkeypatch.setattr(torch, "mm", mm)
+    monkeypatch.setattr(_time, "perf_counter", lambda: clock[0])
+    for n_weights, seconds in ((3, 0.05), (1, 0.2)):
+        assert devices.product_gflops(rows=100, width=100, n_weights=n_weights, seconds=seconds) == pytest.approx(2.0)
 
 
 @pytest.mark.parametrize("fast", [True, False])
